@@ -1,0 +1,247 @@
+"""The Boltzmann sampling exploration policy of Algorithm 2 (eq. 22).
+
+At every training step the agent builds the Monte Carlo set ``A_MC(s, mu^-(s))`` of
+``m + 1`` actions around the (target) actor's action, scores each candidate with the (target)
+critic and executes one drawn with probabilities::
+
+    p_j = softmax_j(beta * Psi^-(s, a_j))                                   (eq. 22, beta = 1)
+
+At evaluation (``ExplorationType.DETERMINISTIC``) it executes the actor's action ``mu(s)``.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase, TensorDictSequential
+from tensordict.utils import NestedKey, unravel_key
+from torchrl.data import TensorSpec
+from torchrl.envs.utils import ExplorationType, exploration_type
+
+from torchrl_cdpp.sampling import (
+    action_bounds,
+    check_non_negative,
+    check_num_samples,
+    critic_on_candidates,
+    monte_carlo_actions,
+)
+from torchrl_cdpp.value import _params
+
+__all__ = ["BoltzmannSamplingActor", "BoltzmannSamplingModule"]
+
+
+def _explores() -> bool:
+    # Like TorchRL's exploration modules: explore under RANDOM and outside any context.
+    mode = exploration_type()
+    return mode is None or mode == ExplorationType.RANDOM
+
+
+class _WithParams(TensorDictModuleBase):
+    """Runs ``module`` with other parameters (e.g. a loss's target parameters), by reference."""
+
+    def __init__(self, module: TensorDictModuleBase, params: TensorDictBase) -> None:
+        super().__init__()
+        self.in_keys = list(module.in_keys)
+        self.out_keys = list(module.out_keys)
+        self.module = module
+        self.params = params
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        with _params(self.module, self.params):
+            return self.module(tensordict)
+
+
+class BoltzmannSamplingModule(TensorDictModuleBase):
+    """Replaces the actor's action by a Boltzmann draw from its Monte Carlo set (eq. 22).
+
+    The second element of :class:`BoltzmannSamplingActor`, in the place TorchRL's
+    :class:`~torchrl.modules.AdditiveGaussianModule` takes in a DDPG policy.
+
+    Args:
+        critic: the critic Psi (reads the state entries and ``action_key``).
+
+    Keyword Args:
+        action_spec: bounded action spec (or a Composite holding ``action_key``).
+        num_samples: ``m``, noisy candidates per state (the set has ``m + 1``). Paper: 50.
+        noise_std: standard deviation of the candidates' noise (the paper's xi). Paper: 0.1.
+        beta: inverse temperature of the sampling softmax; 1 in eq. 22, 0 samples uniformly
+            from the candidates, large values pick the best-scored one.
+        action_key: the action entry. Defaults to ``"action"``.
+        value_key: the critic's output entry. Defaults to ``"state_action_value"``.
+        critic_params: parameters to run the critic with (e.g. the loss's target critic);
+            ``None`` uses the critic's own.
+        noise_std_end, annealing_num_steps: optional linear annealing of ``noise_std`` to
+            ``noise_std_end`` over ``annealing_num_steps`` calls of :meth:`step` (frames).
+    """
+
+    def __init__(
+        self,
+        critic: TensorDictModuleBase,
+        *,
+        action_spec: TensorSpec,
+        num_samples: int = 50,
+        noise_std: float = 0.1,
+        beta: float = 1.0,
+        action_key: NestedKey = "action",
+        value_key: NestedKey = "state_action_value",
+        critic_params: TensorDictBase | None = None,
+        noise_std_end: float | None = None,
+        annealing_num_steps: int = 1,
+    ) -> None:
+        self.num_samples = check_num_samples(num_samples)
+        self.noise_std_init = check_non_negative(noise_std, "noise_std")
+        self.noise_std_end = (
+            self.noise_std_init
+            if noise_std_end is None
+            else check_non_negative(noise_std_end, "noise_std_end")
+        )
+        self.annealing_num_steps = check_num_samples(annealing_num_steps, "annealing_num_steps")
+        self.beta = check_non_negative(beta, "beta")
+        low, high = action_bounds(action_spec, action_key)
+        super().__init__()
+        self.action_key = unravel_key(action_key)
+        self.value_key = unravel_key(value_key)
+        self.critic = critic
+        self.critic_params = critic_params
+        self.state_keys = [k for k in critic.in_keys if unravel_key(k) != self.action_key]
+        self.in_keys = [*self.state_keys, self.action_key]
+        self.out_keys = [self.action_key]
+        self.register_buffer("low", low)
+        self.register_buffer("high", high)
+        self.noise_std = self.noise_std_init
+        self._frames = 0
+
+    def step(self, frames: int = 1) -> None:
+        """Advances the ``noise_std`` schedule by ``frames`` (a no-op without annealing)."""
+        self._frames += frames
+        progress = min(self._frames / self.annealing_num_steps, 1.0)
+        self.noise_std = self.noise_std_init + progress * (self.noise_std_end - self.noise_std_init)
+
+    @torch.no_grad()
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if not _explores():
+            return tensordict
+        centre = tensordict.get(self.action_key)
+        candidates = monte_carlo_actions(
+            centre, self.num_samples, self.noise_std, self.low, self.high
+        )
+        states = {key: tensordict.get(key) for key in self.state_keys}
+        with _params(self.critic, self.critic_params):
+            psi = critic_on_candidates(
+                self.critic,
+                states,
+                candidates,
+                action_key=self.action_key,
+                value_key=self.value_key,
+            )
+        # Gumbel-max: argmax(beta * Psi + Gumbel) is a draw from softmax(beta * Psi), stable for
+        # any scale of Psi and without a host sync (torch.multinomial would need 2-D input).
+        gumbel = -torch.empty_like(psi).exponential_().log()
+        index = (psi * self.beta + gumbel).argmax(-1)
+        index = index[..., None, None].expand(*index.shape, 1, candidates.shape[-1])
+        tensordict.set(self.action_key, candidates.gather(-2, index).squeeze(-2))
+        return tensordict
+
+
+class BoltzmannSamplingActor(TensorDictSequential):
+    """Exploration policy of CDPP: ``TensorDictSequential(actor, BoltzmannSamplingModule)``.
+
+    Shaped like TorchRL's ``TensorDictSequential(actor, AdditiveGaussianModule(...))``: element
+    0 computes the actor's action, element 1 (``policy[1]``) replaces it by a Boltzmann draw
+    from the Monte Carlo set under ``ExplorationType.RANDOM`` (the collector's default) and
+    leaves it under ``DETERMINISTIC`` (evaluation). ``policy[1].step(n)`` advances the optional
+    noise schedule. No autograd graph is built.
+
+    Args:
+        actor: the deterministic actor mu.
+        critic: the critic Psi.
+
+    Keyword Args:
+        action_spec: bounded action spec (or a Composite holding ``action_key``).
+        num_samples, noise_std, beta, action_key, value_key, noise_std_end,
+            annealing_num_steps: see :class:`BoltzmannSamplingModule`. Paper: m = 50,
+            noise 0.1, beta = 1.
+        actor_params, critic_params: parameters to run the networks with (by reference, so
+            in-place updates such as :class:`~torchrl.objectives.SoftUpdate` are seen);
+            ``None`` uses the networks' own. :meth:`from_loss` fills them from a loss.
+
+    Example:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Bounded
+        >>> from torchrl.envs.utils import ExplorationType, set_exploration_type
+        >>> from torchrl.modules import MLP, Actor, ValueOperator
+        >>> spec = Bounded(-torch.ones(2), torch.ones(2), (2,))
+        >>> actor = Actor(MLP(in_features=3, out_features=2, num_cells=[16]), spec=spec)
+        >>> critic = ValueOperator(MLP(in_features=5, out_features=1, num_cells=[16]), in_keys=["observation", "action"])
+        >>> policy = BoltzmannSamplingActor(actor, critic, action_spec=spec)
+        >>> td = TensorDict({"observation": torch.randn(5, 3)}, [5])
+        >>> policy(td)["action"].shape
+        torch.Size([5, 2])
+        >>> with set_exploration_type(ExplorationType.DETERMINISTIC):
+        ...     deterministic = policy(td.clone())["action"]
+        >>> torch.equal(deterministic, actor(td.clone())["action"])
+        True
+    """
+
+    def __init__(
+        self,
+        actor: TensorDictModuleBase,
+        critic: TensorDictModuleBase,
+        *,
+        action_spec: TensorSpec,
+        num_samples: int = 50,
+        noise_std: float = 0.1,
+        beta: float = 1.0,
+        action_key: NestedKey = "action",
+        value_key: NestedKey = "state_action_value",
+        actor_params: TensorDictBase | None = None,
+        critic_params: TensorDictBase | None = None,
+        noise_std_end: float | None = None,
+        annealing_num_steps: int = 1,
+    ) -> None:
+        sampler = BoltzmannSamplingModule(
+            critic,
+            action_spec=action_spec,
+            num_samples=num_samples,
+            noise_std=noise_std,
+            beta=beta,
+            action_key=action_key,
+            value_key=value_key,
+            critic_params=critic_params,
+            noise_std_end=noise_std_end,
+            annealing_num_steps=annealing_num_steps,
+        )
+        if actor_params is not None:
+            actor = _WithParams(actor, actor_params)
+        super().__init__(actor, sampler)
+
+    @classmethod
+    def from_loss(cls, loss, *, use_target: bool = True, **kwargs) -> BoltzmannSamplingActor:
+        """Builds the policy from a :class:`~torchrl_cdpp.CDPPLoss` (its networks and bounds).
+
+        Args:
+            loss: the loss whose actor and critic drive the exploration.
+            use_target: ``True`` (the paper, Algorithm 2): the *target* actor and critic, read
+                by reference so every target update is seen; ``False``: the online networks.
+            **kwargs: forwarded to the constructor (``num_samples``, ``noise_std``, ``beta``, ...);
+                ``action_spec`` defaults to the loss's bounds.
+        """
+        from torchrl.data import Bounded
+
+        if "action_spec" not in kwargs:
+            low, high = loss.action_low, loss.action_high
+            kwargs["action_spec"] = Bounded(low, high, low.shape, device=low.device)
+        kwargs.setdefault("action_key", loss.tensor_keys.action)
+        kwargs.setdefault("value_key", loss.tensor_keys.state_action_value)
+        if use_target:
+            kwargs.setdefault("actor_params", loss.target_actor_network_params)
+            kwargs.setdefault("critic_params", loss.target_value_network_params)
+        else:
+            kwargs.setdefault("actor_params", loss.actor_network_params)
+            kwargs.setdefault("critic_params", loss.value_network_params)
+        return cls(loss.actor_network, loss.value_network, **kwargs)
+
+    @torch.no_grad()
+    def forward(self, tensordict: TensorDictBase, **kwargs) -> TensorDictBase:
+        return super().forward(tensordict, **kwargs)

@@ -1,0 +1,360 @@
+"""CDPPLoss: the actor-critic losses of Continuous Dynamic Policy Programming (Algorithm 3)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase, TensorDictParams
+from tensordict.nn import TensorDictModule, dispatch
+from tensordict.utils import NestedKey, unravel_key
+from torchrl.data import TensorSpec
+from torchrl.objectives.common import LossModule
+from torchrl.objectives.utils import _cache_values, dispatch_value_estimator, distance_loss
+from torchrl.objectives.value import ValueEstimatorBase
+
+from torchrl_cdpp.operators import check_eta
+from torchrl_cdpp.sampling import action_bounds, check_non_negative, check_num_samples
+from torchrl_cdpp.value import check_operator
+
+__all__ = ["CDPPLoss"]
+
+_LOSS_FUNCTIONS = ("l1", "l2", "smooth_l1")
+_REDUCTIONS = ("none", "mean", "sum")
+
+
+class CDPPLoss(LossModule):
+    """The CDPP loss: a relative-entropy-regularised critic target and DDPG's actor loss.
+
+    A drop-in replacement for :class:`~torchrl.objectives.DDPGLoss`, with the same inputs.
+
+    * Critic (eq. 19): ``loss_value = l(Psi(s, a), y)`` with the Monte Carlo soft target ``y``
+      computed by :class:`~torchrl_cdpp.MellowmaxEstimator` (the default value estimator) from the
+      *target* actor and critic, no gradient through ``y``.
+    * Actor (Algorithm 3): the deterministic policy gradient ``loss_actor = -Psi(s, mu(s))`` with
+      the critic's parameters detached, so it only reaches the actor.
+
+    Both losses use the prioritized-replay weights (``priority_weight``) when present, and the
+    squared TD error is written to the input under ``td_error`` for priority updates.
+
+    Args:
+        actor_network: the deterministic actor mu, writing ``action``.
+        value_network: the critic Psi, reading the state entries and ``action`` and writing
+            ``state_action_value``.
+
+    Keyword Args:
+        action_spec: the bounded action spec (or a Composite holding ``action``). If omitted,
+            it is taken from the actor's ``spec``; an unbounded spec is an error.
+        eta: inverse temperature of the KL regularisation (> 0). Paper: 0.05.
+        num_samples: Monte Carlo samples ``m`` per set for the critic target (>= 1). Paper: 30.
+        noise_std: standard deviation of the target's sampling noise (>= 0). Paper: 0.1.
+        alpha: coefficient of the relative-entropy term (>= 0; 0 removes it). Paper: 1.
+        operator: ``"mellowmax"`` (CDPP) or ``"boltzmann"`` (CDPP-B).
+        delay_actor, delay_value: keep target copies of the actor / critic (the paper uses both).
+        loss_function: ``"l2"`` (paper), ``"l1"`` or ``"smooth_l1"``.
+        reduction: ``"mean"``, ``"sum"`` or ``"none"`` (per-sample losses).
+        use_prioritized_weights: ``"auto"`` (use ``priority_weight`` when the batch has it),
+            ``True`` or ``False``.
+
+    The discount factor belongs to the value estimator: ``loss.make_value_estimator(gamma=0.99)``
+    (0.99 by default); ``loss.make_value_estimator("boltzmann")`` switches the operator.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Bounded
+        >>> from torchrl.modules import MLP, Actor, ValueOperator
+        >>> from torchrl.objectives import SoftUpdate
+        >>> from torchrl_cdpp import CDPPLoss
+        >>> _ = torch.manual_seed(0)
+        >>> n_obs, n_act = 3, 2
+        >>> spec = Bounded(-torch.ones(n_act), torch.ones(n_act), (n_act,))
+        >>> actor = Actor(MLP(in_features=n_obs, out_features=n_act, num_cells=[32]), spec=spec)
+        >>> critic = ValueOperator(
+        ...     MLP(in_features=n_obs + n_act, out_features=1, num_cells=[32]),
+        ...     in_keys=["observation", "action"],
+        ... )
+        >>> loss = CDPPLoss(actor, critic)  # bounds taken from the actor's spec
+        >>> loss.make_value_estimator(gamma=0.99)
+        >>> updater = SoftUpdate(loss, tau=5e-3)
+        >>> data = TensorDict({
+        ...     "observation": torch.randn(4, n_obs), "action": spec.rand((4,)),
+        ...     ("next", "observation"): torch.randn(4, n_obs), ("next", "reward"): torch.randn(4, 1),
+        ...     ("next", "done"): torch.zeros(4, 1, dtype=torch.bool),
+        ...     ("next", "terminated"): torch.zeros(4, 1, dtype=torch.bool),
+        ... }, [4])
+        >>> out = loss(data)
+        >>> sorted(out.keys())
+        ['loss_actor', 'loss_value', 'pred_value', 'pred_value_max', 'target_value', 'target_value_max']
+        >>> (out["loss_actor"] + out["loss_value"]).backward()
+        >>> data["td_error"].shape
+        torch.Size([4])
+
+        Without TensorDicts, keyword arguments in, a tuple in ``out_keys`` order out:
+
+        >>> loss_actor, loss_value, *_ = loss(
+        ...     observation=torch.randn(n_obs), action=spec.rand(),
+        ...     next_observation=torch.randn(n_obs), next_reward=torch.randn(1),
+        ...     next_done=torch.zeros(1, dtype=torch.bool),
+        ...     next_terminated=torch.zeros(1, dtype=torch.bool))
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Tensordict keys of the loss, renamed with :meth:`set_keys`.
+
+        Attributes:
+            state_action_value: the critic's output Psi(s, a). Defaults to
+                ``"state_action_value"``.
+            action: the actor's output and the critic's action input. Defaults to ``"action"``.
+            priority: where the squared TD error is written. Defaults to ``"td_error"``.
+            reward, done, terminated: the transition entries under ``"next"``.
+            priority_weight: importance weights of a prioritized replay buffer.
+        """
+
+        state_action_value: NestedKey = "state_action_value"
+        action: NestedKey = "action"
+        priority: NestedKey = "td_error"
+        reward: NestedKey = "reward"
+        done: NestedKey = "done"
+        terminated: NestedKey = "terminated"
+        priority_weight: NestedKey = "priority_weight"
+
+    tensor_keys: _AcceptedKeys
+    default_keys = _AcceptedKeys
+    default_value_estimator = "mellowmax"
+    SUPPORTED_VALUE_ESTIMATORS = ("mellowmax", "boltzmann")
+    out_keys = [
+        "loss_actor",
+        "loss_value",
+        "pred_value",
+        "target_value",
+        "pred_value_max",
+        "target_value_max",
+    ]
+
+    actor_network: TensorDictModule
+    value_network: TensorDictModule
+    actor_network_params: TensorDictParams
+    value_network_params: TensorDictParams
+    target_actor_network_params: TensorDictParams
+    target_value_network_params: TensorDictParams
+
+    def __init__(
+        self,
+        actor_network: TensorDictModule,
+        value_network: TensorDictModule,
+        *,
+        action_spec: TensorSpec | None = None,
+        eta: float = 0.05,
+        num_samples: int = 30,
+        noise_std: float = 0.1,
+        alpha: float = 1.0,
+        operator: str = "mellowmax",
+        delay_actor: bool = True,
+        delay_value: bool = True,
+        loss_function: str = "l2",
+        reduction: str = "mean",
+        use_prioritized_weights: str | bool = "auto",
+    ) -> None:
+        # Validate everything before touching the networks: a bad value fails fast and clearly.
+        self.eta = check_eta(eta)
+        self.num_samples = check_num_samples(num_samples)
+        self.noise_std = check_non_negative(noise_std, "noise_std")
+        self.alpha = check_non_negative(alpha, "alpha")
+        self.operator = check_operator(operator)
+        if loss_function not in _LOSS_FUNCTIONS:
+            raise ValueError(f"loss_function must be one of {_LOSS_FUNCTIONS}, got {loss_function!r}.")
+        if reduction not in _REDUCTIONS:
+            raise ValueError(f"reduction must be one of {_REDUCTIONS}, got {reduction!r}.")
+        if use_prioritized_weights not in (True, False, "auto"):
+            raise ValueError(
+                f"use_prioritized_weights must be True, False or 'auto', got {use_prioritized_weights!r}."
+            )
+        if action_spec is None:
+            action_spec = getattr(actor_network, "spec", None)
+            if action_spec is None:
+                raise ValueError(
+                    "action_spec is required: the actor carries no spec. Pass "
+                    "action_spec=env.action_spec (a bounded spec)."
+                )
+        low, high = action_bounds(action_spec)
+
+        self._in_keys = None
+        super().__init__()
+        self.loss_function = loss_function
+        self.reduction = reduction
+        self.use_prioritized_weights = use_prioritized_weights
+        self.delay_actor = delay_actor
+        self.delay_value = delay_value
+        self.register_buffer("action_low", low)
+        self.register_buffer("action_high", high)
+
+        self.convert_to_functional(
+            actor_network, "actor_network", create_target_params=delay_actor
+        )
+        self.convert_to_functional(
+            value_network, "value_network", create_target_params=delay_value
+        )
+        self.actor_in_keys = list(actor_network.in_keys)
+        self.value_exclusive_keys = set(self.value_network.in_keys) - (
+            set(self.actor_in_keys) | set(self.actor_network.out_keys)
+        )
+
+    # -- value estimator ---------------------------------------------------------------------
+
+    def _default_value_estimator(self) -> None:
+        self.make_value_estimator(self.operator, device=self._default_device)
+
+    def make_value_estimator(self, value_type=None, **hyperparams) -> None:
+        """Builds the critic-target estimator.
+
+        Args:
+            value_type: ``"mellowmax"`` or ``"boltzmann"`` (registered in TorchRL's value-estimator
+                registry), an estimator instance or class; defaults to this loss's ``operator``.
+            **hyperparams: ``gamma`` and any of the estimator's keyword arguments (``eta``,
+                ``num_samples``, ``noise_std``, ``alpha``); the others keep the loss's values.
+        """
+        if value_type is None:
+            value_type = self.operator
+        if isinstance(value_type, ValueEstimatorBase) or (
+            isinstance(value_type, type) and issubclass(value_type, ValueEstimatorBase)
+        ):
+            LossModule.make_value_estimator(self, value_type, **hyperparams)
+        else:
+            dispatch_value_estimator(
+                self, value_type, supported=self.SUPPORTED_VALUE_ESTIMATORS, **hyperparams
+            )
+        estimator = self._value_estimator
+        # The estimator is the single source of truth for the target's hyperparameters.
+        for name in ("gamma", "eta", "num_samples", "noise_std", "alpha", "operator"):
+            if hasattr(estimator, name):
+                setattr(self, name, getattr(estimator, name))
+        self._forward_value_estimator_keys()
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        if self._value_estimator is not None:
+            self._value_estimator.set_keys(
+                value=self.tensor_keys.state_action_value,
+                action=self.tensor_keys.action,
+                reward=self.tensor_keys.reward,
+                done=self.tensor_keys.done,
+                terminated=self.tensor_keys.terminated,
+            )
+        self._set_in_keys()
+
+    def _set_in_keys(self) -> None:
+        keys = self.tensor_keys
+        state_keys = {*self.actor_in_keys, *self.value_network.in_keys} - {
+            unravel_key(keys.action)
+        }
+        in_keys = {
+            unravel_key(("next", keys.reward)),
+            unravel_key(("next", keys.done)),
+            unravel_key(("next", keys.terminated)),
+            unravel_key(keys.action),
+            *self.actor_in_keys,
+            *self.value_network.in_keys,
+            *[unravel_key(("next", key)) for key in state_keys],
+        }
+        if self.use_prioritized_weights is True:
+            in_keys.add(unravel_key(keys.priority_weight))
+        self._in_keys = sorted(in_keys, key=str)
+
+    @property
+    def in_keys(self):
+        if self._in_keys is None:
+            self._set_in_keys()
+        return self._in_keys
+
+    @in_keys.setter
+    def in_keys(self, values):
+        self._in_keys = values
+
+    # -- losses ------------------------------------------------------------------------------
+
+    @dispatch
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        """Computes the CDPP losses on a batch of transitions.
+
+        Writes the squared TD error under ``tensor_keys.priority`` in ``tensordict``.
+
+        Returns:
+            a TensorDict with ``loss_actor``, ``loss_value`` and the diagnostics
+            ``pred_value``, ``target_value`` (reduced like the losses) and their maxima.
+        """
+        self._check_in_keys(tensordict)
+        loss_value, metadata = self.loss_value(tensordict)
+        loss_actor, _ = self.loss_actor(tensordict)
+        return TensorDict({"loss_actor": loss_actor, "loss_value": loss_value, **metadata}, [])
+
+    def _check_in_keys(self, tensordict: TensorDictBase) -> None:
+        if torch.compiler.is_compiling():
+            return
+        present = set(tensordict.keys(True, True))
+        for key in self.in_keys:
+            if key == unravel_key(self.tensor_keys.priority_weight):
+                continue
+            if key not in present:
+                raise KeyError(
+                    f"CDPPLoss: the input has no entry {key!r}. Required entries: {self.in_keys}."
+                )
+
+    def loss_actor(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
+        """``-Psi(s, mu(s))`` with the critic's parameters detached (DDPG's policy gradient)."""
+        td = tensordict.select(*self.actor_in_keys, *self.value_exclusive_keys, strict=False)
+        td = td.detach()
+        with self.actor_network_params.to_module(self.actor_network, preserve_module_state=False):
+            td = self.actor_network(td)
+        with self._cached_detached_value_params.to_module(
+            self.value_network, preserve_module_state=False
+        ):
+            td = self.value_network(td)
+        loss = -td.get(self.tensor_keys.state_action_value).squeeze(-1)
+        weights = self._maybe_get_priority_weight(tensordict)
+        return self._reduce_loss(loss, tensordict=tensordict, weights=weights), {}
+
+    def loss_value(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, dict]:
+        """``l(Psi(s, a), y)`` with the eq. 19 target ``y`` from the target networks."""
+        td = tensordict.select(*self.value_network.in_keys, strict=False).detach()
+        with self.value_network_params.to_module(self.value_network, preserve_module_state=False):
+            td = self.value_network(td)
+        pred = td.get(self.tensor_keys.state_action_value).squeeze(-1)
+        target = self.value_estimator.value_estimate(
+            tensordict, target_params=self._cached_target_params
+        ).squeeze(-1)
+        loss = distance_loss(pred, target, loss_function=self.loss_function)
+
+        td_error = (pred - target).pow(2).detach()
+        if tensordict.device is not None:
+            td_error = td_error.to(tensordict.device)
+        tensordict.set(self.tensor_keys.priority, td_error, inplace=True)
+
+        weights = self._maybe_get_priority_weight(tensordict)
+        loss = self._reduce_loss(loss, tensordict=tensordict, weights=weights)
+        pred, target = pred.detach(), target.detach()
+        metadata = {
+            "pred_value": self._reduce_loss(pred, reduction=self._diag_reduction),
+            "target_value": self._reduce_loss(target, reduction=self._diag_reduction),
+            "pred_value_max": pred.max(),
+            "target_value_max": target.max(),
+        }
+        return loss, metadata
+
+    @property
+    def _diag_reduction(self) -> str:
+        # "sum" of values is meaningless as a diagnostic: report their mean instead.
+        return "none" if self.reduction == "none" else "mean"
+
+    @property
+    @_cache_values
+    def _cached_target_params(self) -> TensorDict:
+        return TensorDict(
+            {"actor": self.target_actor_network_params, "value": self.target_value_network_params},
+            batch_size=[],
+        )
+
+    @property
+    @_cache_values
+    def _cached_detached_value_params(self):
+        return self.value_network_params.detach()

@@ -1,0 +1,205 @@
+"""The Monte Carlo action set of Algorithm 1 and the critic evaluated on it.
+
+Both the critic target (eq. 19) and the Boltzmann exploration policy (Algorithm 2) evaluate the
+critic Psi on ``m + 1`` actions around a centre action ``c``::
+
+    A_MC(s, c) = [c, c + e_1, ..., c + e_m],   e_i ~ N(0, noise_std^2 I),
+
+every candidate clamped to the action bounds. Candidate 0 is the centre itself. This module
+builds that set by broadcasting (no Python loop over samples) and evaluates a critic on it with
+one call.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
+from tensordict.utils import NestedKey, unravel_key
+from torchrl.data import Bounded, Composite, TensorSpec
+
+__all__ = [
+    "action_bounds",
+    "check_non_negative",
+    "check_num_samples",
+    "critic_on_candidates",
+    "monte_carlo_actions",
+]
+
+
+def check_num_samples(num_samples: int, name: str = "num_samples") -> int:
+    """Validates a Monte Carlo sample count ``m`` (an integer >= 1)."""
+    if isinstance(num_samples, bool) or not isinstance(num_samples, int) or num_samples < 1:
+        raise ValueError(f"{name} must be an integer >= 1, got {num_samples!r}.")
+    return num_samples
+
+
+def check_non_negative(value: float, name: str) -> float:
+    """Validates a finite, non-negative float hyperparameter (noise_std, beta, alpha)."""
+    if isinstance(value, torch.Tensor):
+        value = float(value)
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float))
+        or not math.isfinite(value)
+        or value < 0
+    ):
+        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}.")
+    return float(value)
+
+
+def action_bounds(
+    action_spec: TensorSpec | None, action_key: NestedKey = "action"
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Returns ``(low, high)`` of a bounded action spec.
+
+    Args:
+        action_spec: a :class:`~torchrl.data.Bounded` spec, or a
+            :class:`~torchrl.data.Composite` holding one under ``action_key``.
+        action_key: where the action lives in a composite spec.
+
+    Raises:
+        ValueError: the spec is missing, has no entry ``action_key`` or is not bounded.
+            CDPP clamps every Monte Carlo candidate to the bounds, so it needs them.
+
+    Example:
+        >>> import torch
+        >>> from torchrl.data import Bounded
+        >>> low, high = action_bounds(Bounded(-torch.ones(2), torch.ones(2), (2,)))
+        >>> low, high
+        (tensor([-1., -1.]), tensor([1., 1.]))
+    """
+    if action_spec is None:
+        raise ValueError(
+            "action_spec is required: pass a Bounded spec (or a Composite holding the action), "
+            "or give the actor a bounded spec."
+        )
+    spec = action_spec
+    if isinstance(spec, Composite):
+        key = unravel_key(action_key)
+        if key not in spec.keys(True, True):
+            raise ValueError(
+                f"action_spec is a Composite without the action key {key!r}; "
+                f"its keys are {list(spec.keys(True, True))}."
+            )
+        spec = spec[key]
+    if not isinstance(spec, Bounded):
+        raise ValueError(
+            f"action_spec must be bounded (torchrl.data.Bounded), got {type(spec).__name__}: "
+            "CDPP clamps the Monte Carlo actions to the action bounds."
+        )
+    low, high = spec.space.low, spec.space.high
+    if not (torch.isfinite(low).all() and torch.isfinite(high).all()):
+        raise ValueError("action_spec must have finite bounds; got infinite low/high values.")
+    return low.clone(), high.clone()
+
+
+def monte_carlo_actions(
+    centre: torch.Tensor,
+    num_samples: int,
+    noise_std: float,
+    low: torch.Tensor,
+    high: torch.Tensor,
+    *,
+    noise: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Builds the Monte Carlo action set ``A_MC`` of Algorithm 1.
+
+    Args:
+        centre: the centre actions ``c``, shape ``[*B, action_dim]``.
+        num_samples: ``m``, the number of noisy candidates (the set has ``m + 1`` actions).
+        noise_std: standard deviation of the Gaussian perturbation, independent per candidate
+            and per action dimension (the paper's "sampling noise 0.1" is a standard deviation).
+        low, high: action bounds, broadcastable to ``centre``; every candidate is clamped.
+        noise: optional standard-normal draws of shape ``[*B, m, action_dim]`` (for tests and
+            for common random numbers); drawn with :func:`torch.randn` when omitted.
+
+    Returns:
+        the candidates, shape ``[*B, m + 1, action_dim]``; index 0 is the (clamped) centre.
+
+    Example:
+        >>> import torch
+        >>> c = torch.zeros(4, 2)
+        >>> a = monte_carlo_actions(c, 30, 0.1, -torch.ones(2), torch.ones(2))
+        >>> a.shape
+        torch.Size([4, 31, 2])
+        >>> bool((a[:, 0] == c).all())
+        True
+    """
+    if noise is None:
+        noise = torch.randn(
+            (*centre.shape[:-1], num_samples, centre.shape[-1]),
+            device=centre.device,
+            dtype=centre.dtype,
+        )
+    centre = centre.unsqueeze(-2)
+    candidates = torch.cat([centre, centre + noise * noise_std], dim=-2)
+    return torch.clamp(candidates, low, high)
+
+
+def _is_plain_module(critic: TensorDictModuleBase, action_key: NestedKey) -> bool:
+    # A plain TensorDictModule (ValueOperator included) can be called on tensors directly, which
+    # skips building a TensorDict of batch*(m+1) rows on every update.
+    return (
+        type(critic).forward is TensorDictModule.forward
+        and isinstance(critic.in_keys, list)
+        and len(critic.out_keys) == 1
+        and action_key in critic.in_keys
+        and not getattr(critic, "_forward_hooks", None)
+        and not getattr(critic, "_forward_pre_hooks", None)
+    )
+
+
+def critic_on_candidates(
+    critic: TensorDictModuleBase,
+    states: Mapping[NestedKey, torch.Tensor] | TensorDictBase,
+    candidates: torch.Tensor,
+    *,
+    action_key: NestedKey = "action",
+    value_key: NestedKey = "state_action_value",
+) -> torch.Tensor:
+    """Evaluates ``Psi(s, a_j)`` for every state and each of its candidate actions, in one call.
+
+    Args:
+        critic: a TensorDict module reading the state entries and ``action_key`` and writing
+            ``value_key`` with a trailing singleton dimension.
+        states: the critic's non-action inputs, each of shape ``[*B, *feature]``.
+        candidates: shape ``[*B, n, action_dim]``.
+        action_key, value_key: the critic's action input and value output.
+
+    Returns:
+        Psi, shape ``[*B, n]``.
+
+    Example:
+        >>> import torch
+        >>> from torchrl.modules import MLP, ValueOperator
+        >>> critic = ValueOperator(MLP(in_features=5, out_features=1, num_cells=[8]), in_keys=["observation", "action"])
+        >>> psi = critic_on_candidates(critic, {"observation": torch.randn(5, 3)}, torch.randn(5, 7, 2))
+        >>> psi.shape
+        torch.Size([5, 7])
+    """
+    action_key = unravel_key(action_key)
+    n = candidates.shape[-2]
+
+    def expand(x: torch.Tensor) -> torch.Tensor:
+        batch_ndim = candidates.ndim - 2
+        x = x.unsqueeze(batch_ndim)
+        return x.expand(*x.shape[:batch_ndim], n, *x.shape[batch_ndim + 1 :])
+
+    if _is_plain_module(critic, action_key):
+        args = [
+            candidates if unravel_key(key) == action_key else expand(states[key])
+            for key in critic.in_keys
+        ]
+        value = critic.module(*args)
+    else:
+        batch_size = candidates.shape[:-2]
+        if not isinstance(states, TensorDictBase):
+            states = TensorDict(dict(states), batch_size=batch_size)
+        td = states.unsqueeze(len(batch_size)).expand(*batch_size, n).clone(False)
+        td.set(action_key, candidates)
+        value = critic(td).get(value_key)
+    return value.squeeze(-1)

@@ -1,0 +1,308 @@
+"""The Monte Carlo soft value and the CDPP critic target as a TorchRL value estimator.
+
+For a transition ``(s, a, r, s', terminated)`` the CDPP critic target is eq. 19 of the paper,
+with the soft maximum ``M_eta`` taken over the Monte Carlo action set of Algorithm 1::
+
+    y = r + gamma * (1 - terminated) * M_eta[Psi^-(s', A_MC(s', mu^-(s')))]
+          + alpha * (Psi^-(s, a) - M_eta[Psi^-(s, A_MC(s, a))])
+
+The next-state set is centred on the target actor's action, the current-state set on the
+replayed action, and the target critic Psi^- is used throughout. (Algorithm 3 in the paper swaps
+``s_j`` and ``s_{j+1}`` in this line; that is a typo, eq. 16 and eq. 19 are followed here.)
+Truncation is not termination: only ``terminated`` stops the bootstrap.
+"""
+
+from __future__ import annotations
+
+from contextlib import nullcontext
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey, unravel_key
+from torchrl.data import TensorSpec
+from torchrl.objectives.utils import register_value_estimator
+from torchrl.objectives.value import ValueEstimatorBase
+
+from torchrl_cdpp.operators import OPERATORS, check_eta
+from torchrl_cdpp.sampling import (
+    action_bounds,
+    check_non_negative,
+    check_num_samples,
+    critic_on_candidates,
+    monte_carlo_actions,
+)
+
+__all__ = ["BoltzmannEstimator", "MellowmaxEstimator", "check_operator"]
+
+_DEFAULTS = {"gamma": 0.99}
+
+
+def check_operator(operator: str) -> str:
+    """Validates the soft-maximum operator name."""
+    if operator not in OPERATORS:
+        raise ValueError(f"operator must be one of {sorted(OPERATORS)}, got {operator!r}.")
+    return operator
+
+
+@register_value_estimator("mellowmax", default_kwargs=_DEFAULTS)
+class MellowmaxEstimator(ValueEstimatorBase):
+    """Monte Carlo Mellowmax soft value and the TD(0) critic target of eq. 19.
+
+    ``value_estimate`` returns the target ``y`` above; ``forward`` also writes the advantage
+    ``y - Psi(s, a)`` of the online critic, like TorchRL's other estimators.
+
+    The critic is evaluated once on a batch of ``2 x B x (m + 1)`` state-action rows that holds
+    both Monte Carlo sets (``s`` and ``s'``), so the whole target costs one critic call and one
+    actor call.
+
+    Keyword Args:
+        gamma: discount factor.
+        actor_network: the deterministic actor mu (centres the next-state set on mu^-(s')).
+        value_network: the critic Psi, reading the state entries and ``action`` and writing
+            ``state_action_value``.
+        action_spec: bounded action spec (or a Composite holding it); alternatively give
+            ``low`` and ``high``.
+        low, high: the action bounds, if no spec is given.
+        eta: inverse temperature of the KL regularisation, > 0. Paper: 0.05.
+        num_samples: ``m``, Monte Carlo samples per set (the set has ``m + 1`` actions). Paper: 30.
+        noise_std: standard deviation of the sampling noise. Paper: 0.1.
+        alpha: coefficient of the relative-entropy term ``Psi(s,a) - M(s)``; 0 removes it.
+        operator: ``"mellowmax"`` (CDPP) or ``"boltzmann"`` (the CDPP-B ablation).
+        differentiable: if ``False`` (default) the target is computed under ``torch.no_grad``.
+
+    Target parameters are passed to :meth:`value_estimate` as a TensorDict with optional
+    entries ``"actor"`` and ``"value"`` (parameters of the actor and the critic); missing
+    entries mean the networks' own parameters.
+
+    Example:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Bounded
+        >>> from torchrl.modules import MLP, Actor, ValueOperator
+        >>> spec = Bounded(-torch.ones(2), torch.ones(2), (2,))
+        >>> actor = Actor(MLP(in_features=3, out_features=2, num_cells=[16]), spec=spec)
+        >>> critic = ValueOperator(MLP(in_features=5, out_features=1, num_cells=[16]), in_keys=["observation", "action"])
+        >>> estimator = MellowmaxEstimator(
+        ...     gamma=0.99, actor_network=actor, value_network=critic, action_spec=spec
+        ... )
+        >>> data = TensorDict({
+        ...     "observation": torch.randn(8, 3), "action": spec.rand((8,)),
+        ...     ("next", "observation"): torch.randn(8, 3), ("next", "reward"): torch.randn(8, 1),
+        ...     ("next", "done"): torch.zeros(8, 1, dtype=torch.bool),
+        ...     ("next", "terminated"): torch.zeros(8, 1, dtype=torch.bool),
+        ... }, [8])
+        >>> estimator.value_estimate(data).shape
+        torch.Size([8, 1])
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Tensordict keys of the estimator.
+
+        Attributes:
+            advantage: where :meth:`forward` writes ``y - Psi(s, a)``.
+            value_target: where :meth:`forward` writes the target ``y``.
+            value: the critic's output Psi(s, a). Defaults to ``"state_action_value"``.
+            action: the critic's action input and the actor's output. Defaults to ``"action"``.
+            reward, done, terminated: the transition entries, read under ``"next"``.
+        """
+
+        advantage: NestedKey = "advantage"
+        value_target: NestedKey = "value_target"
+        value: NestedKey = "state_action_value"
+        action: NestedKey = "action"
+        reward: NestedKey = "reward"
+        done: NestedKey = "done"
+        terminated: NestedKey = "terminated"
+
+    default_keys = _AcceptedKeys
+
+    def __init__(
+        self,
+        *,
+        gamma: float,
+        actor_network: TensorDictModuleBase,
+        value_network: TensorDictModuleBase,
+        action_spec: TensorSpec | None = None,
+        low: torch.Tensor | None = None,
+        high: torch.Tensor | None = None,
+        eta: float = 0.05,
+        num_samples: int = 30,
+        noise_std: float = 0.1,
+        alpha: float = 1.0,
+        operator: str = "mellowmax",
+        differentiable: bool = False,
+        device: torch.device | None = None,
+        **kwargs,
+    ) -> None:
+        if not 0 < float(gamma) <= 1:
+            raise ValueError(f"gamma must be in (0, 1], got {gamma!r}.")
+        self.eta = check_eta(eta)
+        self.num_samples = check_num_samples(num_samples)
+        self.noise_std = check_non_negative(noise_std, "noise_std")
+        self.alpha = check_non_negative(alpha, "alpha")
+        self.operator = check_operator(operator)
+        if low is None or high is None:
+            low, high = action_bounds(action_spec)
+        super().__init__(
+            value_network=value_network, differentiable=differentiable, device=device, **kwargs
+        )
+        self.gamma = float(gamma)
+        # Stored outside the module tree: the loss owns (and checkpoints) the networks.
+        self.__dict__["actor_network"] = actor_network
+        # Non-persistent buffers: they follow .to(device) but stay out of the loss's state_dict.
+        self.register_buffer("low", torch.as_tensor(low, device=device), persistent=False)
+        self.register_buffer("high", torch.as_tensor(high, device=device), persistent=False)
+
+    @classmethod
+    def for_loss(cls, loss_module, **hyperparams):
+        """Builds the estimator for a :class:`~torchrl_cdpp.CDPPLoss` (registry hook)."""
+        for name in ("eta", "num_samples", "noise_std", "alpha"):
+            hyperparams.setdefault(name, getattr(loss_module, name))
+        hyperparams.setdefault("operator", cls._default_operator(loss_module))
+        hyperparams.setdefault("actor_network", loss_module.actor_network)
+        hyperparams.setdefault("value_network", loss_module.value_network)
+        hyperparams.setdefault("low", loss_module.action_low)
+        hyperparams.setdefault("high", loss_module.action_high)
+        return cls(**hyperparams)
+
+    @staticmethod
+    def _default_operator(loss_module) -> str:
+        return "mellowmax"
+
+    @property
+    def in_keys(self):
+        keys = self.tensor_keys
+        actor_keys = list(self.actor_network.in_keys)
+        critic_keys = list(self.value_network.in_keys)
+        state_keys = [k for k in critic_keys if unravel_key(k) != unravel_key(keys.action)]
+        return [
+            *critic_keys,
+            *[unravel_key(("next", k)) for k in {*actor_keys, *state_keys}],
+            unravel_key(("next", keys.reward)),
+            unravel_key(("next", keys.done)),
+            unravel_key(("next", keys.terminated)),
+        ]
+
+    def _state_keys(self) -> list[NestedKey]:
+        action = unravel_key(self.tensor_keys.action)
+        return [k for k in self.value_network.in_keys if unravel_key(k) != action]
+
+    def value_estimate(
+        self,
+        tensordict: TensorDictBase,
+        target_params: TensorDictBase | None = None,
+        next_value: torch.Tensor | None = None,
+        *,
+        noise: torch.Tensor | None = None,
+        **kwargs,
+    ) -> torch.Tensor:
+        """Computes the critic target ``y`` of eq. 19, shape ``[*B, 1]``.
+
+        Args:
+            tensordict: the transitions (state entries, ``action`` and the ``"next"`` entries).
+            target_params: parameters for the target networks: a TensorDict with optional
+                entries ``"actor"`` and ``"value"``.
+            next_value: not supported (the soft value is computed from the Monte Carlo set).
+            noise: optional standard-normal draws of shape ``[2, *B, m, action_dim]``
+                (index 0: current-state set, 1: next-state set).
+        """
+        if next_value is not None:
+            raise ValueError(
+                "next_value is not supported by MellowmaxEstimator: the soft value of s' is "
+                "computed from the Monte Carlo action set."
+            )
+        with torch.set_grad_enabled(self.differentiable and torch.is_grad_enabled()):
+            return self._target(tensordict, target_params, noise)
+
+    def _target(self, tensordict, target_params, noise) -> torch.Tensor:
+        keys = self.tensor_keys
+        actor, critic = self.actor_network, self.value_network
+        actor_params = value_params = None
+        if target_params is not None:
+            actor_params = target_params.get("actor", None)
+            value_params = target_params.get("value", None)
+        next_td = tensordict.get("next")
+        state_keys = self._state_keys()
+
+        # Centre of the next-state set: the target actor's action mu^-(s').
+        centre_next = _call(actor, actor_params, next_td.select(*actor.in_keys)).get(keys.action)
+        centres = torch.stack([tensordict.get(keys.action), centre_next])
+        states = {
+            key: torch.stack([tensordict.get(key), next_td.get(key)]) for key in state_keys
+        }
+        # One Monte Carlo set per row: [2, *B, m + 1, action_dim].
+        candidates = monte_carlo_actions(
+            centres, self.num_samples, self.noise_std, self.low, self.high, noise=noise
+        )
+        with _params(critic, value_params):
+            psi = critic_on_candidates(
+                critic, states, candidates, action_key=keys.action, value_key=keys.value
+            )
+        soft = OPERATORS[self.operator](psi, self.eta, dim=-1)
+        # Candidate 0 of the current-state set is the replayed action: Psi^-(s, a) for free.
+        psi_sa, soft_s, soft_next = psi[0, ..., 0], soft[0], soft[1]
+
+        reward = tensordict.get(("next", keys.reward))
+        terminated = tensordict.get(("next", keys.terminated))
+        not_terminated = (~terminated).to(reward.dtype)
+        kl_term = (psi_sa - soft_s).unsqueeze(-1)
+        return reward + self.gamma * not_terminated * soft_next.unsqueeze(-1) + self.alpha * kl_term
+
+    def forward(
+        self,
+        tensordict: TensorDictBase,
+        *,
+        params: TensorDictBase | None = None,
+        target_params: TensorDictBase | None = None,
+    ) -> TensorDictBase:
+        """Writes ``value_target`` (eq. 19) and ``advantage`` (``y - Psi(s, a)``) in place.
+
+        ``params`` are the online critic's parameters (a TensorDict of the critic's own
+        parameter structure), ``target_params`` as in :meth:`value_estimate`.
+        """
+        keys = self.tensor_keys
+        target = self.value_estimate(tensordict, target_params=target_params)
+        td = tensordict.select(*self.value_network.in_keys, strict=False)
+        with _params(self.value_network, params):
+            psi = self.value_network(td).get(keys.value)
+        tensordict.set(keys.value_target, target)
+        tensordict.set(keys.advantage, target - psi.detach())
+        return tensordict
+
+
+@register_value_estimator("boltzmann", default_kwargs=_DEFAULTS)
+class BoltzmannEstimator(MellowmaxEstimator):
+    """:class:`MellowmaxEstimator` with the Boltzmann softmax operator (the CDPP-B ablation).
+
+    Example:
+        >>> import torch
+        >>> from torchrl.data import Bounded
+        >>> from torchrl.modules import MLP, Actor, ValueOperator
+        >>> spec = Bounded(-torch.ones(2), torch.ones(2), (2,))
+        >>> actor = Actor(MLP(in_features=3, out_features=2, num_cells=[16]), spec=spec)
+        >>> critic = ValueOperator(MLP(in_features=5, out_features=1, num_cells=[16]), in_keys=["observation", "action"])
+        >>> BoltzmannEstimator(gamma=0.99, actor_network=actor, value_network=critic, action_spec=spec).operator
+        'boltzmann'
+    """
+
+    def __init__(self, *, operator: str = "boltzmann", **kwargs) -> None:
+        super().__init__(operator=operator, **kwargs)
+
+    @staticmethod
+    def _default_operator(loss_module) -> str:
+        return "boltzmann"
+
+
+def _params(module, params):
+    """Context that runs ``module`` with ``params`` (or its own parameters if ``None``)."""
+    if params is None:
+        return nullcontext()
+    return params.to_module(module, preserve_module_state=False)
+
+
+def _call(module, params, td: TensorDictBase) -> TensorDictBase:
+    with _params(module, params):
+        return module(td)
