@@ -27,7 +27,7 @@ from torchrl_cdpp.sampling import (
 )
 from torchrl_cdpp.value import _params
 
-__all__ = ["BoltzmannSamplingActor", "BoltzmannSamplingModule"]
+__all__ = ["BoltzmannSamplingActor", "BoltzmannSamplingModule", "boltzmann_sample"]
 
 
 def _explores() -> bool:
@@ -36,8 +36,37 @@ def _explores() -> bool:
     return mode is None or mode == ExplorationType.RANDOM
 
 
+def boltzmann_sample(candidates: torch.Tensor, psi: torch.Tensor, beta: float) -> torch.Tensor:
+    """Draws one candidate per row with probabilities ``softmax(beta * psi)`` (eq. 22).
+
+    Args:
+        candidates: shape ``[*B, n, action_dim]``.
+        psi: the candidates' scores, shape ``[*B, n]``.
+        beta: inverse temperature (>= 0).
+
+    Returns:
+        the drawn actions, shape ``[*B, action_dim]``.
+
+    Example:
+        >>> import torch
+        >>> cands = torch.tensor([[[0.0], [1.0]]])
+        >>> boltzmann_sample(cands, torch.tensor([[0.0, 1e4]]), beta=1.0)
+        tensor([[1.]])
+    """
+    # Gumbel-max: argmax(beta * Psi + Gumbel noise) is a draw from softmax(beta * Psi), stable
+    # for any scale of Psi, batched over any shape and free of host syncs.
+    gumbel = -torch.empty_like(psi).exponential_().log()
+    index = (psi * beta + gumbel).argmax(-1)
+    index = index[..., None, None].expand(*index.shape, 1, candidates.shape[-1])
+    return candidates.gather(-2, index).squeeze(-2)
+
+
 class _WithParams(TensorDictModuleBase):
-    """Runs ``module`` with other parameters (e.g. a loss's target parameters), by reference."""
+    """Runs ``module`` with other parameters (by reference) while exploring.
+
+    Outside exploration (``ExplorationType.DETERMINISTIC``, i.e. evaluation) the module runs with
+    its own parameters: CDPP explores with the target actor mu^- but is evaluated with mu.
+    """
 
     def __init__(self, module: TensorDictModuleBase, params: TensorDictBase) -> None:
         super().__init__()
@@ -47,6 +76,8 @@ class _WithParams(TensorDictModuleBase):
         self.params = params
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if not _explores():
+            return self.module(tensordict)
         with _params(self.module, self.params):
             return self.module(tensordict)
 
@@ -134,12 +165,7 @@ class BoltzmannSamplingModule(TensorDictModuleBase):
                 action_key=self.action_key,
                 value_key=self.value_key,
             )
-        # Gumbel-max: argmax(beta * Psi + Gumbel) is a draw from softmax(beta * Psi), stable for
-        # any scale of Psi and without a host sync (torch.multinomial would need 2-D input).
-        gumbel = -torch.empty_like(psi).exponential_().log()
-        index = (psi * self.beta + gumbel).argmax(-1)
-        index = index[..., None, None].expand(*index.shape, 1, candidates.shape[-1])
-        tensordict.set(self.action_key, candidates.gather(-2, index).squeeze(-2))
+        tensordict.set(self.action_key, boltzmann_sample(candidates, psi, self.beta))
         return tensordict
 
 
@@ -151,6 +177,10 @@ class BoltzmannSamplingActor(TensorDictSequential):
     from the Monte Carlo set under ``ExplorationType.RANDOM`` (the collector's default) and
     leaves it under ``DETERMINISTIC`` (evaluation). ``policy[1].step(n)`` advances the optional
     noise schedule. No autograd graph is built.
+
+    With ``actor_params`` (e.g. :meth:`from_loss` with ``use_target=True``, the paper's
+    Algorithm 2) exploration is driven by those parameters while evaluation
+    (``DETERMINISTIC``) returns the actor's own action mu(s), as in the paper.
 
     Args:
         actor: the deterministic actor mu.
@@ -237,9 +267,7 @@ class BoltzmannSamplingActor(TensorDictSequential):
         if use_target:
             kwargs.setdefault("actor_params", loss.target_actor_network_params)
             kwargs.setdefault("critic_params", loss.target_value_network_params)
-        else:
-            kwargs.setdefault("actor_params", loss.actor_network_params)
-            kwargs.setdefault("critic_params", loss.value_network_params)
+        # Otherwise the networks' own parameters are the loss's online parameters.
         return cls(loss.actor_network, loss.value_network, **kwargs)
 
     @torch.no_grad()

@@ -164,7 +164,9 @@ class CDPPLoss(LossModule):
         self.alpha = check_non_negative(alpha, "alpha")
         self.operator = check_operator(operator)
         if loss_function not in _LOSS_FUNCTIONS:
-            raise ValueError(f"loss_function must be one of {_LOSS_FUNCTIONS}, got {loss_function!r}.")
+            raise ValueError(
+                f"loss_function must be one of {_LOSS_FUNCTIONS}, got {loss_function!r}."
+            )
         if reduction not in _REDUCTIONS:
             raise ValueError(f"reduction must be one of {_REDUCTIONS}, got {reduction!r}.")
         if use_prioritized_weights not in (True, False, "auto"):
@@ -190,12 +192,8 @@ class CDPPLoss(LossModule):
         self.register_buffer("action_low", low)
         self.register_buffer("action_high", high)
 
-        self.convert_to_functional(
-            actor_network, "actor_network", create_target_params=delay_actor
-        )
-        self.convert_to_functional(
-            value_network, "value_network", create_target_params=delay_value
-        )
+        self.convert_to_functional(actor_network, "actor_network", create_target_params=delay_actor)
+        self.convert_to_functional(value_network, "value_network", create_target_params=delay_value)
         self.actor_in_keys = list(actor_network.in_keys)
         self.value_exclusive_keys = set(self.value_network.in_keys) - (
             set(self.actor_in_keys) | set(self.actor_network.out_keys)
@@ -245,9 +243,7 @@ class CDPPLoss(LossModule):
 
     def _set_in_keys(self) -> None:
         keys = self.tensor_keys
-        state_keys = {*self.actor_in_keys, *self.value_network.in_keys} - {
-            unravel_key(keys.action)
-        }
+        state_keys = {*self.actor_in_keys, *self.value_network.in_keys} - {unravel_key(keys.action)}
         in_keys = {
             unravel_key(("next", keys.reward)),
             unravel_key(("next", keys.done)),

@@ -230,9 +230,7 @@ class MellowmaxEstimator(ValueEstimatorBase):
         # Centre of the next-state set: the target actor's action mu^-(s').
         centre_next = _call(actor, actor_params, next_td.select(*actor.in_keys)).get(keys.action)
         centres = torch.stack([tensordict.get(keys.action), centre_next])
-        states = {
-            key: torch.stack([tensordict.get(key), next_td.get(key)]) for key in state_keys
-        }
+        states = {key: torch.stack([tensordict.get(key), next_td.get(key)]) for key in state_keys}
         # One Monte Carlo set per row: [2, *B, m + 1, action_dim].
         candidates = monte_carlo_actions(
             centres, self.num_samples, self.noise_std, self.low, self.high, noise=noise

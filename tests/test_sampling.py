@@ -1,0 +1,100 @@
+"""The Monte Carlo action set (Algorithm 1) and the batched critic call."""
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torchrl.data import Bounded, Composite, Unbounded
+
+from torchrl_cdpp.sampling import action_bounds, critic_on_candidates, monte_carlo_actions
+
+from conftest import make_critic
+
+
+def test_candidate_zero_is_the_centre_and_shapes_broadcast():
+    centre = torch.rand(2, 5, 3) - 0.5
+    a = monte_carlo_actions(centre, 30, 0.1, -torch.ones(3), torch.ones(3))
+    assert a.shape == (2, 5, 31, 3)
+    assert torch.equal(a[..., 0, :], centre)
+
+
+def test_candidates_are_clamped_to_bounds():
+    low, high = torch.tensor([-1.0, 0.0]), torch.tensor([1.0, 0.5])
+    a = monte_carlo_actions(torch.tensor([[0.99, 0.49]]), 1000, 1.0, low, high)
+    assert (a >= low).all() and (a <= high).all()
+    # With std 1 around a point near the upper bound, many candidates hit the bound exactly.
+    assert (a[..., 0] == 1.0).any() and (a[..., 1] == 0.5).any()
+
+
+def test_noise_is_independent_per_dimension_with_the_given_std():
+    a = monte_carlo_actions(
+        torch.zeros(1, 2), 200_000, 0.1, -10 * torch.ones(2), 10 * torch.ones(2)
+    )
+    noise = a[0, 1:]
+    assert abs(noise.std(0) - 0.1).max() < 2e-3
+    corr = torch.corrcoef(noise.T)[0, 1]
+    assert abs(corr) < 0.01  # the lab's code shared one scalar across dimensions
+
+
+def test_explicit_noise_is_used():
+    noise = torch.randn(4, 7, 2)
+    a = monte_carlo_actions(
+        torch.zeros(4, 2), 7, 0.5, -10 * torch.ones(2), 10 * torch.ones(2), noise=noise
+    )
+    torch.testing.assert_close(a[:, 1:], 0.5 * noise)
+
+
+def test_zero_noise_repeats_the_centre():
+    centre = torch.rand(6, 2)
+    a = monte_carlo_actions(centre, 9, 0.0, -torch.ones(2), torch.ones(2))
+    assert torch.equal(a, centre.unsqueeze(-2).expand(6, 10, 2))
+
+
+def test_critic_on_candidates_fast_and_generic_paths_agree():
+    critic = make_critic()
+    # The same critic wrapped in a TensorDictSequential takes the generic TensorDict path.
+    generic = TensorDictSequential(critic)
+    states = {"observation": torch.randn(2, 4, 3)}
+    cands = torch.rand(2, 4, 11, 2)
+    fast = critic_on_candidates(critic, states, cands)
+    slow = critic_on_candidates(generic, TensorDict(states, [2, 4]), cands)
+    assert fast.shape == (2, 4, 11)
+    torch.testing.assert_close(fast, slow)
+    # And it equals a per-candidate evaluation.
+    obs = states["observation"][:, :, None].expand(2, 4, 11, 3)
+    per_row = critic.module(obs.reshape(-1, 3), cands.reshape(-1, 2)).reshape(2, 4, 11)
+    torch.testing.assert_close(fast, per_row)
+
+
+def test_critic_with_keys_in_another_order():
+    net = make_critic().module
+    critic = TensorDictModule(
+        lambda a, o: net(o, a), in_keys=["action", "observation"], out_keys=["state_action_value"]
+    )
+    states = {"observation": torch.randn(4, 3)}
+    cands = torch.rand(4, 5, 2)
+    ref = net(states["observation"][:, None].expand(4, 5, 3), cands).squeeze(-1)
+    torch.testing.assert_close(critic_on_candidates(critic, states, cands), ref)
+
+
+def test_action_bounds_from_bounded_and_composite():
+    spec = Bounded(-2 * torch.ones(3), torch.ones(3), (3,))
+    low, high = action_bounds(spec)
+    assert torch.equal(low, -2 * torch.ones(3)) and torch.equal(high, torch.ones(3))
+    low2, _ = action_bounds(Composite(action=spec))
+    assert torch.equal(low2, low)
+    low3, _ = action_bounds(Composite(agent=Composite(act=spec)), ("agent", "act"))
+    assert torch.equal(low3, low)
+
+
+@pytest.mark.parametrize(
+    "spec, match",
+    [
+        (None, "action_spec is required"),
+        (Unbounded((3,)), "must be bounded"),
+        (Composite(obs=Bounded(-1, 1, (3,))), "without the action key"),
+    ],
+)
+def test_action_bounds_errors(spec, match):
+    with pytest.raises(ValueError, match=match):
+        action_bounds(spec)

@@ -1,0 +1,186 @@
+"""MellowmaxEstimator: the eq. 19 target against a straightforward reference, and its invariants."""
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torchrl.objectives.value import ValueEstimatorBase
+
+from torchrl_cdpp import BoltzmannEstimator, MellowmaxEstimator, boltzmann_softmax, mellowmax
+
+from conftest import make_actor, make_batch, make_critic, make_spec
+
+M = 30
+
+
+def reference_target(actor, critic, data, noise, *, gamma, eta, noise_std, alpha, op=mellowmax):
+    """Eq. 19 written the obvious way: a Python loop over samples and candidates."""
+    low, high = -1.0, 1.0
+    out = []
+    for i in range(data.shape[0]):
+        s, a = data["observation"][i], data["action"][i]
+        s2 = data["next", "observation"][i]
+        r = data["next", "reward"][i, 0]
+        term = data["next", "terminated"][i, 0].to(s.dtype)
+        mu2 = actor.module(s2)
+
+        def soft_value(state, centre, eps):
+            cands = [centre] + [centre + noise_std * eps[j] for j in range(eps.shape[0])]
+            psi = torch.stack([critic.module(state, c.clamp(low, high)).squeeze() for c in cands])
+            return op(psi, eta)
+
+        m_next = soft_value(s2, mu2, noise[1, i])
+        m_cur = soft_value(s, a, noise[0, i])
+        psi_sa = critic.module(s, a).squeeze()
+        out.append(r + gamma * (1 - term) * m_next + alpha * (psi_sa - m_cur))
+    return torch.stack(out).unsqueeze(-1)
+
+
+def make_estimator(actor, critic, **kwargs):
+    kwargs.setdefault("gamma", 0.99)
+    return MellowmaxEstimator(
+        actor_network=actor, value_network=critic, action_spec=make_spec(), **kwargs
+    )
+
+
+@pytest.mark.parametrize(
+    "operator, op", [("mellowmax", mellowmax), ("boltzmann", boltzmann_softmax)]
+)
+def test_matches_reference_in_float64_with_the_same_noise(operator, op):
+    actor, critic = make_actor(dtype=torch.float64), make_critic(dtype=torch.float64)
+    data = make_batch((6,), dtype=torch.float64)
+    data["next", "terminated"][1] = True
+    est = make_estimator(
+        actor, critic, eta=0.3, num_samples=M, noise_std=0.2, alpha=0.7, operator=operator
+    )
+    noise = torch.randn(2, 6, M, 2, dtype=torch.float64)
+    ours = est.value_estimate(data, noise=noise)
+    ref = reference_target(
+        actor, critic, data, noise, gamma=0.99, eta=0.3, noise_std=0.2, alpha=0.7, op=op
+    )
+    torch.testing.assert_close(ours, ref, rtol=1e-10, atol=1e-10)
+
+
+def test_zero_noise_gives_the_ddpg_target():
+    actor, critic = make_actor(dtype=torch.float64), make_critic(dtype=torch.float64)
+    data = make_batch((16,), dtype=torch.float64)
+    data["next", "terminated"][::3] = True
+    est = make_estimator(actor, critic, noise_std=0.0)
+    y = est.value_estimate(data)
+    with torch.no_grad():
+        q_next = critic(actor(data["next"].clone()))["state_action_value"]
+    not_term = (~data["next", "terminated"]).double()
+    ddpg = data["next", "reward"] + 0.99 * not_term * q_next
+    torch.testing.assert_close(y, ddpg, rtol=1e-12, atol=1e-12)
+
+
+class StateOnlyCritic(torch.nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.net = torch.nn.Linear(3, 1).double()
+
+    def forward(self, obs, action):
+        return self.net(obs)
+
+
+def test_action_independent_critic_gives_r_plus_gamma_v():
+    critic = TensorDictModule(
+        StateOnlyCritic(), in_keys=["observation", "action"], out_keys=["state_action_value"]
+    )
+    actor = make_actor(dtype=torch.float64)
+    data = make_batch((10,), dtype=torch.float64)
+    est = make_estimator(actor, critic, noise_std=0.5, eta=0.05)
+    with torch.no_grad():
+        v_next = critic.module.net(data["next", "observation"])
+    torch.testing.assert_close(est.value_estimate(data), data["next", "reward"] + 0.99 * v_next)
+
+
+def test_terminated_transitions_do_not_bootstrap_but_truncated_ones_do():
+    actor, critic = make_actor(dtype=torch.float64), make_critic(dtype=torch.float64)
+    data = make_batch((4,), dtype=torch.float64)
+    est = make_estimator(actor, critic, alpha=0.0)
+    data["next", "terminated"][0] = True
+    data["next", "done"][:2] = True  # row 1 is truncated: done but not terminated
+    y = est.value_estimate(data)
+    torch.testing.assert_close(y[0], data["next", "reward"][0])
+    assert not torch.allclose(y[1], data["next", "reward"][1])
+
+
+def test_next_set_is_centred_on_the_target_actor_and_current_set_on_the_replayed_action():
+    # eta large -> mellowmax ~ max; with zero noise every set is its centre only.
+    actor, critic = make_actor(dtype=torch.float64), make_critic(dtype=torch.float64)
+    data = make_batch((5,), dtype=torch.float64)
+    est = make_estimator(actor, critic, noise_std=0.0, alpha=1.0, gamma=1.0)
+    target_actor = make_actor(dtype=torch.float64)
+    params = TensorDict({"actor": TensorDict.from_module(target_actor)}, [])
+    y = est.value_estimate(data, target_params=params)
+    with torch.no_grad():
+        expected = (
+            data["next", "reward"]
+            + critic(target_actor(data["next"].clone()))["state_action_value"]
+        )
+    torch.testing.assert_close(y, expected)
+
+
+def test_target_params_of_the_critic_are_used():
+    actor, critic = make_actor(), make_critic()
+    other = make_critic()
+    data = make_batch()
+    est = make_estimator(actor, critic, noise_std=0.0)
+    params = TensorDict({"value": TensorDict.from_module(other)}, [])
+    y_other = est.value_estimate(data, target_params=params)
+    est_other = make_estimator(actor, other, noise_std=0.0)
+    torch.testing.assert_close(y_other, est_other.value_estimate(data))
+
+
+def test_no_gradient_through_the_target():
+    actor, critic = make_actor(), make_critic()
+    y = make_estimator(actor, critic).value_estimate(make_batch())
+    assert not y.requires_grad
+
+
+def test_forward_writes_value_target_and_advantage():
+    actor, critic = make_actor(), make_critic()
+    est = make_estimator(actor, critic, noise_std=0.0)
+    data = make_batch()
+    est(data)
+    with torch.no_grad():
+        psi = critic(data.select("observation", "action").clone())["state_action_value"]
+    torch.testing.assert_close(data["advantage"], data["value_target"] - psi)
+
+
+def test_renamed_keys_are_honoured():
+    actor, critic = make_actor(), make_critic()
+    est = make_estimator(actor, critic, noise_std=0.0)
+    data = make_batch()
+    y = est.value_estimate(data)
+    data.rename_key_(("next", "reward"), ("next", "r"))
+    est.set_keys(reward="r")
+    torch.testing.assert_close(est.value_estimate(data), y)
+    with pytest.raises(KeyError):
+        est.set_keys(not_a_key="x")
+
+
+def test_is_a_torchrl_value_estimator_and_boltzmann_sibling():
+    est = BoltzmannEstimator(
+        gamma=0.9, actor_network=make_actor(), value_network=make_critic(), action_spec=make_spec()
+    )
+    assert isinstance(est, ValueEstimatorBase)
+    assert est.operator == "boltzmann" and est.gamma == 0.9
+
+
+@pytest.mark.parametrize(
+    "kwargs, name",
+    [
+        ({"eta": 0.0}, "eta"),
+        ({"eta": -1.0}, "eta"),
+        ({"num_samples": 0}, "num_samples"),
+        ({"noise_std": -0.1}, "noise_std"),
+        ({"alpha": -1.0}, "alpha"),
+        ({"operator": "max"}, "operator"),
+        ({"gamma": 1.5}, "gamma"),
+    ],
+)
+def test_invalid_hyperparameters(kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        make_estimator(make_actor(), make_critic(), **kwargs)
