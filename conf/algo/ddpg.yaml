@@ -1,0 +1,6 @@
+# DDPG baseline.
+defaults:
+  - ddpg_schema
+  - _self_
+
+name: ddpg

@@ -1,0 +1,5 @@
+defaults:
+  - env_schema
+  - _self_
+
+name: Hopper-v5

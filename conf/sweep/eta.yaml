@@ -1,0 +1,20 @@
+# W&B sweep over CDPP's eta (not a Hydra config group: nothing lists it in defaults).
+# Start it with: wandb sweep conf/sweep/eta.yaml && wandb agent <sweep id>
+program: examples/cdpp.py
+method: grid
+metric:
+  name: eval/return
+  goal: maximize
+parameters:
+  algo.eta:
+    values: [0.15, 0.05, 0.005, 0.0005]
+  seed:
+    values: [0, 1, 2]
+  logger:
+    value: wandb
+# Hydra takes key=value overrides, without the leading dashes W&B adds by default.
+command:
+  - ${env}
+  - python
+  - ${program}
+  - ${args_no_hyphens}

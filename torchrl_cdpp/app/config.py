@@ -1,0 +1,411 @@
+"""Typed configuration of a training run, and its validation.
+
+The dataclasses are Hydra structured-config schemas: :func:`register_configs` stores them in
+Hydra's ConfigStore (the only place Hydra is imported), and the YAML files under ``conf/``
+build on them, so Hydra itself rejects unknown keys and wrongly typed values. Hydra cannot
+check ranges, so :func:`validate_config` checks every value and raises :class:`ConfigError`
+with a one-line ``key=value is invalid: what is allowed`` message.
+
+Example:
+    >>> cfg = Config(algo=CDPPConfig(eta=-1.0))
+    >>> validate_config(cfg)
+    Traceback (most recent call last):
+    ...
+    torchrl_cdpp.app.config.ConfigError: algo.eta=-1.0 is invalid: must be > 0
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NoReturn
+
+__all__ = [
+    "AlgoConfig",
+    "CDPPConfig",
+    "CheckpointConfig",
+    "CollectorConfig",
+    "Config",
+    "ConfigError",
+    "DDPGConfig",
+    "EnvConfig",
+    "LoggerConfig",
+    "NetworkConfig",
+    "OptimConfig",
+    "ReplayBufferConfig",
+    "config_dir",
+    "register_configs",
+    "validate_config",
+]
+
+# OmegaConf's marker for a mandatory value; spelled out to keep this module free of imports.
+MISSING: Any = "???"
+
+ENV_BACKENDS = ("auto", "dm_control", "gym")
+CDPP_NAMES = ("cdpp", "cdpp_b")
+OPERATORS = ("mellowmax", "boltzmann")
+COLLECTOR_KINDS = ("sync",)
+ACTIVATIONS = ("relu", "tanh", "elu")
+LOGGER_BACKENDS = ("csv", "wandb", "tensorboard", "none")
+WANDB_MODES = ("online", "offline")
+_DEVICE = re.compile(r"cpu|cuda|cuda:\d+|auto")
+_MAX_SEED = 2**32 - 1  # NumPy and DM Control reject larger seeds
+
+
+@dataclass
+class EnvConfig:
+    """Which task to train on; the backend is inferred from the name by default."""
+
+    name: str = "cheetah-run"
+    backend: str = "auto"
+    frame_skip: int = 1
+    max_episode_steps: int | None = None
+
+
+@dataclass
+class AlgoConfig:
+    """Settings shared by every algorithm; subclasses fill in the defaults."""
+
+    name: str = MISSING
+    gamma: float = 0.99
+    tau: float = MISSING
+    actor_lr: float = MISSING
+    critic_lr: float = MISSING
+
+
+@dataclass
+class CDPPConfig(AlgoConfig):
+    """CDPP and CDPP-B (Boltzmann operator), defaults from the paper's Tables II and III."""
+
+    name: str = "cdpp"
+    tau: float = 5e-3
+    actor_lr: float = 5e-5
+    critic_lr: float = 5e-4
+    eta: float = 0.05
+    num_samples: int = 30  # Monte Carlo samples for the critic target
+    noise_std: float = 0.1  # sampling noise of the critic-target actions
+    alpha: float = 1.0  # KL term coefficient
+    operator: str = "mellowmax"
+    policy_num_samples: int = 50
+    policy_noise_std: float = 0.1
+    beta: float = 1.0  # inverse temperature of the Boltzmann policy
+    policy_use_target: bool = True  # explore with the target networks, as in the paper
+
+
+@dataclass
+class DDPGConfig(AlgoConfig):
+    """DDPG baseline."""
+
+    name: str = "ddpg"
+    tau: float = 1e-3
+    actor_lr: float = 1e-4
+    critic_lr: float = 1e-3
+    exploration_noise_std: float = 0.1
+
+
+@dataclass
+class CollectorConfig:
+    """Data collection; frame counts are environment steps seen by the agent."""
+
+    total_frames: int = 1_000_000
+    init_random_frames: int = 10_000
+    frames_per_batch: int = 100
+    env_per_collector: int = 1
+    kind: str = "sync"
+
+
+@dataclass
+class ReplayBufferConfig:
+    size: int = 1_000_000
+
+
+@dataclass
+class OptimConfig:
+    batch_size: int = 64
+    utd_ratio: float = 1.0  # gradient updates per collected frame
+    max_grad_norm: float | None = None
+
+
+@dataclass
+class NetworkConfig:
+    hidden_sizes: list[int] = field(default_factory=lambda: [256, 256])
+    activation: str = "relu"
+
+
+@dataclass
+class LoggerConfig:
+    backend: str = "csv"
+    project: str = "torchrl-cdpp"
+    exp_name: str | None = None
+    group: str | None = None
+    mode: str = "online"  # W&B mode
+    eval_iter: int = 5000  # frames between evaluations
+    eval_episodes: int = 5
+    video: bool = False
+
+
+@dataclass
+class CheckpointConfig:
+    interval: int = 50_000  # frames
+    save_buffer: bool = False
+
+
+@dataclass
+class Config:
+    """The whole run. ``algo`` has no default in Hydra: the ``algo`` group chooses its schema.
+
+    Example:
+        >>> Config(algo=DDPGConfig()).algo.actor_lr
+        0.0001
+    """
+
+    seed: int = 0
+    device: str = "cpu"
+    resume: str | None = None  # a run directory to continue from
+    compile: bool = False
+    cudagraphs: bool = False
+    env: EnvConfig = field(default_factory=EnvConfig)
+    # Typed Any so that the group option (CDPPConfig or DDPGConfig) sets the node's type.
+    algo: Any = MISSING
+    collector: CollectorConfig = field(default_factory=CollectorConfig)
+    replay_buffer: ReplayBufferConfig = field(default_factory=ReplayBufferConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    logger: LoggerConfig = field(default_factory=LoggerConfig)
+    checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
+
+
+def config_dir() -> Path:
+    """The ``conf/`` folder of a source checkout (for ``initialize_config_dir``).
+
+    Example:
+        >>> (config_dir() / "config.yaml").is_file()
+        True
+    """
+    return Path(__file__).resolve().parents[2] / "conf"
+
+
+def register_configs() -> None:
+    """Store the schemas in Hydra's ConfigStore; call before ``hydra.main`` or ``compose``.
+
+    ``base_config`` is the primary schema (named first in ``conf/config.yaml``), and each
+    group has a ``*_schema`` entry that its YAML options list in their own defaults.
+    Calling it again is harmless.
+
+    Example:
+        >>> register_configs()
+    """
+    from hydra.core.config_store import ConfigStore
+
+    store = ConfigStore.instance()
+    store.store(name="base_config", node=Config)
+    store.store(group="env", name="env_schema", node=EnvConfig)
+    store.store(group="algo", name="cdpp_schema", node=CDPPConfig)
+    store.store(group="algo", name="ddpg_schema", node=DDPGConfig)
+    store.store(group="logger", name="logger_schema", node=LoggerConfig)
+
+
+class ConfigError(ValueError):
+    """A config value out of its allowed range; the message names key, value and rule."""
+
+
+def _fail(key: str, value: Any, allowed: str) -> NoReturn:
+    raise ConfigError(f"{key}={value!r} is invalid: {allowed}")
+
+
+def _get(node: Any, path: str, name: str) -> Any:
+    """Read ``node.name``; a missing mandatory value (``???``) becomes a ConfigError."""
+    key = f"{path}.{name}" if path else name
+    try:
+        value = getattr(node, name)
+    except AttributeError:
+        _fail(key, MISSING, "the key is missing")
+    except Exception:  # OmegaConf's MissingMandatoryValue, without importing OmegaConf
+        _fail(key, MISSING, "a value is required")
+    if value == MISSING:
+        _fail(key, value, "a value is required")
+    return value
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _int(key: str, value: Any, minimum: int) -> None:
+    if not _is_int(value) or value < minimum:
+        _fail(key, value, f"must be an integer >= {minimum}")
+
+
+def _positive(key: str, value: Any) -> None:
+    if not _is_number(value) or not value > 0:
+        _fail(key, value, "must be > 0")
+
+
+def _non_negative(key: str, value: Any) -> None:
+    if not _is_number(value) or not value >= 0:
+        _fail(key, value, "must be >= 0")
+
+
+def _unit_interval(key: str, value: Any) -> None:
+    if not _is_number(value) or not 0 < value <= 1:
+        _fail(key, value, "must be in (0, 1]")
+
+
+def _choice(key: str, value: Any, choices: Iterable[str]) -> None:
+    choices = tuple(choices)
+    if value not in choices:
+        _fail(key, value, "must be one of " + ", ".join(repr(c) for c in choices))
+
+
+def _bool(key: str, value: Any) -> None:
+    if not isinstance(value, bool):
+        _fail(key, value, "must be true or false")
+
+
+def _optional_name(key: str, value: Any) -> None:
+    if value is not None and (not isinstance(value, str) or not value.strip()):
+        _fail(key, value, "must be null or a non-empty string")
+
+
+def _check_top_level(cfg: Any) -> None:
+    seed = _get(cfg, "", "seed")
+    if not _is_int(seed) or not 0 <= seed <= _MAX_SEED:
+        _fail("seed", seed, f"must be an integer in [0, {_MAX_SEED}]")
+    device = _get(cfg, "", "device")
+    if not isinstance(device, str) or not _DEVICE.fullmatch(device):
+        _fail("device", device, "must be 'cpu', 'cuda', 'cuda:N' or 'auto'")
+    _optional_name("resume", _get(cfg, "", "resume"))
+    _bool("compile", _get(cfg, "", "compile"))
+    cudagraphs = _get(cfg, "", "cudagraphs")
+    _bool("cudagraphs", cudagraphs)
+    if cudagraphs and device == "cpu":
+        _fail("cudagraphs", cudagraphs, "needs a CUDA device (device='cuda', 'cuda:N' or 'auto')")
+
+
+def _check_env(env: Any) -> None:
+    from torchrl_cdpp.app.envs import check_env_name
+
+    backend = _get(env, "env", "backend")
+    _choice("env.backend", backend, ENV_BACKENDS)
+    name = _get(env, "env", "name")
+    try:
+        check_env_name(name, backend)  # looks the name up in registries; builds nothing
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+    _int("env.frame_skip", _get(env, "env", "frame_skip"), 1)
+    max_steps = _get(env, "env", "max_episode_steps")
+    if max_steps is not None:
+        _int("env.max_episode_steps", max_steps, 1)
+
+
+def _check_algo(algo: Any) -> None:
+    name = _get(algo, "algo", "name")
+    _choice("algo.name", name, (*CDPP_NAMES, "ddpg"))
+    _unit_interval("algo.gamma", _get(algo, "algo", "gamma"))
+    _unit_interval("algo.tau", _get(algo, "algo", "tau"))
+    _positive("algo.actor_lr", _get(algo, "algo", "actor_lr"))
+    _positive("algo.critic_lr", _get(algo, "algo", "critic_lr"))
+    if name == "ddpg":
+        _non_negative("algo.exploration_noise_std", _get(algo, "algo", "exploration_noise_std"))
+        return
+    _positive("algo.eta", _get(algo, "algo", "eta"))
+    _int("algo.num_samples", _get(algo, "algo", "num_samples"), 1)
+    _non_negative("algo.noise_std", _get(algo, "algo", "noise_std"))
+    _non_negative("algo.alpha", _get(algo, "algo", "alpha"))
+    _choice("algo.operator", _get(algo, "algo", "operator"), OPERATORS)
+    _int("algo.policy_num_samples", _get(algo, "algo", "policy_num_samples"), 1)
+    _non_negative("algo.policy_noise_std", _get(algo, "algo", "policy_noise_std"))
+    _non_negative("algo.beta", _get(algo, "algo", "beta"))
+    _bool("algo.policy_use_target", _get(algo, "algo", "policy_use_target"))
+
+
+def _check_collector(collector: Any) -> None:
+    total = _get(collector, "collector", "total_frames")
+    _int("collector.total_frames", total, 1)
+    _int("collector.init_random_frames", _get(collector, "collector", "init_random_frames"), 0)
+    per_batch = _get(collector, "collector", "frames_per_batch")
+    _int("collector.frames_per_batch", per_batch, 1)
+    if per_batch > total:
+        _fail("collector.frames_per_batch", per_batch, f"must be <= collector.total_frames={total}")
+    num_envs = _get(collector, "collector", "env_per_collector")
+    _int("collector.env_per_collector", num_envs, 1)
+    # Each batch holds the same number of steps from every env.
+    if per_batch % num_envs:
+        _fail(
+            "collector.frames_per_batch",
+            per_batch,
+            f"must be a multiple of collector.env_per_collector={num_envs}",
+        )
+    _choice("collector.kind", _get(collector, "collector", "kind"), COLLECTOR_KINDS)
+
+
+def _check_optim(optim: Any, buffer_size: int) -> None:
+    batch_size = _get(optim, "optim", "batch_size")
+    _int("optim.batch_size", batch_size, 1)
+    if batch_size > buffer_size:
+        _fail("optim.batch_size", batch_size, f"must be <= replay_buffer.size={buffer_size}")
+    _positive("optim.utd_ratio", _get(optim, "optim", "utd_ratio"))
+    max_grad_norm = _get(optim, "optim", "max_grad_norm")
+    if max_grad_norm is not None:
+        _positive("optim.max_grad_norm", max_grad_norm)
+
+
+def _check_network(network: Any) -> None:
+    sizes = _get(network, "network", "hidden_sizes")
+    if isinstance(sizes, str) or not isinstance(sizes, Iterable):
+        _fail("network.hidden_sizes", sizes, "must be a non-empty list of integers >= 1")
+    sizes = list(sizes)
+    if not sizes or not all(_is_int(size) and size >= 1 for size in sizes):
+        _fail("network.hidden_sizes", sizes, "must be a non-empty list of integers >= 1")
+    _choice("network.activation", _get(network, "network", "activation"), ACTIVATIONS)
+
+
+def _check_logger(logger: Any) -> None:
+    _choice("logger.backend", _get(logger, "logger", "backend"), LOGGER_BACKENDS)
+    project = _get(logger, "logger", "project")
+    if not isinstance(project, str) or not project.strip():
+        _fail("logger.project", project, "must be a non-empty string")
+    _optional_name("logger.exp_name", _get(logger, "logger", "exp_name"))
+    _optional_name("logger.group", _get(logger, "logger", "group"))
+    _choice("logger.mode", _get(logger, "logger", "mode"), WANDB_MODES)
+    _int("logger.eval_iter", _get(logger, "logger", "eval_iter"), 1)
+    _int("logger.eval_episodes", _get(logger, "logger", "eval_episodes"), 1)
+    _bool("logger.video", _get(logger, "logger", "video"))
+
+
+def _check_checkpoint(checkpoint: Any) -> None:
+    _int("checkpoint.interval", _get(checkpoint, "checkpoint", "interval"), 1)
+    _bool("checkpoint.save_buffer", _get(checkpoint, "checkpoint", "save_buffer"))
+
+
+def validate_config(cfg: Any) -> None:
+    """Check every value of a :class:`Config` (or the DictConfig Hydra composed from it).
+
+    Raises :class:`ConfigError` on the first invalid value. The env name is looked up in
+    the DM Control and Gymnasium registries, but no environment is built. That lookup
+    imports DM Control, which fixes its OpenGL backend: call
+    :func:`torchrl_cdpp.app.render.configure_gl_backend` first when videos are wanted.
+
+    Example:
+        >>> validate_config(Config(algo=CDPPConfig()))
+        >>> validate_config(Config(algo=DDPGConfig(tau=0.0)))
+        Traceback (most recent call last):
+        ...
+        torchrl_cdpp.app.config.ConfigError: algo.tau=0.0 is invalid: must be in (0, 1]
+    """
+    _check_top_level(cfg)
+    _check_env(_get(cfg, "", "env"))
+    _check_algo(_get(cfg, "", "algo"))
+    _check_collector(_get(cfg, "", "collector"))
+    buffer_size = _get(_get(cfg, "", "replay_buffer"), "replay_buffer", "size")
+    _int("replay_buffer.size", buffer_size, 1)
+    _check_optim(_get(cfg, "", "optim"), buffer_size)
+    _check_network(_get(cfg, "", "network"))
+    _check_logger(_get(cfg, "", "logger"))
+    _check_checkpoint(_get(cfg, "", "checkpoint"))
