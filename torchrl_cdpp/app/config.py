@@ -31,6 +31,7 @@ __all__ = [
     "ConfigError",
     "DDPGConfig",
     "EnvConfig",
+    "EvaluateConfig",
     "LoggerConfig",
     "NetworkConfig",
     "OptimConfig",
@@ -38,6 +39,7 @@ __all__ = [
     "config_dir",
     "register_configs",
     "validate_config",
+    "validate_evaluate_config",
 ]
 
 # OmegaConf's marker for a mandatory value; spelled out to keep this module free of imports.
@@ -177,6 +179,28 @@ class Config:
     checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
 
 
+@dataclass
+class EvaluateConfig:
+    """``examples/evaluate.py``: score a checkpoint, optionally write an MP4 of one episode."""
+
+    checkpoint: str = MISSING  # path to a checkpoints/last.pt
+    episodes: int = 5
+    seed: int = 12345  # evaluation seed, distinct from training seeds
+    device: str = "cpu"
+    video: bool = False
+    video_path: str | None = None  # defaults to <run dir>/videos/evaluate.mp4
+
+
+def validate_evaluate_config(cfg: Any) -> None:
+    """Range checks of :class:`EvaluateConfig` (same one-line :class:`ConfigError` format)."""
+    episodes = _get(cfg, "", "episodes")
+    if not _is_int(episodes) or episodes < 1:
+        _fail("episodes", episodes, "must be an integer >= 1")
+    checkpoint = _get(cfg, "", "checkpoint")
+    if not Path(str(checkpoint)).expanduser().is_file():
+        _fail("checkpoint", checkpoint, "must be the path of an existing checkpoint file (e.g. <run dir>/checkpoints/last.pt)")
+
+
 def config_dir() -> Path:
     """The ``conf/`` folder of a source checkout (for ``initialize_config_dir``).
 
@@ -205,6 +229,7 @@ def register_configs() -> None:
     store.store(group="algo", name="cdpp_schema", node=CDPPConfig)
     store.store(group="algo", name="ddpg_schema", node=DDPGConfig)
     store.store(group="logger", name="logger_schema", node=LoggerConfig)
+    store.store(name="evaluate_config", node=EvaluateConfig)
 
 
 class ConfigError(ValueError):

@@ -1,0 +1,25 @@
+"""Train CDPP (or a baseline) on a DM Control or Gymnasium task.
+
+    python examples/cdpp.py env=cheetah-run
+    python examples/cdpp.py env=Hopper-v5 algo=ddpg collector.total_frames=20000
+    python examples/cdpp.py resume=outputs/<date>/<run>
+    python examples/cdpp.py -m algo.eta=0.15,0.05,0.005,0.0005 seed=0,1,2
+
+Every key is documented in conf/ and torchrl_cdpp/app/config.py.
+"""
+
+import hydra
+
+from torchrl_cdpp.app.config import register_configs
+from torchrl_cdpp.app.launch import main as launch
+
+register_configs()
+
+
+@hydra.main(config_path="../conf", config_name="config", version_base="1.3")
+def main(cfg) -> None:
+    launch(cfg)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,21 @@
+"""Score a checkpoint over deterministic episodes, and optionally write an MP4 of one.
+
+    python examples/evaluate.py checkpoint=outputs/<date>/<run>/checkpoints/last.pt
+    python examples/evaluate.py checkpoint=... episodes=10 video=true
+"""
+
+import hydra
+
+from torchrl_cdpp.app.config import register_configs
+from torchrl_cdpp.app.evaluation import main as evaluate_main
+
+register_configs()
+
+
+@hydra.main(config_path="../conf", config_name="evaluate", version_base="1.3")
+def main(cfg) -> None:
+    evaluate_main(cfg)
+
+
+if __name__ == "__main__":
+    main()

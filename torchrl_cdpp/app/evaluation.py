@@ -1,0 +1,88 @@
+"""Scoring a saved agent: rebuild it from its checkpoint and run deterministic episodes."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+from omegaconf import OmegaConf
+
+from torchrl_cdpp.app.checkpoint import CheckpointError, load_checkpoint
+from torchrl_cdpp.app.config import ConfigError, validate_evaluate_config
+
+__all__ = ["evaluate_checkpoint", "main"]
+
+
+def evaluate_checkpoint(
+    checkpoint_path: str | Path,
+    *,
+    episodes: int = 5,
+    seed: int = 12345,
+    device: str = "cpu",
+    video_path: str | Path | None = None,
+) -> dict:
+    """Returns ``{"returns": [...], "mean": m, "std": s, "frames": n, "video": path | None}``."""
+    from torchrl_cdpp.app.agents import make_agent
+    from torchrl_cdpp.app.envs import make_env
+    from torchrl_cdpp.app.trainer import evaluate, resolve_device
+
+    state = load_checkpoint(checkpoint_path)
+    cfg = OmegaConf.create(state["config"])
+    env = make_env(
+        cfg.env.name,
+        backend=cfg.env.backend,
+        seed=seed,
+        frame_skip=cfg.env.frame_skip,
+        max_episode_steps=cfg.env.max_episode_steps,
+    )
+    n_obs = env.observation_spec["observation"].shape[-1]
+    agent = make_agent(cfg, n_obs, env.action_spec, resolve_device(device))
+    agent.load_state_dict(state["agent"])
+    returns = evaluate(env, agent.eval_policy, episodes)
+    video = None
+    if video_path is not None:
+        from torchrl_cdpp.app.video import record_episode
+
+        video = record_episode(cfg, agent.eval_policy, video_path, seed=seed)
+    return {
+        "returns": returns,
+        "mean": float(np.mean(returns)),
+        "std": float(np.std(returns)),
+        "frames": int(state["frames"]),
+        "video": video,
+    }
+
+
+def main(cfg) -> dict:
+    """Body of ``examples/evaluate.py``; bad input exits with code 2 and a one-line message."""
+    import logging
+    import os
+
+    if cfg.video:
+        from torchrl_cdpp.app.render import configure_gl_backend
+
+        if configure_gl_backend() is None:
+            print("no video: no headless OpenGL backend (EGL or OSMesa) renders here", file=sys.stderr)
+    else:
+        os.environ.setdefault("MUJOCO_GL", "disable")
+    logging.getLogger("absl").setLevel(logging.ERROR)
+    try:
+        validate_evaluate_config(cfg)
+        ckpt = Path(cfg.checkpoint).expanduser().resolve()
+        video_path = None
+        if cfg.video:
+            video_path = cfg.video_path or ckpt.parent.parent / "videos" / "evaluate.mp4"
+        result = evaluate_checkpoint(
+            ckpt, episodes=cfg.episodes, seed=cfg.seed, device=cfg.device, video_path=video_path
+        )
+    except (ConfigError, CheckpointError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
+    print(
+        f"checkpoint at {result['frames']} frames: return {result['mean']:.1f} +- {result['std']:.1f} "
+        f"over {cfg.episodes} deterministic episodes"
+    )
+    if result["video"] is not None:
+        print(f"video: {result['video']}")
+    return result

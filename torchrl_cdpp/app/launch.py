@@ -1,0 +1,100 @@
+"""From a composed Hydra config to a validated run: run directory, resume, saved config.
+
+Kept apart from the Hydra entry point so that tests and other scripts can launch runs too.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf
+
+from torchrl_cdpp.app.config import ConfigError, validate_config
+
+__all__ = ["RESUMABLE_KEYS", "main", "prepare_run"]
+
+#: Keys that may differ from the original run's when resuming (prefixes).
+RESUMABLE_KEYS = ("resume", "collector.total_frames", "logger.", "checkpoint.", "device", "compile", "cudagraphs")
+
+
+def _override_keys(overrides: list[str]) -> list[str]:
+    return [o.split("=", 1)[0].lstrip("+~") for o in overrides]
+
+
+def prepare_run(cfg: DictConfig, output_dir: str | Path, overrides: list[str]) -> tuple[DictConfig, Path]:
+    """Validates ``cfg`` and picks the run directory; for ``resume``, merges onto the run's config.
+
+    Resuming takes the run's saved ``config.yaml``; only :data:`RESUMABLE_KEYS` may be
+    overridden on the command line (anything else would silently change the experiment, e.g. a
+    different task or network shape), and those overrides are applied.
+
+    Raises:
+        ConfigError: a value is invalid or an override is incompatible with the resumed run.
+    """
+    if cfg.resume:
+        run_dir = Path(cfg.resume).expanduser().resolve()
+        saved_path = run_dir / "config.yaml"
+        if not (run_dir / "checkpoints" / "last.pt").is_file() or not saved_path.is_file():
+            raise ConfigError(
+                f"resume={cfg.resume!r} is invalid: expected a run directory with config.yaml and "
+                "checkpoints/last.pt"
+            )
+        saved = OmegaConf.load(saved_path)
+        for key in _override_keys(overrides):
+            if not key.startswith(RESUMABLE_KEYS):
+                raise ConfigError(
+                    f"{key}={OmegaConf.select(cfg, key)!r} is invalid when resuming: the run has "
+                    f"{key}={OmegaConf.select(saved, key)!r}; only {', '.join(RESUMABLE_KEYS)} may change"
+                )
+        merged = OmegaConf.merge(saved, {})
+        OmegaConf.set_struct(merged, False)
+        for key in _override_keys(overrides):
+            OmegaConf.update(merged, key, OmegaConf.select(cfg, key), force_add=True)
+        merged.resume = str(run_dir)
+        cfg = merged
+    else:
+        run_dir = Path(output_dir)
+    validate_config(cfg)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
+    return cfg, run_dir
+
+
+def _quiet_simulators(video: bool) -> None:
+    """Choose MuJoCo's GL backend before dm_control is imported, and mute its info logs."""
+    import logging
+    import os
+
+    if video:
+        from torchrl_cdpp.app.render import configure_gl_backend
+
+        configure_gl_backend()
+    else:
+        # No pixels needed: without this, dm_control tries GLFW and warns that no display exists.
+        os.environ.setdefault("MUJOCO_GL", "disable")
+    logging.getLogger("absl").setLevel(logging.ERROR)
+
+
+def main(cfg: DictConfig) -> dict:
+    """Body of ``examples/cdpp.py``: prepare the run, then train. Bad input exits with code 2."""
+    from hydra.core.hydra_config import HydraConfig
+
+    from torchrl_cdpp.app.checkpoint import CheckpointError
+    from torchrl_cdpp.app.trainer import train
+
+    _quiet_simulators(video=bool(cfg.logger.video))
+    hydra_cfg = HydraConfig.get()
+    try:
+        cfg, run_dir = prepare_run(cfg, hydra_cfg.runtime.output_dir, list(hydra_cfg.overrides.task))
+        print(f"run directory: {run_dir}", flush=True)
+        summary = train(cfg, run_dir, OmegaConf.to_container(cfg, resolve=True))
+    except (ConfigError, CheckpointError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
+    print(
+        f"done: {summary['frames']} frames in {summary['wall_time_s']:.0f} s, "
+        f"last eval/return {summary['last_eval_return']:.1f}; outputs in {run_dir}",
+        flush=True,
+    )
+    return summary

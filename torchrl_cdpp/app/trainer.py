@@ -1,0 +1,214 @@
+"""The training loop: collect, store, sample, update, evaluate, log, checkpoint.
+
+Readable top to bottom (CleanRL's habit); what differs between algorithms lives in
+:mod:`torchrl_cdpp.app.agents`. ``examples/cdpp.py`` is the Hydra entry point that calls
+:func:`train`.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from torchrl_cdpp.app.agents import Agent, make_agent
+from torchrl_cdpp.app.checkpoint import (
+    load_checkpoint,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+)
+from torchrl_cdpp.app.config import ConfigError
+from torchrl_cdpp.app.envs import make_env
+from torchrl_cdpp.app.metrics import MetricsWriter, make_torchrl_logger
+from torchrl_cdpp.app.plots import plot_learning_curve
+
+__all__ = ["evaluate", "resolve_device", "seed_everything", "train"]
+
+CHECKPOINT_VERSION = 1
+
+
+def resolve_device(name: str) -> torch.device:
+    """``"auto"`` is CUDA when available, else CPU; a CUDA device that is absent is an error."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    device = torch.device(name)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"device={name} is invalid: CUDA is not available on this machine")
+    return device
+
+
+def seed_everything(seed: int) -> None:
+    torch.manual_seed(seed)
+    np.random.seed(seed)
+    random.seed(seed)
+
+
+def _env_kwargs(cfg) -> dict:
+    return {
+        "backend": cfg.env.backend,
+        "frame_skip": cfg.env.frame_skip,
+        "max_episode_steps": cfg.env.max_episode_steps,
+    }
+
+
+@torch.no_grad()
+def evaluate(env, policy, num_episodes: int, max_steps: int = 100_000) -> list[float]:
+    """Returns of ``num_episodes`` deterministic episodes (``ExplorationType.DETERMINISTIC``)."""
+    returns = []
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(num_episodes):
+            rollout = env.rollout(max_steps, policy, break_when_any_done=True)
+            returns.append(rollout["next", "reward"].sum().item())
+    return returns
+
+
+def _finished_episode_returns(data: TensorDictBase) -> torch.Tensor:
+    done = data["next", "done"].squeeze(-1)
+    return data["next", "episode_reward"].squeeze(-1)[done]
+
+
+def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
+    """Trains ``cfg.algo`` on ``cfg.env`` and writes the run's outputs in ``run_dir``.
+
+    Outputs: ``metrics.csv`` (``step,key,value``), ``checkpoints/last.pt``, ``learning_curve.png``.
+    With ``cfg.resume`` set, ``run_dir`` is the run to continue: the networks, optimisers, frame
+    counter and RNG states come from its last checkpoint and metrics logged after that
+    checkpoint are dropped (they would otherwise appear twice).
+
+    Returns:
+        a summary: ``frames``, ``last_eval_return``, ``wall_time_s``.
+    """
+    from tqdm.auto import tqdm
+
+    run_dir = Path(run_dir)
+    ckpt_path = run_dir / "checkpoints" / "last.pt"
+    device = resolve_device(cfg.device)
+    checkpoint = load_checkpoint(ckpt_path) if cfg.resume else None
+    seed_everything(cfg.seed)
+
+    env = make_env(cfg.env.name, seed=cfg.seed, device="cpu", **_env_kwargs(cfg))
+    eval_env = make_env(cfg.env.name, seed=cfg.seed + 10_000, device="cpu", **_env_kwargs(cfg))
+    n_obs = env.observation_spec["observation"].shape[-1]
+    agent: Agent = make_agent(cfg, n_obs, env.action_spec, device)
+
+    frames = 0
+    if checkpoint is not None:
+        agent.load_state_dict(checkpoint["agent"])
+        frames = int(checkpoint["frames"])
+        set_rng_state(checkpoint["rng"])
+        # A fresh environment seed: replaying the same episodes after a resume would bias them.
+        env.set_seed(cfg.seed + frames)
+        MetricsWriter.truncate(run_dir / "metrics.csv", frames)
+    if cfg.compile:
+        agent.compile(cudagraphs=cfg.cudagraphs)
+
+    total = cfg.collector.total_frames
+    collector = Collector(
+        env,
+        agent.exploration_policy,
+        frames_per_batch=cfg.collector.frames_per_batch,
+        total_frames=max(total - frames, 1),
+        init_random_frames=max(cfg.collector.init_random_frames - frames, 0),
+        device="cpu",
+        policy_device=device,
+    )
+    buffer = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(cfg.replay_buffer.size, device=device),
+        batch_size=cfg.optim.batch_size,
+    )
+    logger = make_torchrl_logger(cfg, run_dir, config_dict or {})
+    metrics = MetricsWriter(run_dir / "metrics.csv", logger=logger)
+
+    def save() -> None:
+        save_checkpoint(
+            {
+                "version": CHECKPOINT_VERSION,
+                "frames": frames,
+                "agent": agent.state_dict(),
+                "rng": rng_state(),
+                "config": config_dict or {},
+            },
+            ckpt_path,
+        )
+
+    next_eval = (frames // cfg.logger.eval_iter + 1) * cfg.logger.eval_iter
+    next_ckpt = (frames // cfg.checkpoint.interval + 1) * cfg.checkpoint.interval
+    pending_updates = 0.0
+    last_eval = math.nan
+    start = time.perf_counter()
+    tic, tic_frames = start, frames
+    # The bar is for terminals; logs of background runs get the one-line eval reports only.
+    bar = tqdm(
+        total=total,
+        initial=frames,
+        unit="frames",
+        dynamic_ncols=True,
+        mininterval=2.0,
+        disable=not sys.stderr.isatty(),
+    )
+    try:
+        for data in collector:
+            if frames >= total:
+                break
+            data = data.reshape(-1)
+            frames += data.numel()
+            buffer.extend(data.to(device))
+            agent.exploration_policy[-1].step(data.numel())
+
+            train_log = {}
+            returns = _finished_episode_returns(data)
+            if returns.numel():
+                train_log["train/return"] = returns.mean()
+            if frames > cfg.collector.init_random_frames and len(buffer) >= cfg.optim.batch_size:
+                pending_updates += cfg.optim.utd_ratio * data.numel()
+                n_updates, pending_updates = int(pending_updates), pending_updates % 1
+                losses = [agent.update(buffer.sample()) for _ in range(n_updates)]
+                if losses:
+                    # Stack, then one host sync per batch rather than one per update.
+                    mean = torch.stack(losses).mean()
+                    for key in ("loss_value", "loss_actor", "pred_value", "target_value"):
+                        train_log[f"train/{key}"] = mean[key]
+            now = time.perf_counter()
+            train_log["time/fps"] = (frames - tic_frames) / max(now - tic, 1e-9)
+            tic, tic_frames = now, frames
+            metrics.log(train_log, step=frames)
+
+            if frames >= next_eval or frames >= total:
+                next_eval += cfg.logger.eval_iter
+                eval_returns = evaluate(eval_env, agent.eval_policy, cfg.logger.eval_episodes)
+                last_eval = float(np.mean(eval_returns))
+                metrics.log({"eval/return": last_eval, "eval/return_std": float(np.std(eval_returns))}, step=frames)
+                tqdm.write(
+                    f"frames={frames} eval/return={last_eval:.1f} fps={train_log['time/fps']:.0f}",
+                    file=sys.stdout,
+                )
+            if frames >= next_ckpt:
+                next_ckpt += cfg.checkpoint.interval
+                save()
+            bar.update(data.numel())
+            bar.set_postfix(fps=f"{train_log['time/fps']:.0f}", eval_return=f"{last_eval:.1f}")
+    finally:
+        bar.close()
+        collector.shutdown()
+        metrics.close()
+        if logger is not None and hasattr(logger, "experiment") and hasattr(logger.experiment, "finish"):
+            logger.experiment.finish()
+    save()
+    if cfg.logger.video:
+        from torchrl_cdpp.app.video import record_episode
+
+        record_episode(cfg, agent.eval_policy, run_dir / "videos" / f"eval_{frames}.mp4")
+    plot_learning_curve(
+        run_dir / "metrics.csv", run_dir / "learning_curve.png", f"{cfg.algo.name} on {cfg.env.name}"
+    )
+    return {"frames": frames, "last_eval_return": last_eval, "wall_time_s": time.perf_counter() - start}
