@@ -1,7 +1,7 @@
 """Score a checkpoint over deterministic episodes, and optionally write an MP4 of one.
 
-    python examples/evaluate.py checkpoint=outputs/<date>/<run>/checkpoints/last.pt
-    python examples/evaluate.py checkpoint=... episodes=10 video=true
+python examples/evaluate.py checkpoint=outputs/<date>/<run>/checkpoints/last.pt
+python examples/evaluate.py checkpoint=... episodes=10 video=true
 """
 
 import hydra

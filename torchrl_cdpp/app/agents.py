@@ -186,9 +186,7 @@ def make_agent(cfg, n_obs: int, action_spec: Bounded, device: torch.device) -> A
     updater = SoftUpdate(loss, tau=algo.tau)
     policy = spec.make_policy(algo, loss, actor, action_spec)
     optim_actor = torch.optim.Adam(loss.actor_network_params.values(True, True), lr=algo.actor_lr)
-    optim_critic = torch.optim.Adam(
-        loss.value_network_params.values(True, True), lr=algo.critic_lr
-    )
+    optim_critic = torch.optim.Adam(loss.value_network_params.values(True, True), lr=algo.critic_lr)
     return Agent(
         loss=loss,
         updater=updater,

@@ -198,7 +198,11 @@ def validate_evaluate_config(cfg: Any) -> None:
         _fail("episodes", episodes, "must be an integer >= 1")
     checkpoint = _get(cfg, "", "checkpoint")
     if not Path(str(checkpoint)).expanduser().is_file():
-        _fail("checkpoint", checkpoint, "must be the path of an existing checkpoint file (e.g. <run dir>/checkpoints/last.pt)")
+        _fail(
+            "checkpoint",
+            checkpoint,
+            "must be the path of an existing checkpoint file (e.g. <run dir>/checkpoints/last.pt)",
+        )
 
 
 def config_dir() -> Path:

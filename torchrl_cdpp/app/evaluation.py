@@ -63,7 +63,9 @@ def main(cfg) -> dict:
         from torchrl_cdpp.app.render import configure_gl_backend
 
         if configure_gl_backend() is None:
-            print("no video: no headless OpenGL backend (EGL or OSMesa) renders here", file=sys.stderr)
+            print(
+                "no video: no headless OpenGL backend (EGL or OSMesa) renders here", file=sys.stderr
+            )
     else:
         os.environ.setdefault("MUJOCO_GL", "disable")
     logging.getLogger("absl").setLevel(logging.ERROR)

@@ -15,19 +15,29 @@ from torchrl_cdpp.app.config import ConfigError, validate_config
 __all__ = ["RESUMABLE_KEYS", "main", "prepare_run"]
 
 #: Keys that may differ from the original run's when resuming (prefixes).
-RESUMABLE_KEYS = ("resume", "collector.total_frames", "logger.", "checkpoint.", "device", "compile", "cudagraphs")
+RESUMABLE_KEYS = (
+    "resume",
+    "collector.total_frames",
+    "logger.",
+    "checkpoint.",
+    "device",
+    "compile",
+    "cudagraphs",
+)
 
 
 def _override_keys(overrides: list[str]) -> list[str]:
     return [o.split("=", 1)[0].lstrip("+~") for o in overrides]
 
 
-def prepare_run(cfg: DictConfig, output_dir: str | Path, overrides: list[str]) -> tuple[DictConfig, Path]:
+def prepare_run(
+    cfg: DictConfig, output_dir: str | Path, overrides: list[str]
+) -> tuple[DictConfig, Path]:
     """Validates ``cfg`` and picks the run directory; for ``resume``, merges onto the run's config.
 
     Resuming takes the run's saved ``config.yaml``; only :data:`RESUMABLE_KEYS` may be
-    overridden on the command line (anything else would silently change the experiment, e.g. a
-    different task or network shape), and those overrides are applied.
+    overridden on the command line with a different value (anything else would silently change
+    the experiment, e.g. a different task or network shape), and those overrides are applied.
 
     Raises:
         ConfigError: a value is invalid or an override is incompatible with the resumed run.
@@ -42,7 +52,8 @@ def prepare_run(cfg: DictConfig, output_dir: str | Path, overrides: list[str]) -
             )
         saved = OmegaConf.load(saved_path)
         for key in _override_keys(overrides):
-            if not key.startswith(RESUMABLE_KEYS):
+            same = OmegaConf.select(cfg, key) == OmegaConf.select(saved, key)
+            if not key.startswith(RESUMABLE_KEYS) and not same:
                 raise ConfigError(
                     f"{key}={OmegaConf.select(cfg, key)!r} is invalid when resuming: the run has "
                     f"{key}={OmegaConf.select(saved, key)!r}; only {', '.join(RESUMABLE_KEYS)} may change"
@@ -86,7 +97,9 @@ def main(cfg: DictConfig) -> dict:
     _quiet_simulators(video=bool(cfg.logger.video))
     hydra_cfg = HydraConfig.get()
     try:
-        cfg, run_dir = prepare_run(cfg, hydra_cfg.runtime.output_dir, list(hydra_cfg.overrides.task))
+        cfg, run_dir = prepare_run(
+            cfg, hydra_cfg.runtime.output_dir, list(hydra_cfg.overrides.task)
+        )
         print(f"run directory: {run_dir}", flush=True)
         summary = train(cfg, run_dir, OmegaConf.to_container(cfg, resolve=True))
     except (ConfigError, CheckpointError) as err:

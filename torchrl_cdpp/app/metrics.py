@@ -131,7 +131,9 @@ def make_torchrl_logger(cfg, run_dir: Path, config: dict):
             group=cfg.logger.group,
             config=config,
         )
-    raise ValueError(f"logger.backend={backend!r} is invalid: must be one of csv, wandb, tensorboard, none")
+    raise ValueError(
+        f"logger.backend={backend!r} is invalid: must be one of csv, wandb, tensorboard, none"
+    )
 
 
 def _wandb_has_credentials() -> bool:

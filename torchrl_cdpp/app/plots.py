@@ -8,7 +8,9 @@ from pathlib import Path
 __all__ = ["plot_learning_curve"]
 
 
-def plot_learning_curve(metrics_csv: str | os.PathLike, out_png: str | os.PathLike, title: str = "") -> Path:
+def plot_learning_curve(
+    metrics_csv: str | os.PathLike, out_png: str | os.PathLike, title: str = ""
+) -> Path:
     """Plots ``eval/return`` (and ``train/return`` when present) against environment steps."""
     import matplotlib
 

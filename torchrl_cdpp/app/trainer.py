@@ -187,7 +187,10 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
                 next_eval += cfg.logger.eval_iter
                 eval_returns = evaluate(eval_env, agent.eval_policy, cfg.logger.eval_episodes)
                 last_eval = float(np.mean(eval_returns))
-                metrics.log({"eval/return": last_eval, "eval/return_std": float(np.std(eval_returns))}, step=frames)
+                metrics.log(
+                    {"eval/return": last_eval, "eval/return_std": float(np.std(eval_returns))},
+                    step=frames,
+                )
                 tqdm.write(
                     f"frames={frames} eval/return={last_eval:.1f} fps={train_log['time/fps']:.0f}",
                     file=sys.stdout,
@@ -201,7 +204,11 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
         bar.close()
         collector.shutdown()
         metrics.close()
-        if logger is not None and hasattr(logger, "experiment") and hasattr(logger.experiment, "finish"):
+        if (
+            logger is not None
+            and hasattr(logger, "experiment")
+            and hasattr(logger.experiment, "finish")
+        ):
             logger.experiment.finish()
     save()
     if cfg.logger.video:
@@ -209,6 +216,12 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
 
         record_episode(cfg, agent.eval_policy, run_dir / "videos" / f"eval_{frames}.mp4")
     plot_learning_curve(
-        run_dir / "metrics.csv", run_dir / "learning_curve.png", f"{cfg.algo.name} on {cfg.env.name}"
+        run_dir / "metrics.csv",
+        run_dir / "learning_curve.png",
+        f"{cfg.algo.name} on {cfg.env.name}",
     )
-    return {"frames": frames, "last_eval_return": last_eval, "wall_time_s": time.perf_counter() - start}
+    return {
+        "frames": frames,
+        "last_eval_return": last_eval,
+        "wall_time_s": time.perf_counter() - start,
+    }

@@ -16,7 +16,9 @@ class VideoUnavailable(RuntimeError):
 
 
 @torch.no_grad()
-def record_episode(cfg, policy, path: str | Path, *, seed: int | None = None, max_steps: int = 1000, fps: int = 30) -> Path | None:
+def record_episode(
+    cfg, policy, path: str | Path, *, seed: int | None = None, max_steps: int = 1000, fps: int = 30
+) -> Path | None:
     """Renders one deterministic episode of ``cfg.env`` with ``policy`` to ``path`` (MP4).
 
     Returns the path, or ``None`` (with a warning saying why) when no GL backend renders here:
@@ -38,7 +40,9 @@ def record_episode(cfg, policy, path: str | Path, *, seed: int | None = None, ma
         with set_exploration_type(ExplorationType.DETERMINISTIC):
             rollout = env.rollout(max_steps, policy, break_when_any_done=True)
     except Exception as err:  # noqa: BLE001 - any GL failure means: no video here
-        warnings.warn(f"no video: offscreen rendering failed here ({type(err).__name__}: {err})", stacklevel=2)
+        warnings.warn(
+            f"no video: offscreen rendering failed here ({type(err).__name__}: {err})", stacklevel=2
+        )
         return None
     frames = rollout["pixels"].numpy()
     path = Path(path)

@@ -1,0 +1,192 @@
+"""End-to-end runs of ``examples/cdpp.py`` and ``examples/evaluate.py`` as real processes."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+import torch
+
+from torchrl_cdpp.app.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+
+ROOT = Path(__file__).resolve().parents[2]
+TRAIN = ROOT / "examples" / "cdpp.py"
+EVALUATE = ROOT / "examples" / "evaluate.py"
+
+# A few hundred frames, short episodes and small networks: every phase runs, quickly.
+SMALL = [
+    "collector.total_frames=600",
+    "collector.init_random_frames=200",
+    "collector.frames_per_batch=100",
+    "logger.eval_iter=300",
+    "logger.eval_episodes=1",
+    "env.max_episode_steps=100",
+    "network.hidden_sizes=[32,32]",
+    "checkpoint.interval=300",
+]
+
+
+def run(script: Path, *args: str, cwd: Path, timeout: int = 240) -> subprocess.CompletedProcess:
+    env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true", "OMP_NUM_THREADS": "1"}
+    return subprocess.run(
+        [sys.executable, str(script), *args],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def train(
+    tmp_path: Path, *args: str, run_dir: Path | None = None
+) -> tuple[Path, subprocess.CompletedProcess]:
+    run_dir = run_dir or tmp_path / "run"
+    proc = run(TRAIN, *SMALL, *args, f"hydra.run.dir={run_dir}", cwd=tmp_path)
+    return run_dir, proc
+
+
+def metrics(run_dir: Path) -> pd.DataFrame:
+    return pd.read_csv(run_dir / "metrics.csv")
+
+
+@pytest.fixture(scope="module")
+def cheetah_run(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
+    tmp = tmp_path_factory.mktemp("cheetah")
+    return train(tmp, "env=cheetah-run", "algo.num_samples=8")
+
+
+def test_cdpp_on_cheetah_run_writes_metrics_checkpoint_and_plot(cheetah_run):
+    run_dir, proc = cheetah_run
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    df = metrics(run_dir)
+    assert list(df.columns) == ["step", "key", "value"]
+    keys = set(df["key"])
+    assert {"eval/return", "train/loss_value", "train/loss_actor", "time/fps"} <= keys
+    # Episodes of 100 steps finish during collection, so train/return is logged too.
+    assert "train/return" in keys
+    assert sorted(df[df["key"] == "eval/return"]["step"]) == [300, 600]
+    assert df[df["key"].str.startswith("train/loss")]["value"].notna().all()
+    assert (run_dir / "learning_curve.png").stat().st_size > 1000
+    assert (run_dir / "config.yaml").is_file()
+    state = load_checkpoint(run_dir / "checkpoints" / "last.pt")
+    assert state["frames"] == 600 and state["config"]["env"]["name"] == "cheetah-run"
+    assert "eval/return" in proc.stdout
+
+
+def test_resume_continues_the_frame_count(cheetah_run, tmp_path):
+    run_dir, proc = cheetah_run
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    # Repeating the original overrides is allowed; only the frame budget changes.
+    args = [a for a in SMALL if not a.startswith("collector.total_frames")] + ["algo.num_samples=8"]
+    resumed = run(
+        TRAIN,
+        *args,
+        "collector.total_frames=900",
+        f"resume={run_dir}",
+        f"hydra.run.dir={tmp_path / 'new'}",
+        cwd=tmp_path,
+    )
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    df = metrics(run_dir)
+    evals = df[df["key"] == "eval/return"]["step"].tolist()
+    assert evals == [300, 600, 900]  # one history, no duplicated steps
+    assert load_checkpoint(run_dir / "checkpoints" / "last.pt")["frames"] == 900
+    assert df.groupby(["step", "key"]).size().max() == 1
+
+
+def test_resume_refuses_a_different_task(cheetah_run, tmp_path):
+    run_dir, _ = cheetah_run
+    proc = run(
+        TRAIN,
+        f"resume={run_dir}",
+        "env.name=walker-walk",
+        f"hydra.run.dir={tmp_path / 'x'}",
+        cwd=tmp_path,
+    )
+    assert proc.returncode == 2
+    assert "env.name" in proc.stderr and "resuming" in proc.stderr
+
+
+def test_evaluate_scores_a_checkpoint(cheetah_run, tmp_path):
+    run_dir, _ = cheetah_run
+    proc = run(
+        EVALUATE,
+        f"checkpoint={run_dir / 'checkpoints' / 'last.pt'}",
+        "episodes=2",
+        f"hydra.run.dir={tmp_path / 'eval'}",
+        cwd=tmp_path,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "over 2 deterministic episodes" in proc.stdout
+
+
+def test_evaluate_writes_an_mp4_where_rendering_works(cheetah_run, tmp_path):
+    from torchrl_cdpp.app.render import available_gl_backend
+
+    if available_gl_backend() is None:
+        pytest.skip("no headless OpenGL backend (EGL or OSMesa) renders on this machine")
+    run_dir, _ = cheetah_run
+    video = tmp_path / "episode.mp4"
+    proc = run(
+        EVALUATE,
+        f"checkpoint={run_dir / 'checkpoints' / 'last.pt'}",
+        "episodes=1",
+        "video=true",
+        f"video_path={video}",
+        f"hydra.run.dir={tmp_path / 'eval'}",
+        cwd=tmp_path,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert video.stat().st_size > 10_000
+
+
+def test_ddpg_on_a_gymnasium_mujoco_task_with_wandb_offline(tmp_path):
+    run_dir, proc = train(
+        tmp_path, "env.name=Hopper-v5", "algo=ddpg", "logger=wandb", "logger.mode=offline"
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    df = metrics(run_dir)
+    assert {"eval/return", "train/loss_value"} <= set(df["key"])
+    offline_runs = list((run_dir / "wandb").glob("offline-run-*"))
+    assert offline_runs, f"no W&B offline run in {run_dir}"
+    assert any(f.suffix == ".wandb" for f in offline_runs[0].iterdir())
+
+
+@pytest.mark.parametrize(
+    "override, key",
+    [
+        ("algo.eta=-1", "algo.eta"),
+        ("optim.batch_size=0", "optim.batch_size"),
+        ("env.name=cheetah-sprint", "env.name"),
+        ("collector.total_frames=0", "collector.total_frames"),
+    ],
+)
+def test_bad_config_values_fail_fast_naming_the_key(tmp_path, override, key):
+    run_dir, proc = train(tmp_path, override)
+    assert proc.returncode == 2
+    assert key in proc.stderr
+    assert not (run_dir / "metrics.csv").exists()
+
+
+def test_unknown_keys_fail_at_composition(tmp_path):
+    _, proc = train(tmp_path, "algo.etaa=1")
+    assert proc.returncode != 0 and "etaa" in proc.stderr
+
+
+class Payload:
+    """Any pickled object: a safe load must refuse it (it could run code on unpickling)."""
+
+
+def test_checkpoints_refuse_pickled_objects(tmp_path):
+    path = tmp_path / "evil.pt"
+    torch.save({"agent": Payload()}, path)
+    with pytest.raises(CheckpointError, match="refused"):
+        load_checkpoint(path)
+    good = save_checkpoint({"frames": 3, "w": torch.ones(2)}, tmp_path / "good.pt")
+    assert load_checkpoint(good)["frames"] == 3
+    assert not list(tmp_path.glob(".good.pt.tmp*"))
