@@ -153,6 +153,49 @@ def _is_plain_module(critic: TensorDictModuleBase, action_key: NestedKey) -> boo
     )
 
 
+def _is_mlp_on_concat(module: torch.nn.Module) -> bool:
+    # TorchRL's MLP concatenates its inputs, then runs its layers in sequence; a first Linear
+    # layer can then be split into a state part and an action part (see _mlp_on_candidates).
+    from torchrl.modules import MLP
+
+    return (
+        isinstance(module, MLP)
+        and type(module).forward is MLP.forward
+        and not module._reshape_out
+        and len(module) > 0
+        and type(module[0]) is torch.nn.Linear
+    )
+
+
+def _mlp_on_candidates(mlp, inputs, in_keys, action_key, n) -> torch.Tensor:
+    """Runs an MLP on ``cat(state, a_j)`` for the ``n`` candidates without repeating the state.
+
+    The first layer is linear: ``W [s; a_j] + b = (W_s s + b) + W_a a_j``. The state part is
+    computed once per state and broadcast over the candidates, instead of concatenating ``n``
+    copies of the state; the remaining layers run on all candidates. Same arithmetic as the
+    plain call up to float rounding.
+    """
+    first = mlp[0]
+    weight, bias = first.weight, first.bias
+    sizes = [x.shape[-1] for x in inputs]
+    pre_state = None
+    pre_action = None
+    for x, key, w in zip(inputs, in_keys, weight.split(sizes, dim=-1), strict=True):
+        if unravel_key(key) == action_key:
+            pre_action = torch.matmul(x, w.T)
+        else:
+            part = torch.matmul(x, w.T)
+            pre_state = part if pre_state is None else pre_state + part
+    if bias is not None:
+        pre_state = bias if pre_state is None else pre_state + bias
+    hidden = pre_action if pre_state is None else pre_action + pre_state.unsqueeze(-2)
+    # Not mlp[1:]: slicing a Sequential rebuilds it through MLP.__init__.
+    for index, layer in enumerate(mlp):
+        if index:
+            hidden = layer(hidden)
+    return hidden
+
+
 def critic_on_candidates(
     critic: TensorDictModuleBase,
     states: Mapping[NestedKey, torch.Tensor] | TensorDictBase,
@@ -190,11 +233,14 @@ def critic_on_candidates(
         return x.expand(*x.shape[:batch_ndim], n, *x.shape[batch_ndim + 1 :])
 
     if _is_plain_module(critic, action_key):
-        args = [
-            candidates if unravel_key(key) == action_key else expand(states[key])
-            for key in critic.in_keys
+        inputs = [
+            candidates if unravel_key(key) == action_key else states[key] for key in critic.in_keys
         ]
-        value = critic.module(*args)
+        if _is_mlp_on_concat(critic.module) and all(x.ndim >= 1 for x in inputs):
+            value = _mlp_on_candidates(critic.module, inputs, critic.in_keys, action_key, n)
+        else:
+            args = [x if x is candidates else expand(x) for x in inputs]
+            value = critic.module(*args)
     else:
         batch_size = candidates.shape[:-2]
         if not isinstance(states, TensorDictBase):

@@ -1,0 +1,288 @@
+"""Update throughput of CDPPLoss against TorchRL's DDPGLoss and TD3Loss (benchmarks.md, section 1).
+
+One process, interleaved rounds, the same synthetic HalfCheetah-shaped batches for every
+contender (observation 17, action 6, 256x256 ReLU MLPs). An update is: loss, backward, one Adam
+step on actor and critic, one soft target update. Prints updates/s (median over rounds), the
+CDPP/DDPG ratios, the CDPP update's achieved GFLOP/s against a float32 matmul peak measured in
+the same run, and the BoltzmannSamplingActor's latency per environment step.
+
+    python benchmarks/update_speed.py                      # batch 64 and 256, m = 30
+    python benchmarks/update_speed.py --threads 1 --rounds 7
+    python benchmarks/update_speed.py --end-to-end --frames 3000   # examples/cdpp.py steps/s
+
+The markdown table it prints is what docs/PERFORMANCE.md records.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from datetime import datetime, timezone
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+from torch.utils._python_dispatch import TorchDispatchMode
+from torch.utils.flop_counter import flop_registry
+from torchrl.data import Bounded
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.objectives import DDPGLoss, SoftUpdate, TD3Loss
+
+from torchrl_cdpp import BoltzmannSamplingActor, CDPPLoss
+from torchrl_cdpp.app.agents import make_actor, make_critic
+
+ROOT = Path(__file__).resolve().parents[1]
+N_OBS, N_ACT, HIDDEN = 17, 6, [256, 256]
+
+
+def make_batch(batch_size: int, seed: int) -> TensorDict:
+    g = torch.Generator().manual_seed(seed)
+    return TensorDict(
+        {
+            "observation": torch.randn(batch_size, N_OBS, generator=g),
+            "action": torch.rand(batch_size, N_ACT, generator=g) * 2 - 1,
+            ("next", "observation"): torch.randn(batch_size, N_OBS, generator=g),
+            ("next", "reward"): torch.randn(batch_size, 1, generator=g),
+            ("next", "done"): torch.zeros(batch_size, 1, dtype=torch.bool),
+            ("next", "terminated"): torch.zeros(batch_size, 1, dtype=torch.bool),
+        },
+        [batch_size],
+    )
+
+
+def make_update(
+    kind: str, num_samples: int, compile_: bool, fused_adam: bool = True
+) -> tuple[Callable, object]:
+    spec = Bounded(-torch.ones(N_ACT), torch.ones(N_ACT), (N_ACT,))
+    actor, critic = make_actor(N_OBS, spec, HIDDEN), make_critic(N_OBS, N_ACT, HIDDEN)
+    if kind == "cdpp":
+        loss = CDPPLoss(actor, critic, action_spec=spec, num_samples=num_samples)
+    elif kind == "ddpg":
+        loss = DDPGLoss(actor, critic, delay_actor=True)
+    elif kind == "td3":
+        loss = TD3Loss(actor, critic, action_spec=spec)
+    else:
+        raise ValueError(kind)
+    loss.make_value_estimator(gamma=0.99)
+    updater = SoftUpdate(loss, tau=5e-3)
+    # The app's optimiser, the same for every contender.
+    optim = torch.optim.Adam(loss.parameters(), lr=1e-4, fused=fused_adam)
+
+    value_key = "loss_qvalue" if kind == "td3" else "loss_value"
+
+    def update(batch):
+        # Every contender does the same work: both losses, one backward, both Adam steps (TD3
+        # included: its policy delay is a training-loop choice, not part of the update's cost).
+        out = loss(batch)
+        (out["loss_actor"] + out[value_key]).backward()
+        optim.step()
+        optim.zero_grad(set_to_none=True)
+        updater.step()
+        return out[value_key].detach()
+
+    return (torch.compile(update) if compile_ else update), loss
+
+
+def rate(fn: Callable, batches: list, seconds: float) -> float:
+    n, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        fn(batches[n % len(batches)])
+        n += 1
+    return n / (time.perf_counter() - start)
+
+
+def matmul_peak(seconds: float = 1.0) -> float:
+    a, b = torch.randn(2048, 2048), torch.randn(2048, 2048)
+    a @ b
+    n, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        a @ b
+        n += 1
+    return 2 * 2048**3 * n / (time.perf_counter() - start) / 1e9
+
+
+class _FlopCounter(TorchDispatchMode):
+    """Counts FLOPs of the operators torch's flop registry knows (matmuls, convolutions).
+
+    torch's FlopCounterMode also tracks modules, which trips over TensorDictParams; the count is
+    the same registry's.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.flops = 0
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        kwargs = kwargs or {}
+        out = func(*args, **kwargs)
+        counter = flop_registry.get(func._overloadpacket)
+        if counter is not None:
+            self.flops += counter(*args, **kwargs, out_val=out)
+        return out
+
+
+def update_flops(update: Callable, batch: TensorDict) -> int:
+    """FLOPs of one update (forward and backward passes), counted, not estimated."""
+    with _FlopCounter() as counter:
+        update(batch)
+    return counter.flops
+
+
+def actor_latency_ms(rounds: int = 300) -> float:
+    spec = Bounded(-torch.ones(N_ACT), torch.ones(N_ACT), (N_ACT,))
+    loss = CDPPLoss(
+        make_actor(N_OBS, spec, HIDDEN), make_critic(N_OBS, N_ACT, HIDDEN), action_spec=spec
+    )
+    SoftUpdate(loss, tau=5e-3)
+    policy = BoltzmannSamplingActor.from_loss(loss, num_samples=50)
+    td = TensorDict({"observation": torch.randn(N_OBS)}, [])
+    with set_exploration_type(ExplorationType.RANDOM):
+        for _ in range(20):
+            policy(td.clone())
+        start = time.perf_counter()
+        for _ in range(rounds):
+            policy(td.clone())
+    return (time.perf_counter() - start) / rounds * 1e3
+
+
+def header(threads: int) -> str:
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
+        ).stdout.strip()
+    except OSError:
+        commit = "unknown"
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return (
+        f"machine: {cpu}, {os.cpu_count()} cores; torch {torch.__version__}; threads {threads}; "
+        f"date {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC; commit {commit}"
+    )
+
+
+def bench_updates(args) -> None:
+    contenders = [
+        ("CDPPLoss eager", "cdpp", False),
+        ("CDPPLoss compiled", "cdpp", True),
+        ("DDPGLoss eager", "ddpg", False),
+        ("DDPGLoss compiled", "ddpg", True),
+        ("TD3Loss eager", "td3", False),
+    ]
+    if args.no_compile:
+        contenders = [c for c in contenders if not c[2]]
+    peak = matmul_peak()
+    print(f"float32 matmul peak (2048^3): {peak:.1f} GFLOP/s")
+    print()
+    print(
+        "| batch | contender | updates/s (median) | min | max | GFLOP/update | GFLOP/s | % of peak |"
+    )
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    for batch_size in args.batch_sizes:
+        batches = [make_batch(batch_size, seed) for seed in range(8)]
+        updates = {
+            name: make_update(kind, args.num_samples, comp)[0] for name, kind, comp in contenders
+        }
+        flops = {}
+        for name, fn in updates.items():
+            # Warm-up and compilation on the batches themselves: the first call adds "td_error"
+            # to a batch, and a compiled update must not meet that change while being timed.
+            for batch in batches * 2:
+                fn(batch)
+            if name.endswith("eager"):
+                flops[name] = update_flops(fn, batches[0].clone())
+        results = {name: [] for name in updates}
+        for _ in range(args.rounds):  # interleaved: machine noise hits every contender alike
+            for name, fn in updates.items():
+                results[name].append(rate(fn, batches, args.seconds))
+        medians = {name: statistics.median(r) for name, r in results.items()}
+        for name, r in results.items():
+            base = name.replace("compiled", "eager")
+            gflop = flops.get(base, float("nan")) / 1e9
+            achieved = gflop * medians[name]
+            print(
+                f"| {batch_size} | {name} | {medians[name]:.1f} | {min(r):.1f} | {max(r):.1f} | "
+                f"{gflop:.3f} | {achieved:.1f} | {100 * achieved / peak:.0f}% |"
+            )
+        ddpg = medians["DDPGLoss eager"]
+        ratios = ", ".join(
+            f"{name} / DDPGLoss eager = {medians[name] / ddpg:.2f}x"
+            for name in updates
+            if name.startswith("CDPP")
+        )
+        print(f"| {batch_size} | ratios | {ratios} | | | | | |")
+    print()
+    print(
+        f"BoltzmannSamplingActor (m = 50) latency per environment step: {actor_latency_ms():.3f} ms"
+    )
+
+
+def bench_end_to_end(args) -> None:
+    """Environment steps/s of examples/cdpp.py for algo=cdpp vs algo=ddpg, same frames."""
+    import pandas as pd
+
+    print("| algo | frames | wall s | fps after warm-up (median of logged time/fps) |")
+    print("| --- | --- | --- | --- |")
+    for round_ in range(args.rounds):
+        for algo in args.algos:
+            run_dir = ROOT / "benchmarks" / "results" / "_e2e" / f"{algo}_{round_}"
+            cmd = [
+                sys.executable,
+                str(ROOT / "examples" / "cdpp.py"),
+                f"algo={algo}",
+                f"env={args.env}",
+                f"collector.total_frames={args.frames}",
+                f"collector.init_random_frames={args.init_random_frames}",
+                f"logger.eval_iter={args.frames}",
+                "logger.eval_episodes=1",
+                f"checkpoint.interval={args.frames * 10}",
+                f"hydra.run.dir={run_dir}",
+                *args.overrides,
+            ]
+            start = time.perf_counter()
+            subprocess.run(cmd, check=True, capture_output=True)
+            wall = time.perf_counter() - start
+            df = pd.read_csv(run_dir / "metrics.csv")
+            fps = df[(df["key"] == "time/fps") & (df["step"] > args.init_random_frames)]["value"]
+            print(f"| {algo} | {args.frames} | {wall:.0f} | {fps.median():.1f} |")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--threads", type=int, default=torch.get_num_threads())
+    parser.add_argument("--batch-sizes", type=int, nargs="+", default=[64, 256])
+    parser.add_argument("--num-samples", type=int, default=30)
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--seconds", type=float, default=2.0, help="per contender and round")
+    parser.add_argument("--no-compile", action="store_true")
+    parser.add_argument("--end-to-end", action="store_true")
+    parser.add_argument("--env", default="cheetah-run")
+    parser.add_argument("--algos", nargs="+", default=["cdpp", "ddpg"])
+    parser.add_argument("--frames", type=int, default=3000)
+    parser.add_argument("--init-random-frames", type=int, default=1000)
+    parser.add_argument("overrides", nargs="*", help="extra Hydra overrides for --end-to-end")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    print(header(args.threads))
+    if args.end_to_end:
+        bench_end_to_end(args)
+    else:
+        bench_updates(args)
+
+
+if __name__ == "__main__":
+    main()
