@@ -185,8 +185,11 @@ def make_agent(cfg, n_obs: int, action_spec: Bounded, device: torch.device) -> A
     # The updater first: a loss warns when its target parameters are read without one.
     updater = SoftUpdate(loss, tau=algo.tau)
     policy = spec.make_policy(algo, loss, actor, action_spec)
-    optim_actor = torch.optim.Adam(loss.actor_network_params.values(True, True), lr=algo.actor_lr)
-    optim_critic = torch.optim.Adam(loss.value_network_params.values(True, True), lr=algo.critic_lr)
+    # fused=True: one kernel for the whole parameter list instead of a loop of small ops.
+    actor_params = loss.actor_network_params.values(True, True)
+    critic_params = loss.value_network_params.values(True, True)
+    optim_actor = torch.optim.Adam(actor_params, lr=algo.actor_lr, fused=True)
+    optim_critic = torch.optim.Adam(critic_params, lr=algo.critic_lr, fused=True)
     return Agent(
         loss=loss,
         updater=updater,

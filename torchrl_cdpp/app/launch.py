@@ -92,6 +92,7 @@ def main(cfg: DictConfig) -> dict:
     from hydra.core.hydra_config import HydraConfig
 
     from torchrl_cdpp.app.checkpoint import CheckpointError
+    from torchrl_cdpp.app.faults import NonFiniteError
     from torchrl_cdpp.app.trainer import train
 
     _quiet_simulators(video=bool(cfg.logger.video))
@@ -105,8 +106,11 @@ def main(cfg: DictConfig) -> dict:
     except (ConfigError, CheckpointError) as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)
+    except NonFiniteError as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(3)
     print(
-        f"done: {summary['frames']} frames in {summary['wall_time_s']:.0f} s, "
+        f"{summary['status']}: {summary['frames']} frames in {summary['wall_time_s']:.0f} s, "
         f"last eval/return {summary['last_eval_return']:.1f}; outputs in {run_dir}",
         flush=True,
     )

@@ -97,12 +97,13 @@ def read_metrics(path: str | os.PathLike):
     return pd.read_csv(path)
 
 
-def make_torchrl_logger(cfg, run_dir: Path, config: dict):
+def make_torchrl_logger(cfg, run_dir: Path, config: dict, run_id: str | None = None):
     """The TorchRL logger for ``cfg.logger.backend`` (``None`` for ``csv`` and ``none``).
 
-    W&B runs online when an API key is available and ``logger.mode=online``; otherwise (no key,
-    or ``logger.mode=offline``) offline, with a warning in the first case, so a run never waits
-    for a login.
+    W&B runs online when credentials exist and ``logger.mode=online``. Without credentials, or
+    when W&B cannot be reached within ``WANDB_INIT_TIMEOUT`` seconds (30 by default), the run
+    goes on offline (synchronisable later with ``wandb sync``) after a warning: a run never waits
+    for a login or a network. ``run_id`` continues an earlier W&B run (on resume).
     """
     backend = cfg.logger.backend
     exp_name = cfg.logger.exp_name or run_dir.name
@@ -112,28 +113,49 @@ def make_torchrl_logger(cfg, run_dir: Path, config: dict):
         from torchrl.record.loggers import TensorboardLogger
 
         return TensorboardLogger(exp_name=exp_name, log_dir=str(run_dir / "tensorboard"))
-    if backend == "wandb":
-        from torchrl.record.loggers import WandbLogger
+    if backend != "wandb":
+        raise ValueError(
+            f"logger.backend={backend!r} is invalid: must be one of csv, wandb, tensorboard, none"
+        )
+    import wandb
+    from torchrl.record.loggers import WandbLogger
 
-        offline = cfg.logger.mode == "offline"
-        if not offline and not _wandb_has_credentials():
-            warnings.warn(
-                "logger.backend=wandb: no W&B credentials found (WANDB_API_KEY or `wandb login`); "
-                "logging offline to the run directory instead.",
-                stacklevel=2,
-            )
-            offline = True
+    offline = cfg.logger.mode == "offline"
+    if not offline and not _wandb_has_credentials():
+        warnings.warn(
+            "logger.backend=wandb: no W&B credentials found (WANDB_API_KEY or `wandb login`); "
+            "logging offline to the run directory instead (sync later with `wandb sync`).",
+            stacklevel=2,
+        )
+        offline = True
+
+    def logger(mode: str):
+        # A fresh Settings each time: it captures the mode when it is created.
+        settings = wandb.Settings(
+            mode=mode, init_timeout=float(os.environ.get("WANDB_INIT_TIMEOUT", 30))
+        )
         return WandbLogger(
             exp_name=exp_name,
-            offline=offline,
+            offline=mode == "offline",
             save_dir=str(run_dir),
             project=cfg.logger.project,
             group=cfg.logger.group,
             config=config,
+            id=run_id,
+            settings=settings,
         )
-    raise ValueError(
-        f"logger.backend={backend!r} is invalid: must be one of csv, wandb, tensorboard, none"
-    )
+
+    if offline:
+        return logger("offline")
+    try:
+        return logger("online")
+    except Exception as err:  # noqa: BLE001 - W&B raises many kinds; any of them means offline
+        warnings.warn(
+            f"logger.backend=wandb: W&B is unreachable ({type(err).__name__}: {err}); "
+            "logging offline to the run directory instead.",
+            stacklevel=2,
+        )
+        return logger("offline")
 
 
 def _wandb_has_credentials() -> bool:

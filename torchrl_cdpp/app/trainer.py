@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import random
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -29,6 +30,7 @@ from torchrl_cdpp.app.checkpoint import (
 )
 from torchrl_cdpp.app.config import ConfigError
 from torchrl_cdpp.app.envs import make_env
+from torchrl_cdpp.app.faults import GracefulStop, NonFiniteError, first_non_finite
 from torchrl_cdpp.app.metrics import MetricsWriter, make_torchrl_logger
 from torchrl_cdpp.app.plots import plot_learning_curve
 
@@ -77,21 +79,46 @@ def _finished_episode_returns(data: TensorDictBase) -> torch.Tensor:
     return data["next", "episode_reward"].squeeze(-1)[done]
 
 
+def _save_buffer(buffer: TensorDictReplayBuffer, directory: Path) -> None:
+    """Dumps the replay buffer with TorchRL's storage checkpointer, replacing the old dump whole."""
+    tmp = directory.with_name(directory.name + ".tmp")
+    old = directory.with_name(directory.name + ".old")
+    shutil.rmtree(tmp, ignore_errors=True)
+    directory.parent.mkdir(parents=True, exist_ok=True)
+    buffer.dumps(tmp)
+    if directory.exists():
+        directory.rename(old)
+    tmp.rename(directory)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def _wandb_run_id(logger) -> str | None:
+    experiment = getattr(logger, "experiment", None)
+    return getattr(experiment, "id", None)
+
+
 def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
     """Trains ``cfg.algo`` on ``cfg.env`` and writes the run's outputs in ``run_dir``.
 
     Outputs: ``metrics.csv`` (``step,key,value``), ``checkpoints/last.pt``, ``learning_curve.png``.
     With ``cfg.resume`` set, ``run_dir`` is the run to continue: the networks, optimisers, frame
     counter and RNG states come from its last checkpoint and metrics logged after that
-    checkpoint are dropped (they would otherwise appear twice).
+    checkpoint are dropped (they would otherwise appear twice). The replay buffer comes back
+    too when ``checkpoint.save_buffer`` was on; otherwise it is refilled by the current policy
+    before learning resumes.
+
+    SIGTERM / SIGINT stop the run after the current batch with a checkpoint (status
+    ``"stopped"``); a NaN or infinite loss or parameter raises :class:`NonFiniteError` after
+    writing ``checkpoints/nonfinite.pt``.
 
     Returns:
-        a summary: ``frames``, ``last_eval_return``, ``wall_time_s``.
+        a summary: ``frames``, ``last_eval_return``, ``wall_time_s``, ``status``.
     """
     from tqdm.auto import tqdm
 
     run_dir = Path(run_dir)
-    ckpt_path = run_dir / "checkpoints" / "last.pt"
+    ckpt_dir = run_dir / "checkpoints"
+    ckpt_path = ckpt_dir / "last.pt"
     device = resolve_device(cfg.device)
     checkpoint = load_checkpoint(ckpt_path) if cfg.resume else None
     seed_everything(cfg.seed)
@@ -100,15 +127,33 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
     eval_env = make_env(cfg.env.name, seed=cfg.seed + 10_000, device="cpu", **_env_kwargs(cfg))
     n_obs = env.observation_spec["observation"].shape[-1]
     agent: Agent = make_agent(cfg, n_obs, env.action_spec, device)
+    buffer = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(cfg.replay_buffer.size, device=device),
+        batch_size=cfg.optim.batch_size,
+    )
 
     frames = 0
+    learning_starts = cfg.collector.init_random_frames
+    wandb_id = None
     if checkpoint is not None:
         agent.load_state_dict(checkpoint["agent"])
         frames = int(checkpoint["frames"])
         set_rng_state(checkpoint["rng"])
+        wandb_id = checkpoint.get("wandb_id")
         # A fresh environment seed: replaying the same episodes after a resume would bias them.
         env.set_seed(cfg.seed + frames)
         MetricsWriter.truncate(run_dir / "metrics.csv", frames)
+        if checkpoint.get("buffer_saved") and (ckpt_dir / "buffer").is_dir():
+            buffer.loads(ckpt_dir / "buffer")
+        else:
+            # Learning resumes once the current policy has refilled part of the lost buffer.
+            learning_starts = frames + min(cfg.collector.init_random_frames, frames)
+            print(
+                f"note: the replay buffer was not saved (checkpoint.save_buffer=false); "
+                f"refilling it with the current policy until frame {learning_starts} before "
+                "updates resume",
+                flush=True,
+            )
     if cfg.compile:
         agent.compile(cudagraphs=cfg.cudagraphs)
 
@@ -122,14 +167,14 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
         device="cpu",
         policy_device=device,
     )
-    buffer = TensorDictReplayBuffer(
-        storage=LazyTensorStorage(cfg.replay_buffer.size, device=device),
-        batch_size=cfg.optim.batch_size,
-    )
-    logger = make_torchrl_logger(cfg, run_dir, config_dict or {})
+    logger = make_torchrl_logger(cfg, run_dir, config_dict or {}, run_id=wandb_id)
     metrics = MetricsWriter(run_dir / "metrics.csv", logger=logger)
 
-    def save() -> None:
+    def save(path: Path = ckpt_path) -> None:
+        # The buffer first: a checkpoint that says "buffer saved" always has one on disk.
+        buffer_saved = bool(cfg.checkpoint.save_buffer) and path == ckpt_path
+        if buffer_saved:
+            _save_buffer(buffer, ckpt_dir / "buffer")
         save_checkpoint(
             {
                 "version": CHECKPOINT_VERSION,
@@ -137,14 +182,28 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
                 "agent": agent.state_dict(),
                 "rng": rng_state(),
                 "config": config_dict or {},
+                "buffer_saved": buffer_saved,
+                "wandb_id": _wandb_run_id(logger),
             },
-            ckpt_path,
+            path,
         )
+
+    def check_finite(train_log: dict) -> None:
+        named = [(k, torch.as_tensor(v)) for k, v in train_log.items() if k.startswith("train/")]
+        named += [(f"parameter {k}", v) for k, v in agent.loss.named_parameters()]
+        bad = first_non_finite(named)
+        if bad is not None:
+            save(ckpt_dir / "nonfinite.pt")
+            raise NonFiniteError(
+                f"{bad} is not finite at frame {frames} (a diagnostic checkpoint is in "
+                f"{ckpt_dir / 'nonfinite.pt'}; consider optim.max_grad_norm or smaller learning rates)"
+            )
 
     next_eval = (frames // cfg.logger.eval_iter + 1) * cfg.logger.eval_iter
     next_ckpt = (frames // cfg.checkpoint.interval + 1) * cfg.checkpoint.interval
     pending_updates = 0.0
     last_eval = math.nan
+    status = "finished"
     start = time.perf_counter()
     tic, tic_frames = start, frames
     # The bar is for terminals; logs of background runs get the one-line eval reports only.
@@ -157,61 +216,68 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
         disable=not sys.stderr.isatty(),
     )
     try:
-        for data in collector:
-            if frames >= total:
-                break
-            data = data.reshape(-1)
-            frames += data.numel()
-            buffer.extend(data.to(device))
-            agent.exploration_policy[-1].step(data.numel())
+        with GracefulStop() as stop:
+            for data in collector:
+                if frames >= total:
+                    break
+                data = data.reshape(-1)
+                frames += data.numel()
+                buffer.extend(data.to(device))
+                agent.exploration_policy[-1].step(data.numel())
 
-            train_log = {}
-            returns = _finished_episode_returns(data)
-            if returns.numel():
-                train_log["train/return"] = returns.mean()
-            if frames > cfg.collector.init_random_frames and len(buffer) >= cfg.optim.batch_size:
-                pending_updates += cfg.optim.utd_ratio * data.numel()
-                n_updates, pending_updates = int(pending_updates), pending_updates % 1
-                losses = [agent.update(buffer.sample()) for _ in range(n_updates)]
-                if losses:
-                    # Stack, then one host sync per batch rather than one per update.
-                    mean = torch.stack(losses).mean()
-                    for key in ("loss_value", "loss_actor", "pred_value", "target_value"):
-                        train_log[f"train/{key}"] = mean[key]
-            now = time.perf_counter()
-            train_log["time/fps"] = (frames - tic_frames) / max(now - tic, 1e-9)
-            tic, tic_frames = now, frames
-            metrics.log(train_log, step=frames)
+                train_log = {}
+                returns = _finished_episode_returns(data)
+                if returns.numel():
+                    train_log["train/return"] = returns.mean()
+                if frames > learning_starts and len(buffer) >= cfg.optim.batch_size:
+                    pending_updates += cfg.optim.utd_ratio * data.numel()
+                    n_updates, pending_updates = int(pending_updates), pending_updates % 1
+                    losses = [agent.update(buffer.sample()) for _ in range(n_updates)]
+                    if losses:
+                        # Stack, then one host sync per batch rather than one per update.
+                        mean = torch.stack(losses).mean()
+                        for key in ("loss_value", "loss_actor", "pred_value", "target_value"):
+                            train_log[f"train/{key}"] = mean[key]
+                        check_finite(train_log)
+                now = time.perf_counter()
+                train_log["time/fps"] = (frames - tic_frames) / max(now - tic, 1e-9)
+                tic, tic_frames = now, frames
+                metrics.log(train_log, step=frames)
 
-            if frames >= next_eval or frames >= total:
-                next_eval += cfg.logger.eval_iter
-                eval_returns = evaluate(eval_env, agent.eval_policy, cfg.logger.eval_episodes)
-                last_eval = float(np.mean(eval_returns))
-                metrics.log(
-                    {"eval/return": last_eval, "eval/return_std": float(np.std(eval_returns))},
-                    step=frames,
-                )
-                tqdm.write(
-                    f"frames={frames} eval/return={last_eval:.1f} fps={train_log['time/fps']:.0f}",
-                    file=sys.stdout,
-                )
-            if frames >= next_ckpt:
-                next_ckpt += cfg.checkpoint.interval
-                save()
-            bar.update(data.numel())
-            bar.set_postfix(fps=f"{train_log['time/fps']:.0f}", eval_return=f"{last_eval:.1f}")
+                if frames >= next_eval or frames >= total:
+                    next_eval += cfg.logger.eval_iter
+                    eval_returns = evaluate(eval_env, agent.eval_policy, cfg.logger.eval_episodes)
+                    last_eval = float(np.mean(eval_returns))
+                    metrics.log(
+                        {"eval/return": last_eval, "eval/return_std": float(np.std(eval_returns))},
+                        step=frames,
+                    )
+                    tqdm.write(
+                        f"frames={frames} eval/return={last_eval:.1f} "
+                        f"fps={train_log['time/fps']:.0f}",
+                        file=sys.stdout,
+                    )
+                if frames >= next_ckpt:
+                    next_ckpt += cfg.checkpoint.interval
+                    save()
+                bar.update(data.numel())
+                bar.set_postfix(fps=f"{train_log['time/fps']:.0f}", eval_return=f"{last_eval:.1f}")
+                if stop:
+                    status = "stopped"
+                    tqdm.write(
+                        f"{stop.requested}: stopping at frame {frames} with a checkpoint; continue "
+                        f"with resume={run_dir}",
+                        file=sys.stdout,
+                    )
+                    break
+            save()
     finally:
         bar.close()
         collector.shutdown()
         metrics.close()
-        if (
-            logger is not None
-            and hasattr(logger, "experiment")
-            and hasattr(logger.experiment, "finish")
-        ):
+        if logger is not None and hasattr(getattr(logger, "experiment", None), "finish"):
             logger.experiment.finish()
-    save()
-    if cfg.logger.video:
+    if status == "finished" and cfg.logger.video:
         from torchrl_cdpp.app.video import record_episode
 
         record_episode(cfg, agent.eval_policy, run_dir / "videos" / f"eval_{frames}.mp4")
@@ -224,4 +290,5 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
         "frames": frames,
         "last_eval_return": last_eval,
         "wall_time_s": time.perf_counter() - start,
+        "status": status,
     }

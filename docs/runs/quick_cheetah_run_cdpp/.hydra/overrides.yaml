@@ -1,0 +1,2 @@
+- env=cheetah-run
+- collector.total_frames=20000
