@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import re
 import statistics
 import subprocess
 import sys
@@ -232,11 +233,13 @@ def bench_end_to_end(args) -> None:
     """Environment steps/s of examples/cdpp.py for algo=cdpp vs algo=ddpg, same frames."""
     import pandas as pd
 
-    print("| algo | frames | wall s | fps after warm-up (median of logged time/fps) |")
+    print("| algo | frames | wall s | frames/s after warm-up (median of logged time/fps) |", flush=True)
     print("| --- | --- | --- | --- |")
     for round_ in range(args.rounds):
-        for algo in args.algos:
-            run_dir = ROOT / "benchmarks" / "results" / "_e2e" / f"{algo}_{round_}"
+        for contender in args.algos:
+            # "cdpp" or "cdpp:compile=true,optim.utd_ratio=0.5": an algorithm and its overrides.
+            algo, _, extra = contender.partition(":")
+            run_dir = ROOT / "benchmarks" / "results" / "_e2e" / re.sub(r"[^A-Za-z0-9_.-]", "_", f"{contender}_{round_}")
             cmd = [
                 sys.executable,
                 str(ROOT / "examples" / "cdpp.py"),
@@ -249,13 +252,14 @@ def bench_end_to_end(args) -> None:
                 f"checkpoint.interval={args.frames * 10}",
                 f"hydra.run.dir={run_dir}",
                 *args.overrides,
+                *[o for o in extra.split(",") if o],
             ]
             start = time.perf_counter()
             subprocess.run(cmd, check=True, capture_output=True)
             wall = time.perf_counter() - start
             df = pd.read_csv(run_dir / "metrics.csv")
             fps = df[(df["key"] == "time/fps") & (df["step"] > args.init_random_frames)]["value"]
-            print(f"| {algo} | {args.frames} | {wall:.0f} | {fps.median():.1f} |")
+            print(f"| {contender} | {args.frames} | {wall:.0f} | {fps.median():.1f} |", flush=True)
 
 
 def main() -> None:
