@@ -48,7 +48,7 @@ MISSING: Any = "???"
 ENV_BACKENDS = ("auto", "dm_control", "gym")
 CDPP_NAMES = ("cdpp", "cdpp_b")
 OPERATORS = ("mellowmax", "boltzmann")
-COLLECTOR_KINDS = ("sync",)
+COLLECTOR_KINDS = ("sync", "multi_sync", "multi_async", "ray")
 ACTIVATIONS = ("relu", "tanh", "elu")
 LOGGER_BACKENDS = ("csv", "wandb", "tensorboard", "none")
 WANDB_MODES = ("online", "offline")
@@ -115,7 +115,8 @@ class CollectorConfig:
     init_random_frames: int = 10_000
     frames_per_batch: int = 100
     env_per_collector: int = 1
-    kind: str = "sync"
+    kind: str = "sync"  # sync | multi_sync | multi_async | ray (torchrl_cdpp.app.collectors)
+    num_workers: int = 2  # collector processes / Ray actors for the multi and ray kinds
 
 
 @dataclass
@@ -371,7 +372,17 @@ def _check_collector(collector: Any) -> None:
             per_batch,
             f"must be a multiple of collector.env_per_collector={num_envs}",
         )
-    _choice("collector.kind", _get(collector, "collector", "kind"), COLLECTOR_KINDS)
+    kind = _get(collector, "collector", "kind")
+    _choice("collector.kind", kind, COLLECTOR_KINDS)
+    workers = _get(collector, "collector", "num_workers")
+    _int("collector.num_workers", workers, 1)
+    if kind != "sync" and per_batch % (workers * num_envs):
+        _fail(
+            "collector.frames_per_batch",
+            per_batch,
+            f"must be a multiple of collector.num_workers * collector.env_per_collector="
+            f"{workers * num_envs} with collector.kind={kind}",
+        )
 
 
 def _check_optim(optim: Any, buffer_size: int) -> None:

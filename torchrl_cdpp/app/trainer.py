@@ -17,11 +17,11 @@ from pathlib import Path
 import numpy as np
 import torch
 from tensordict import TensorDictBase
-from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_cdpp.app.agents import Agent, make_agent
+from torchrl_cdpp.app.collectors import make_collector
 from torchrl_cdpp.app.checkpoint import (
     load_checkpoint,
     rng_state,
@@ -123,10 +123,10 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
     checkpoint = load_checkpoint(ckpt_path) if cfg.resume else None
     seed_everything(cfg.seed)
 
-    env = make_env(cfg.env.name, seed=cfg.seed, device="cpu", **_env_kwargs(cfg))
+    # The evaluation env also gives the specs; training envs live in the collector.
     eval_env = make_env(cfg.env.name, seed=cfg.seed + 10_000, device="cpu", **_env_kwargs(cfg))
-    n_obs = env.observation_spec["observation"].shape[-1]
-    agent: Agent = make_agent(cfg, n_obs, env.action_spec, device)
+    n_obs = eval_env.observation_spec["observation"].shape[-1]
+    agent: Agent = make_agent(cfg, n_obs, eval_env.action_spec, device)
     buffer = TensorDictReplayBuffer(
         storage=LazyTensorStorage(cfg.replay_buffer.size, device=device),
         batch_size=cfg.optim.batch_size,
@@ -140,8 +140,6 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
         frames = int(checkpoint["frames"])
         set_rng_state(checkpoint["rng"])
         wandb_id = checkpoint.get("wandb_id")
-        # A fresh environment seed: replaying the same episodes after a resume would bias them.
-        env.set_seed(cfg.seed + frames)
         MetricsWriter.truncate(run_dir / "metrics.csv", frames)
         if checkpoint.get("buffer_saved") and (ckpt_dir / "buffer").is_dir():
             buffer.loads(ckpt_dir / "buffer")
@@ -158,13 +156,12 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
         agent.compile(cudagraphs=cfg.cudagraphs)
 
     total = cfg.collector.total_frames
-    collector = Collector(
-        env,
+    collector = make_collector(
+        cfg,
         agent.exploration_policy,
-        frames_per_batch=cfg.collector.frames_per_batch,
+        seed=cfg.seed + frames,
         total_frames=max(total - frames, 1),
         init_random_frames=max(cfg.collector.init_random_frames - frames, 0),
-        device="cpu",
         policy_device=device,
     )
     logger = make_torchrl_logger(cfg, run_dir, config_dict or {}, run_id=wandb_id)
@@ -234,6 +231,8 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
                     n_updates, pending_updates = int(pending_updates), pending_updates % 1
                     losses = [agent.update(buffer.sample()) for _ in range(n_updates)]
                     if losses:
+                        # Workers of the multi-process kinds get the new weights (a no-op in-process).
+                        collector.update_policy_weights_()
                         # Stack, then one host sync per batch rather than one per update.
                         mean = torch.stack(losses).mean()
                         for key in ("loss_value", "loss_actor", "pred_value", "target_value"):

@@ -1,0 +1,92 @@
+"""Data collection with TorchRL's collectors: one process, several, or a Ray cluster.
+
+``collector.kind`` picks the machinery; learning and the replay buffer always stay in the main
+process. How stale the exploring policy can be with each kind:
+
+* ``sync`` (default): TorchRL's :class:`~torchrl.collectors.Collector` in the training process.
+  The policy *is* the learner's (CDPP's targets are read by reference), so every step uses the
+  latest weights; collection and learning alternate.
+* ``multi_sync``: :class:`~torchrl.collectors.MultiSyncCollector`, ``collector.num_workers``
+  processes step their environments in parallel and deliver one batch together. Weights are
+  sent after every update batch, so the policy that collects batch ``k+1`` is the one after the
+  updates on batch ``k``: the same staleness as ``sync``, with the environments stepped in
+  parallel.
+* ``multi_async``: :class:`~torchrl.collectors.MultiAsyncCollector`, workers keep collecting
+  while the learner updates; a batch can come from weights one or more update rounds old.
+* ``ray``: TorchRL's Ray collector, the workers are Ray actors (``pip install -e '.[ray]'``);
+  as ``multi_async`` for staleness, plus the network's transfer time.
+
+``collector.env_per_collector > 1`` batches environments inside each collector (a
+:class:`~torchrl.envs.ParallelEnv` of that many processes for ``sync``, a
+:class:`~torchrl.envs.SerialEnv` inside each worker otherwise, to avoid nested process pools).
+"""
+
+from __future__ import annotations
+
+import functools
+
+from torchrl.envs import EnvBase, ParallelEnv, SerialEnv
+
+from torchrl_cdpp.app.envs import make_env
+
+__all__ = ["COLLECTOR_KINDS", "make_collector", "make_train_env"]
+
+COLLECTOR_KINDS = ("sync", "multi_sync", "multi_async", "ray")
+
+
+def _env_factory(cfg, seed: int):
+    return functools.partial(
+        make_env,
+        cfg.env.name,
+        backend=cfg.env.backend,
+        seed=seed,
+        frame_skip=cfg.env.frame_skip,
+        max_episode_steps=cfg.env.max_episode_steps,
+    )
+
+
+def make_train_env(cfg, seed: int, *, in_worker: bool = False) -> EnvBase:
+    """The training environment: one env, or ``env_per_collector`` of them batched."""
+    n = cfg.collector.env_per_collector
+    if n == 1:
+        return _env_factory(cfg, seed)()
+    batched = SerialEnv if in_worker else ParallelEnv
+    env = batched(n, _env_factory(cfg, seed))
+    env.set_seed(seed)
+    return env
+
+
+def make_collector(cfg, policy, *, seed: int, total_frames: int, init_random_frames: int, policy_device):
+    """The collector named by ``cfg.collector.kind`` (see the module docstring)."""
+    kind = cfg.collector.kind
+    common = {
+        "frames_per_batch": cfg.collector.frames_per_batch,
+        "total_frames": total_frames,
+        "init_random_frames": init_random_frames,
+        "policy_device": policy_device,
+    }
+    if kind == "sync":
+        from torchrl.collectors import Collector
+
+        return Collector(make_train_env(cfg, seed), policy, device="cpu", **common)
+    workers = cfg.collector.num_workers
+    env_fns = [
+        functools.partial(make_train_env, cfg, seed + 1000 * i, in_worker=True) for i in range(workers)
+    ]
+    if kind in ("multi_sync", "multi_async"):
+        from torchrl.collectors import MultiAsyncCollector, MultiSyncCollector
+
+        cls = MultiSyncCollector if kind == "multi_sync" else MultiAsyncCollector
+        return cls(env_fns, policy, **common)
+    if kind == "ray":
+        from torchrl.collectors.distributed import RayCollector
+
+        return RayCollector(
+            env_fns,
+            policy,
+            num_collectors=workers,
+            sync=False,
+            ray_init_config={"num_cpus": workers + 1},
+            **common,
+        )
+    raise ValueError(f"collector.kind={kind!r} is invalid: must be one of {COLLECTOR_KINDS}")
