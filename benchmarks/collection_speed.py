@@ -30,9 +30,16 @@ SETTINGS = [
 
 def steps_per_second(cfg, frames: int) -> float:
     env = make_env(cfg.env.name, seed=0)
-    agent = make_agent(cfg, env.observation_spec["observation"].shape[-1], env.action_spec, torch.device("cpu"))
+    agent = make_agent(
+        cfg, env.observation_spec["observation"].shape[-1], env.action_spec, torch.device("cpu")
+    )
     collector = make_collector(
-        cfg, agent.exploration_policy, seed=0, total_frames=frames, init_random_frames=0, policy_device="cpu"
+        cfg,
+        agent.exploration_policy,
+        seed=0,
+        total_frames=frames,
+        init_random_frames=0,
+        policy_device="cpu",
     )
     it = iter(collector)
     next(it)  # start-up (process spawn, first reset) is not steady-state throughput
@@ -45,7 +52,9 @@ def steps_per_second(cfg, frames: int) -> float:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--env", default="cheetah-run")
     parser.add_argument("--frames", type=int, default=4000)
     parser.add_argument("--frames-per-batch", type=int, default=200)

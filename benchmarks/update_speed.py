@@ -233,13 +233,22 @@ def bench_end_to_end(args) -> None:
     """Environment steps/s of examples/cdpp.py for algo=cdpp vs algo=ddpg, same frames."""
     import pandas as pd
 
-    print("| algo | frames | wall s | frames/s after warm-up (median of logged time/fps) |", flush=True)
+    print(
+        "| algo | frames | wall s | frames/s after warm-up (median of logged time/fps) |",
+        flush=True,
+    )
     print("| --- | --- | --- | --- |")
     for round_ in range(args.rounds):
         for contender in args.algos:
             # "cdpp" or "cdpp:compile=true,optim.utd_ratio=0.5": an algorithm and its overrides.
             algo, _, extra = contender.partition(":")
-            run_dir = ROOT / "benchmarks" / "results" / "_e2e" / re.sub(r"[^A-Za-z0-9_.-]", "_", f"{contender}_{round_}")
+            run_dir = (
+                ROOT
+                / "benchmarks"
+                / "results"
+                / "_e2e"
+                / re.sub(r"[^A-Za-z0-9_.-]", "_", f"{contender}_{round_}")
+            )
             cmd = [
                 sys.executable,
                 str(ROOT / "examples" / "cdpp.py"),

@@ -60,7 +60,10 @@ def test_batched_envs_with_the_boltzmann_policy(tmp_path):
 
 def test_multi_sync_with_two_workers_and_two_envs_each(tmp_path):
     run_dir, proc = train(
-        tmp_path, "collector.kind=multi_sync", "collector.num_workers=2", "collector.env_per_collector=2"
+        tmp_path,
+        "collector.kind=multi_sync",
+        "collector.num_workers=2",
+        "collector.env_per_collector=2",
     )
     check_trained(run_dir, proc)
 
@@ -70,13 +73,11 @@ def test_multi_async_collects_and_trains(tmp_path):
     check_trained(run_dir, proc)
 
 
-@pytest.mark.skipif(
-    importlib.util.find_spec("ray") is None,
-    reason="Ray is not installed here (pip install -e '.[ray]' enables the Ray collector test)",
-)
-def test_ray_collector_on_a_local_ray_instance(tmp_path):
-    run_dir, proc = train(tmp_path, "collector.kind=ray", "collector.num_workers=1")
-    check_trained(run_dir, proc)
+def test_ray_kind_is_refused_with_a_clear_message(tmp_path):
+    # TorchRL 0.14's RayCollector weight sync timed out on a local Ray instance: not offered yet.
+    _, proc = train(tmp_path, "collector.kind=ray")
+    assert proc.returncode == 2
+    assert "collector.kind" in proc.stderr and "multi_sync" in proc.stderr
 
 
 def test_frames_per_batch_must_split_across_workers_and_envs():
@@ -96,7 +97,10 @@ def test_frames_per_batch_must_split_across_workers_and_envs():
 
 @pytest.mark.parametrize(
     "launcher, plugin, key",
-    [("local", "hydra_plugins.hydra_joblib_launcher", "n_jobs"), ("slurm", "hydra_plugins.hydra_submitit_launcher", "timeout_min")],
+    [
+        ("local", "hydra_plugins.hydra_joblib_launcher", "n_jobs"),
+        ("slurm", "hydra_plugins.hydra_submitit_launcher", "timeout_min"),
+    ],
 )
 def test_cluster_launcher_presets_compose(launcher, plugin, key):
     if importlib.util.find_spec(plugin) is None:

@@ -190,3 +190,14 @@ def test_checkpoints_refuse_pickled_objects(tmp_path):
     good = save_checkpoint({"frames": 3, "w": torch.ones(2)}, tmp_path / "good.pt")
     assert load_checkpoint(good)["frames"] == 3
     assert not list(tmp_path.glob(".good.pt.tmp*"))
+
+
+@pytest.mark.parametrize("algo", ["td3", "sac", "cdpp_b"])
+def test_baselines_train_with_diagnostics(tmp_path, algo):
+    run_dir, proc = train(tmp_path, "env=Pendulum-v1", f"algo={algo}")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    df = metrics(run_dir)
+    assert {"eval/return", "train/loss_value", "train/loss_actor", "diag/overestimation"} <= set(
+        df["key"]
+    )
+    assert df[df["key"] == "diag/policy_shift"]["value"].ge(0).all()

@@ -12,15 +12,36 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModuleBase, TensorDictSequential
+from tensordict.nn import (
+    NormalParamExtractor,
+    TensorDictModule,
+    TensorDictModuleBase,
+    TensorDictSequential,
+)
 from torch import nn
 from torchrl.data import Bounded
-from torchrl.modules import MLP, Actor, AdditiveGaussianModule, TanhModule, ValueOperator
-from torchrl.objectives import DDPGLoss, LossModule, SoftUpdate
+from torchrl.modules import (
+    MLP,
+    Actor,
+    AdditiveGaussianModule,
+    ProbabilisticActor,
+    TanhModule,
+    TanhNormal,
+    ValueOperator,
+)
+from torchrl.objectives import DDPGLoss, LossModule, SACLoss, SoftUpdate, TD3Loss
 
 from torchrl_cdpp import BoltzmannSamplingActor, CDPPLoss
 
-__all__ = ["ALGORITHMS", "Agent", "AlgorithmSpec", "make_actor", "make_agent", "make_critic"]
+__all__ = [
+    "ALGORITHMS",
+    "Agent",
+    "AlgorithmSpec",
+    "make_actor",
+    "make_agent",
+    "make_critic",
+    "make_stochastic_actor",
+]
 
 _ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
 
@@ -98,12 +119,72 @@ def _ddpg_policy(algo, loss, actor, action_spec) -> TensorDictModuleBase:
     return TensorDictSequential(actor, noise)
 
 
+def _td3_loss(algo, actor, critic, action_spec) -> LossModule:
+    loss = TD3Loss(
+        actor,
+        critic,
+        action_spec=action_spec,
+        num_qvalue_nets=2,
+        policy_noise=algo.policy_noise,
+        noise_clip=algo.noise_clip,
+    )
+    loss.make_value_estimator(gamma=algo.gamma)
+    return loss
+
+
+def make_stochastic_actor(
+    n_obs: int, action_spec: Bounded, hidden_sizes: list[int], activation: str = "relu"
+) -> ProbabilisticActor:
+    """SAC's actor: a tanh-squashed Gaussian within the action bounds; its mode at evaluation."""
+    n_act = action_spec.shape[-1]
+    mlp = MLP(
+        in_features=n_obs,
+        out_features=2 * n_act,
+        num_cells=list(hidden_sizes),
+        activation_class=_ACTIVATIONS[activation],
+    )
+    module = TensorDictModule(
+        nn.Sequential(mlp, NormalParamExtractor()),
+        in_keys=["observation"],
+        out_keys=["loc", "scale"],
+    )
+    return ProbabilisticActor(
+        module,
+        in_keys=["loc", "scale"],
+        spec=action_spec,
+        distribution_class=TanhNormal,
+        distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high},
+        return_log_prob=False,
+    )
+
+
+def _sac_loss(algo, actor, critic, action_spec) -> LossModule:
+    loss = SACLoss(
+        actor,
+        critic,
+        num_qvalue_nets=2,
+        action_spec=action_spec,
+        alpha_init=algo.alpha_init,
+        target_entropy="auto",
+    )
+    loss.make_value_estimator(gamma=algo.gamma)
+    return loss
+
+
+def _own_policy(algo, loss, actor, action_spec) -> TensorDictModuleBase:
+    # SAC explores by sampling its own stochastic actor (ExplorationType.RANDOM).
+    return actor
+
+
 @dataclass(frozen=True)
 class AlgorithmSpec:
-    """How an algorithm builds its loss and its exploration policy."""
+    """How an algorithm builds its networks, loss and exploration policy, and what it optimises."""
 
     make_loss: Callable  # (algo_cfg, actor, critic, action_spec) -> LossModule
     make_policy: Callable  # (algo_cfg, loss, actor, action_spec) -> exploration policy
+    make_actor: Callable = make_actor  # (n_obs, action_spec, hidden_sizes, activation)
+    critic_loss_key: str = "loss_value"
+    critic_params: str = "value_network_params"  # the loss's attribute holding the critic
 
 
 #: The algorithms of the app, by ``algo.name``.
@@ -111,23 +192,44 @@ ALGORITHMS: dict[str, AlgorithmSpec] = {
     "cdpp": AlgorithmSpec(_cdpp_loss, _cdpp_policy),
     "cdpp_b": AlgorithmSpec(_cdpp_loss, _cdpp_policy),
     "ddpg": AlgorithmSpec(_ddpg_loss, _ddpg_policy),
+    "td3": AlgorithmSpec(
+        _td3_loss,
+        _ddpg_policy,
+        critic_loss_key="loss_qvalue",
+        critic_params="qvalue_network_params",
+    ),
+    "sac": AlgorithmSpec(
+        _sac_loss,
+        _own_policy,
+        make_actor=make_stochastic_actor,
+        critic_loss_key="loss_qvalue",
+        critic_params="qvalue_network_params",
+    ),
 }
 
 
 @dataclass
 class Agent:
-    """Everything that learns: the loss (networks and targets), optimisers and target updater."""
+    """Everything that learns: the loss (networks and targets), optimisers and target updater.
+
+    ``optimizers`` maps ``"actor"``, ``"critic"`` and, for SAC, ``"alpha"`` to Adam optimisers;
+    ``loss_keys`` maps the same names to the loss terms they minimise. With ``policy_delay > 1``
+    (TD3) the actor and the targets move every ``policy_delay`` critic updates.
+    """
 
     loss: LossModule
     updater: SoftUpdate
     exploration_policy: TensorDictModuleBase
     eval_policy: TensorDictModuleBase
-    optim_actor: torch.optim.Optimizer
-    optim_critic: torch.optim.Optimizer
+    optimizers: dict[str, torch.optim.Optimizer]
+    loss_keys: dict[str, str]
+    critic_params: TensorDictBase
+    policy_delay: int = 1
     max_grad_norm: float | None = None
 
     def __post_init__(self) -> None:
         self._update = self._update_eager
+        self._num_updates = 0
 
     def compile(self, *, cudagraphs: bool = False) -> None:
         """Compiles the whole update (loss, backward, Adam steps, target update), as LeanRL."""
@@ -138,64 +240,86 @@ class Agent:
             update = CudaGraphModule(update, in_keys=[], out_keys=[], warmup=5)
         self._update = update
 
-    def _update_eager(self, batch: TensorDictBase) -> TensorDict:
+    def _update_eager(self, batch: TensorDictBase, update_actor: bool = True) -> TensorDict:
         out = self.loss(batch)
-        # loss_actor reaches only the actor, loss_value only the critic: one backward suffices.
-        (out["loss_actor"] + out["loss_value"]).backward()
+        names = [n for n in self.optimizers if update_actor or n != "actor"]
+        # Each term reaches only its own parameters (the losses detach the others): one backward.
+        sum(out[self.loss_keys[n]] for n in names).backward()
         if self.max_grad_norm is not None:
             for name, params in (
                 ("actor", self.loss.actor_network_params),
-                ("critic", self.loss.value_network_params),
+                ("critic", self.critic_params),
             ):
                 norm = nn.utils.clip_grad_norm_(list(params.values(True, True)), self.max_grad_norm)
                 out[f"grad_norm_{name}"] = norm
-        self.optim_actor.step()
-        self.optim_critic.step()
-        self.optim_actor.zero_grad(set_to_none=True)
-        self.optim_critic.zero_grad(set_to_none=True)
-        self.updater.step()
+        for name in names:
+            self.optimizers[name].step()
+        for optim in self.optimizers.values():
+            optim.zero_grad(set_to_none=True)
+        if update_actor:
+            self.updater.step()
         return out.detach()
 
     def update(self, batch: TensorDictBase) -> TensorDict:
-        """One gradient step on actor and critic and one soft target update."""
-        return self._update(batch)
+        """One gradient step (critic; actor and targets every ``policy_delay`` steps)."""
+        self._num_updates += 1
+        return self._update(batch, self._num_updates % self.policy_delay == 0)
+
+    @torch.no_grad()
+    def predict_value(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """The online critic's Psi(s, a) (first Q-network for TD3 / SAC) on given state-actions."""
+        td = tensordict.select("observation", "action").clone(False)
+        if hasattr(self.loss, "qvalue_network"):
+            with self.critic_params[0].to_module(self.loss.qvalue_network):
+                return self.loss.qvalue_network(td)["state_action_value"].squeeze(-1)
+        return self.loss.value_network(td)["state_action_value"].squeeze(-1)
 
     def state_dict(self) -> dict:
         return {
             "loss": self.loss.state_dict(),
-            "optim_actor": self.optim_actor.state_dict(),
-            "optim_critic": self.optim_critic.state_dict(),
+            "optimizers": {name: optim.state_dict() for name, optim in self.optimizers.items()},
+            "num_updates": self._num_updates,
         }
 
     def load_state_dict(self, state: dict) -> None:
         self.loss.load_state_dict(state["loss"])
-        self.optim_actor.load_state_dict(state["optim_actor"])
-        self.optim_critic.load_state_dict(state["optim_critic"])
+        for name, optim in self.optimizers.items():
+            optim.load_state_dict(state["optimizers"][name])
+        self._num_updates = int(state.get("num_updates", 0))
 
 
 def make_agent(cfg, n_obs: int, action_spec: Bounded, device: torch.device) -> Agent:
     """Builds the agent named by ``cfg.algo.name`` for a task's observation size and actions."""
     algo, net = cfg.algo, cfg.network
+    spec = ALGORITHMS[algo.name]
     action_spec = action_spec.to(device)
-    actor = make_actor(n_obs, action_spec, net.hidden_sizes, net.activation).to(device)
+    actor = spec.make_actor(n_obs, action_spec, net.hidden_sizes, net.activation).to(device)
     critic = make_critic(n_obs, action_spec.shape[-1], net.hidden_sizes, net.activation)
     critic = critic.to(device)
-    spec = ALGORITHMS[algo.name]
     loss = spec.make_loss(algo, actor, critic, action_spec)
     # The updater first: a loss warns when its target parameters are read without one.
     updater = SoftUpdate(loss, tau=algo.tau)
     policy = spec.make_policy(algo, loss, actor, action_spec)
+    critic_params = getattr(loss, spec.critic_params)
     # fused=True: one kernel for the whole parameter list instead of a loop of small ops.
-    actor_params = loss.actor_network_params.values(True, True)
-    critic_params = loss.value_network_params.values(True, True)
-    optim_actor = torch.optim.Adam(actor_params, lr=algo.actor_lr, fused=True)
-    optim_critic = torch.optim.Adam(critic_params, lr=algo.critic_lr, fused=True)
+    optimizers = {
+        "actor": torch.optim.Adam(
+            loss.actor_network_params.values(True, True), lr=algo.actor_lr, fused=True
+        ),
+        "critic": torch.optim.Adam(critic_params.values(True, True), lr=algo.critic_lr, fused=True),
+    }
+    loss_keys = {"actor": "loss_actor", "critic": spec.critic_loss_key}
+    if algo.name == "sac":
+        optimizers["alpha"] = torch.optim.Adam([loss.log_alpha], lr=algo.alpha_lr)
+        loss_keys["alpha"] = "loss_alpha"
     return Agent(
         loss=loss,
         updater=updater,
         exploration_policy=policy,
         eval_policy=actor,
-        optim_actor=optim_actor,
-        optim_critic=optim_critic,
+        optimizers=optimizers,
+        loss_keys=loss_keys,
+        critic_params=critic_params,
+        policy_delay=int(getattr(algo, "policy_delay", 1)),
         max_grad_norm=cfg.optim.max_grad_norm,
     )

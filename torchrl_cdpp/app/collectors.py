@@ -13,8 +13,9 @@ process. How stale the exploring policy can be with each kind:
   parallel.
 * ``multi_async``: :class:`~torchrl.collectors.MultiAsyncCollector`, workers keep collecting
   while the learner updates; a batch can come from weights one or more update rounds old.
-* ``ray``: TorchRL's Ray collector, the workers are Ray actors (``pip install -e '.[ray]'``);
-  as ``multi_async`` for staleness, plus the network's transfer time.
+
+``ray`` (TorchRL's Ray collector) is not offered yet: with TorchRL 0.14 its weight
+synchronisation to the Ray actors timed out in our tests on a local Ray instance.
 
 ``collector.env_per_collector > 1`` batches environments inside each collector (a
 :class:`~torchrl.envs.ParallelEnv` of that many processes for ``sync``, a
@@ -31,7 +32,7 @@ from torchrl_cdpp.app.envs import make_env
 
 __all__ = ["COLLECTOR_KINDS", "make_collector", "make_train_env"]
 
-COLLECTOR_KINDS = ("sync", "multi_sync", "multi_async", "ray")
+COLLECTOR_KINDS = ("sync", "multi_sync", "multi_async")
 
 
 def _env_factory(cfg, seed: int):
@@ -56,7 +57,9 @@ def make_train_env(cfg, seed: int, *, in_worker: bool = False) -> EnvBase:
     return env
 
 
-def make_collector(cfg, policy, *, seed: int, total_frames: int, init_random_frames: int, policy_device):
+def make_collector(
+    cfg, policy, *, seed: int, total_frames: int, init_random_frames: int, policy_device
+):
     """The collector named by ``cfg.collector.kind`` (see the module docstring)."""
     kind = cfg.collector.kind
     common = {
@@ -71,22 +74,12 @@ def make_collector(cfg, policy, *, seed: int, total_frames: int, init_random_fra
         return Collector(make_train_env(cfg, seed), policy, device="cpu", **common)
     workers = cfg.collector.num_workers
     env_fns = [
-        functools.partial(make_train_env, cfg, seed + 1000 * i, in_worker=True) for i in range(workers)
+        functools.partial(make_train_env, cfg, seed + 1000 * i, in_worker=True)
+        for i in range(workers)
     ]
     if kind in ("multi_sync", "multi_async"):
         from torchrl.collectors import MultiAsyncCollector, MultiSyncCollector
 
         cls = MultiSyncCollector if kind == "multi_sync" else MultiAsyncCollector
         return cls(env_fns, policy, **common)
-    if kind == "ray":
-        from torchrl.collectors.distributed import RayCollector
-
-        return RayCollector(
-            env_fns,
-            policy,
-            num_collectors=workers,
-            sync=False,
-            ray_init_config={"num_cpus": workers + 1},
-            **common,
-        )
     raise ValueError(f"collector.kind={kind!r} is invalid: must be one of {COLLECTOR_KINDS}")

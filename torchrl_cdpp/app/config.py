@@ -30,6 +30,8 @@ __all__ = [
     "Config",
     "ConfigError",
     "DDPGConfig",
+    "SACConfig",
+    "TD3Config",
     "EnvConfig",
     "EvaluateConfig",
     "LoggerConfig",
@@ -48,7 +50,7 @@ MISSING: Any = "???"
 ENV_BACKENDS = ("auto", "dm_control", "gym")
 CDPP_NAMES = ("cdpp", "cdpp_b")
 OPERATORS = ("mellowmax", "boltzmann")
-COLLECTOR_KINDS = ("sync", "multi_sync", "multi_async", "ray")
+COLLECTOR_KINDS = ("sync", "multi_sync", "multi_async")
 ACTIVATIONS = ("relu", "tanh", "elu")
 LOGGER_BACKENDS = ("csv", "wandb", "tensorboard", "none")
 WANDB_MODES = ("online", "offline")
@@ -108,6 +110,32 @@ class DDPGConfig(AlgoConfig):
 
 
 @dataclass
+class TD3Config(AlgoConfig):
+    """TD3 baseline (TorchRL TD3Loss) with its usual settings."""
+
+    name: str = "td3"
+    tau: float = 5e-3
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    exploration_noise_std: float = 0.1
+    policy_noise: float = 0.2  # target policy smoothing noise
+    noise_clip: float = 0.5
+    policy_delay: int = 2  # critic updates per actor (and target) update
+
+
+@dataclass
+class SACConfig(AlgoConfig):
+    """SAC baseline (TorchRL SACLoss) with automatic entropy tuning."""
+
+    name: str = "sac"
+    tau: float = 5e-3
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    alpha_lr: float = 3e-4
+    alpha_init: float = 1.0
+
+
+@dataclass
 class CollectorConfig:
     """Data collection; frame counts are environment steps seen by the agent."""
 
@@ -115,8 +143,8 @@ class CollectorConfig:
     init_random_frames: int = 10_000
     frames_per_batch: int = 100
     env_per_collector: int = 1
-    kind: str = "sync"  # sync | multi_sync | multi_async | ray (torchrl_cdpp.app.collectors)
-    num_workers: int = 2  # collector processes / Ray actors for the multi and ray kinds
+    kind: str = "sync"  # sync | multi_sync | multi_async (torchrl_cdpp.app.collectors)
+    num_workers: int = 2  # collector processes for the multi kinds
 
 
 @dataclass
@@ -233,6 +261,8 @@ def register_configs() -> None:
     store.store(group="env", name="env_schema", node=EnvConfig)
     store.store(group="algo", name="cdpp_schema", node=CDPPConfig)
     store.store(group="algo", name="ddpg_schema", node=DDPGConfig)
+    store.store(group="algo", name="td3_schema", node=TD3Config)
+    store.store(group="algo", name="sac_schema", node=SACConfig)
     store.store(group="logger", name="logger_schema", node=LoggerConfig)
     store.store(name="evaluate_config", node=EvaluateConfig)
 
@@ -336,13 +366,21 @@ def _check_env(env: Any) -> None:
 
 def _check_algo(algo: Any) -> None:
     name = _get(algo, "algo", "name")
-    _choice("algo.name", name, (*CDPP_NAMES, "ddpg"))
+    _choice("algo.name", name, (*CDPP_NAMES, "ddpg", "td3", "sac"))
     _unit_interval("algo.gamma", _get(algo, "algo", "gamma"))
     _unit_interval("algo.tau", _get(algo, "algo", "tau"))
     _positive("algo.actor_lr", _get(algo, "algo", "actor_lr"))
     _positive("algo.critic_lr", _get(algo, "algo", "critic_lr"))
-    if name == "ddpg":
+    if name in ("ddpg", "td3"):
         _non_negative("algo.exploration_noise_std", _get(algo, "algo", "exploration_noise_std"))
+    if name == "td3":
+        _non_negative("algo.policy_noise", _get(algo, "algo", "policy_noise"))
+        _non_negative("algo.noise_clip", _get(algo, "algo", "noise_clip"))
+        _int("algo.policy_delay", _get(algo, "algo", "policy_delay"), 1)
+    if name == "sac":
+        _positive("algo.alpha_lr", _get(algo, "algo", "alpha_lr"))
+        _positive("algo.alpha_init", _get(algo, "algo", "alpha_init"))
+    if name not in CDPP_NAMES:
         return
     _positive("algo.eta", _get(algo, "algo", "eta"))
     _int("algo.num_samples", _get(algo, "algo", "num_samples"), 1)

@@ -21,14 +21,15 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_cdpp.app.agents import Agent, make_agent
-from torchrl_cdpp.app.collectors import make_collector
 from torchrl_cdpp.app.checkpoint import (
     load_checkpoint,
     rng_state,
     save_checkpoint,
     set_rng_state,
 )
+from torchrl_cdpp.app.collectors import make_collector
 from torchrl_cdpp.app.config import ConfigError
+from torchrl_cdpp.app.diagnostics import overestimation, policy_shift
 from torchrl_cdpp.app.envs import make_env
 from torchrl_cdpp.app.faults import GracefulStop, NonFiniteError, first_non_finite
 from torchrl_cdpp.app.metrics import MetricsWriter, make_torchrl_logger
@@ -64,14 +65,20 @@ def _env_kwargs(cfg) -> dict:
 
 
 @torch.no_grad()
-def evaluate(env, policy, num_episodes: int, max_steps: int = 100_000) -> list[float]:
-    """Returns of ``num_episodes`` deterministic episodes (``ExplorationType.DETERMINISTIC``)."""
-    returns = []
+def evaluate(
+    env, policy, num_episodes: int, max_steps: int = 100_000, *, return_rollouts: bool = False
+):
+    """Returns of ``num_episodes`` deterministic episodes (``ExplorationType.DETERMINISTIC``).
+
+    With ``return_rollouts=True``, also the episodes themselves (for the diagnostics).
+    """
+    returns, rollouts = [], []
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(num_episodes):
             rollout = env.rollout(max_steps, policy, break_when_any_done=True)
             returns.append(rollout["next", "reward"].sum().item())
-    return returns
+            rollouts.append(rollout)
+    return (returns, rollouts) if return_rollouts else returns
 
 
 def _finished_episode_returns(data: TensorDictBase) -> torch.Tensor:
@@ -200,6 +207,7 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
     next_ckpt = (frames // cfg.checkpoint.interval + 1) * cfg.checkpoint.interval
     pending_updates = 0.0
     last_eval = math.nan
+    probe = probe_actions = None  # fixed replay states for diag/policy_shift
     status = "finished"
     start = time.perf_counter()
     tic, tic_frames = start, frames
@@ -220,7 +228,9 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
                 data = data.reshape(-1)
                 frames += data.numel()
                 buffer.extend(data.to(device))
-                agent.exploration_policy[-1].step(data.numel())
+                step_schedule = getattr(agent.exploration_policy[-1], "step", None)
+                if step_schedule is not None:  # the annealing hook of exploration modules
+                    step_schedule(data.numel())
 
                 train_log = {}
                 returns = _finished_episode_returns(data)
@@ -235,8 +245,11 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
                         collector.update_policy_weights_()
                         # Stack, then one host sync per batch rather than one per update.
                         mean = torch.stack(losses).mean()
-                        for key in ("loss_value", "loss_actor", "pred_value", "target_value"):
-                            train_log[f"train/{key}"] = mean[key]
+                        train_log["train/loss_value"] = mean[agent.loss_keys["critic"]]
+                        train_log["train/loss_actor"] = mean["loss_actor"]
+                        for key in ("pred_value", "target_value", "alpha"):
+                            if key in mean.keys():
+                                train_log[f"train/{key}"] = mean[key]
                         check_finite(train_log)
                 now = time.perf_counter()
                 train_log["time/fps"] = (frames - tic_frames) / max(now - tic, 1e-9)
@@ -245,12 +258,24 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
 
                 if frames >= next_eval or frames >= total:
                     next_eval += cfg.logger.eval_iter
-                    eval_returns = evaluate(eval_env, agent.eval_policy, cfg.logger.eval_episodes)
-                    last_eval = float(np.mean(eval_returns))
-                    metrics.log(
-                        {"eval/return": last_eval, "eval/return_std": float(np.std(eval_returns))},
-                        step=frames,
+                    eval_returns, rollouts = evaluate(
+                        eval_env, agent.eval_policy, cfg.logger.eval_episodes, return_rollouts=True
                     )
+                    last_eval = float(np.mean(eval_returns))
+                    eval_log = {
+                        "eval/return": last_eval,
+                        "eval/return_std": float(np.std(eval_returns)),
+                    }
+                    if frames > learning_starts:
+                        eval_log["diag/overestimation"] = overestimation(
+                            agent, rollouts, cfg.algo.gamma
+                        )
+                        if probe is None:
+                            probe = buffer.sample(256).select("observation").clone()
+                        shift, probe_actions = policy_shift(agent.eval_policy, probe, probe_actions)
+                        if not math.isnan(shift):
+                            eval_log["diag/policy_shift"] = shift
+                    metrics.log(eval_log, step=frames)
                     tqdm.write(
                         f"frames={frames} eval/return={last_eval:.1f} "
                         f"fps={train_log['time/fps']:.0f}",

@@ -1,0 +1,185 @@
+"""Analysis of a benchmark suite: curves, steps-to-threshold, overestimation, tables.
+
+    python -m torchrl_cdpp.app.analysis benchmarks/results/cheetah100k [--threshold 300]
+
+Reads ``<results>/<task>/<algo>/seed<k>/metrics.csv`` (the app's long format) and writes, in
+``<results>/analysis/``: ``curves_<task>.png`` (mean and standard-deviation band of the
+evaluation return per algorithm, the paper's Fig. 3 style), ``steps_to_threshold_<task>.png``
+(Fig. 4 style), ``overestimation_<task>.png`` (Fig. 11 style) and ``summary.md`` (return at each
+budget, final and max, mean +- std over seeds, with the number of seeds that reached it).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+__all__ = ["load_suite", "main", "summary_table"]
+
+
+def load_suite(results: Path):
+    """All runs of a suite as one DataFrame: ``task, algo, seed, step, key, value``."""
+    import pandas as pd
+
+    frames = []
+    for metrics in sorted(Path(results).glob("*/*/seed*/metrics.csv")):
+        seed_dir = metrics.parent
+        df = pd.read_csv(metrics)
+        df["seed"] = int(seed_dir.name.removeprefix("seed"))
+        df["algo"] = seed_dir.parent.name
+        df["task"] = seed_dir.parent.parent.name
+        frames.append(df)
+    if not frames:
+        raise FileNotFoundError(f"no <task>/<algo>/seed<k>/metrics.csv under {results}")
+    return pd.concat(frames, ignore_index=True)
+
+
+def _curves(df, key: str):
+    rows = df[df["key"] == key]
+    return rows.pivot_table(index="step", columns=["algo", "seed"], values="value")
+
+
+def _plot_bands(df, key: str, ylabel: str, title: str, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    table = _curves(df, key)
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    for algo in sorted({a for a, _ in table.columns}):
+        runs = table[algo]
+        mean, std = runs.mean(axis=1), runs.std(axis=1).fillna(0)
+        line = ax.plot(mean.index, mean, label=f"{algo} ({runs.shape[1]} seeds)")[0]
+        ax.fill_between(mean.index, mean - std, mean + std, color=line.get_color(), alpha=0.2)
+    if key.startswith("diag/"):
+        ax.axhline(0, color="black", lw=0.8)
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def steps_to_threshold(df, threshold: float):
+    """First evaluation step at which each run's return reaches ``threshold`` (NaN if never)."""
+    import numpy as np
+
+    table = _curves(df, "eval/return")
+    out = {}
+    for column in table.columns:
+        series = table[column].dropna()
+        hit = series[series >= threshold]
+        out[column] = hit.index[0] if len(hit) else np.nan
+    return out
+
+
+def _plot_threshold(df, threshold: float, title: str, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    steps = steps_to_threshold(df, threshold)
+    algos = sorted({a for a, _ in steps})
+    means, stds, labels = [], [], []
+    for algo in algos:
+        values = np.array([v for (a, _), v in steps.items() if a == algo], dtype=float)
+        reached = values[~np.isnan(values)]
+        means.append(reached.mean() if len(reached) else np.nan)
+        stds.append(reached.std() if len(reached) else 0.0)
+        labels.append(f"{algo}\n{len(reached)}/{len(values)} reached")
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    ax.bar(labels, np.nan_to_num(means), yerr=stds, capsize=4)
+    ax.set_ylabel(f"steps to eval return >= {threshold:g}")
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def summary_table(df, budgets: list[int]) -> str:
+    """Markdown: return at each budget and final / max, mean +- std over seeds, per algorithm."""
+    table = _curves(df, "eval/return")
+    header = ["algo", "seeds"] + [f"return @ {b // 1000}k" for b in budgets] + ["final", "max"]
+    lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
+
+    def fmt(values) -> str:
+        values = values.dropna()
+        if not len(values):
+            return "-"
+        return f"{values.mean():.1f} +- {values.std(ddof=0):.1f} (n={len(values)})"
+
+    for algo in sorted({a for a, _ in table.columns}):
+        runs = table[algo]
+        cells = [algo, str(runs.shape[1])]
+        for budget in budgets:
+            at = runs.loc[runs.index <= budget]
+            cells.append(fmt(at.iloc[-1]) if len(at) and at.index[-1] == budget else "-")
+        cells.append(
+            fmt(runs.apply(lambda s: s.dropna().iloc[-1] if s.notna().any() else float("nan")))
+        )
+        cells.append(fmt(runs.max()))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> Path:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("results", type=Path)
+    parser.add_argument(
+        "--threshold", type=float, default=None, help="default: half the best mean final return"
+    )
+    parser.add_argument("--budgets", type=int, nargs="+", default=[25_000, 50_000, 100_000])
+    args = parser.parse_args(argv)
+    df = load_suite(args.results)
+    out = args.results / "analysis"
+    out.mkdir(parents=True, exist_ok=True)
+    sections = [f"# Suite `{args.results.name}`", ""]
+    for task, task_df in df.groupby("task"):
+        _plot_bands(
+            task_df,
+            "eval/return",
+            "evaluation return",
+            f"{task}: evaluation return",
+            out / f"curves_{task}.png",
+        )
+        if (task_df["key"] == "diag/overestimation").any():
+            _plot_bands(
+                task_df,
+                "diag/overestimation",
+                "predicted value - MC discounted return",
+                f"{task}: overestimation",
+                out / f"overestimation_{task}.png",
+            )
+        threshold = args.threshold
+        if threshold is None:
+            finals = _curves(task_df, "eval/return").ffill().iloc[-1].groupby(level=0).mean()
+            threshold = float(round(finals.max() / 2, 1))
+        _plot_threshold(
+            task_df,
+            threshold,
+            f"{task}: steps to return {threshold:g}",
+            out / f"steps_to_threshold_{task}.png",
+        )
+        sections += [
+            f"## {task}",
+            "",
+            summary_table(task_df, args.budgets),
+            "",
+            f"Threshold for the steps chart: {threshold:g}.",
+            "",
+        ]
+    (out / "summary.md").write_text("\n".join(sections))
+    print(f"wrote {out}")
+    return out
+
+
+if __name__ == "__main__":
+    main()
