@@ -71,7 +71,16 @@ def make_collector(
     if kind == "sync":
         from torchrl.collectors import Collector
 
-        return Collector(make_train_env(cfg, seed), policy, device="cpu", **common)
+        # compile=true also compiles the exploration policy (the Boltzmann actor's candidate
+        # scoring); cudagraphs=true captures it in a CUDA graph (GPU only, validated earlier).
+        return Collector(
+            make_train_env(cfg, seed),
+            policy,
+            device="cpu",
+            compile_policy=bool(cfg.compile),
+            cudagraph_policy=bool(cfg.cudagraphs),
+            **common,
+        )
     workers = cfg.collector.num_workers
     env_fns = [
         functools.partial(make_train_env, cfg, seed + 1000 * i, in_worker=True)
