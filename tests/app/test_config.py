@@ -126,7 +126,7 @@ def test_sweep_dir_is_under_multirun() -> None:
         (["algo.actor_lr=0"], "algo.actor_lr=0.0 is invalid: must be > 0"),
         (["algo.critic_lr=-1e-3"], "algo.critic_lr=-0.001 is invalid: must be > 0"),
         (["algo=ddpg", "algo.exploration_noise_std=-1"], "algo.exploration_noise_std=-1.0"),
-        (["algo.name=sac"], "algo.name='sac' is invalid: must be one of"),
+        (["algo.name=ppo"], "algo.name='ppo' is invalid: must be one of"),
         (["seed=-1"], "seed=-1 is invalid"),
         (["device=gpu"], "device='gpu' is invalid: must be 'cpu', 'cuda', 'cuda:N' or 'auto'"),
         (["cudagraphs=true"], "cudagraphs=True is invalid: needs a CUDA device"),

@@ -103,7 +103,11 @@ def test_frames_per_batch_must_split_across_workers_and_envs():
     ],
 )
 def test_cluster_launcher_presets_compose(launcher, plugin, key):
-    if importlib.util.find_spec(plugin) is None:
+    try:
+        found = importlib.util.find_spec(plugin) is not None
+    except ModuleNotFoundError:  # no hydra_plugins package at all
+        found = False
+    if not found:
         pytest.skip(f"{plugin} is not installed (pip install -e '.[cluster]')")
     register_configs()
     with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
