@@ -30,20 +30,25 @@ from torchrl.envs import EnvBase, ParallelEnv, SerialEnv
 
 from torchrl_cdpp.app.envs import make_env
 
-__all__ = ["COLLECTOR_KINDS", "make_collector", "make_train_env"]
+__all__ = ["COLLECTOR_KINDS", "env_from_config", "make_collector", "make_train_env"]
 
 COLLECTOR_KINDS = ("sync", "multi_sync", "multi_async")
 
 
-def _env_factory(cfg, seed: int):
-    return functools.partial(
-        make_env,
+def env_from_config(cfg, seed: int, *, from_pixels: bool = False) -> EnvBase:
+    """One environment of ``cfg.env`` (training, evaluation and video all build it this way)."""
+    return make_env(
         cfg.env.name,
         backend=cfg.env.backend,
         seed=seed,
         frame_skip=cfg.env.frame_skip,
         max_episode_steps=cfg.env.max_episode_steps,
+        from_pixels=from_pixels,
     )
+
+
+def _env_factory(cfg, seed: int):
+    return functools.partial(env_from_config, cfg, seed)
 
 
 def make_train_env(cfg, seed: int, *, in_worker: bool = False) -> EnvBase:

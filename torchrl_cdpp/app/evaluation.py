@@ -24,18 +24,12 @@ def evaluate_checkpoint(
 ) -> dict:
     """Returns ``{"returns": [...], "mean": m, "std": s, "frames": n, "video": path | None}``."""
     from torchrl_cdpp.app.agents import make_agent
-    from torchrl_cdpp.app.envs import make_env
+    from torchrl_cdpp.app.collectors import env_from_config
     from torchrl_cdpp.app.trainer import evaluate, resolve_device
 
     state = load_checkpoint(checkpoint_path)
     cfg = OmegaConf.create(state["config"])
-    env = make_env(
-        cfg.env.name,
-        backend=cfg.env.backend,
-        seed=seed,
-        frame_skip=cfg.env.frame_skip,
-        max_episode_steps=cfg.env.max_episode_steps,
-    )
+    env = env_from_config(cfg, seed)
     n_obs = env.observation_spec["observation"].shape[-1]
     agent = make_agent(cfg, n_obs, env.action_spec, resolve_device(device))
     agent.load_state_dict(state["agent"])

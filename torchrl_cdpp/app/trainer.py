@@ -27,10 +27,9 @@ from torchrl_cdpp.app.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
-from torchrl_cdpp.app.collectors import make_collector
+from torchrl_cdpp.app.collectors import env_from_config, make_collector
 from torchrl_cdpp.app.config import ConfigError
 from torchrl_cdpp.app.diagnostics import overestimation, policy_shift
-from torchrl_cdpp.app.envs import make_env
 from torchrl_cdpp.app.faults import GracefulStop, NonFiniteError, first_non_finite
 from torchrl_cdpp.app.metrics import MetricsWriter, make_torchrl_logger
 from torchrl_cdpp.app.plots import plot_learning_curve
@@ -54,14 +53,6 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
     np.random.seed(seed)
     random.seed(seed)
-
-
-def _env_kwargs(cfg) -> dict:
-    return {
-        "backend": cfg.env.backend,
-        "frame_skip": cfg.env.frame_skip,
-        "max_episode_steps": cfg.env.max_episode_steps,
-    }
 
 
 @torch.no_grad()
@@ -131,7 +122,7 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
     seed_everything(cfg.seed)
 
     # The evaluation env also gives the specs; training envs live in the collector.
-    eval_env = make_env(cfg.env.name, seed=cfg.seed + 10_000, device="cpu", **_env_kwargs(cfg))
+    eval_env = env_from_config(cfg, seed=cfg.seed + 10_000)
     n_obs = eval_env.observation_spec["observation"].shape[-1]
     agent: Agent = make_agent(cfg, n_obs, eval_env.action_spec, device)
     buffer = TensorDictReplayBuffer(

@@ -26,17 +26,10 @@ def record_episode(
     """
     import imageio.v2 as imageio
 
-    from torchrl_cdpp.app.envs import make_env
+    from torchrl_cdpp.app.collectors import env_from_config
 
     try:
-        env = make_env(
-            cfg.env.name,
-            backend=cfg.env.backend,
-            seed=cfg.seed if seed is None else seed,
-            frame_skip=cfg.env.frame_skip,
-            max_episode_steps=cfg.env.max_episode_steps,
-            from_pixels=True,
-        )
+        env = env_from_config(cfg, cfg.seed if seed is None else seed, from_pixels=True)
         with set_exploration_type(ExplorationType.DETERMINISTIC):
             rollout = env.rollout(max_steps, policy, break_when_any_done=True)
     except Exception as err:  # noqa: BLE001 - any GL failure means: no video here
