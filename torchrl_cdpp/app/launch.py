@@ -30,6 +30,25 @@ def _override_keys(overrides: list[str]) -> list[str]:
     return [o.split("=", 1)[0].lstrip("+~") for o in overrides]
 
 
+def _with_current_defaults(saved: DictConfig) -> DictConfig:
+    """A saved run config on today's schema: keys added since the run take their defaults."""
+    from torchrl_cdpp.app.config import CDPPConfig, Config, DDPGConfig, SACConfig, TD3Config
+
+    schemas = {
+        "cdpp": CDPPConfig,
+        "cdpp_b": CDPPConfig,
+        "ddpg": DDPGConfig,
+        "td3": TD3Config,
+        "sac": SACConfig,
+    }
+    name = OmegaConf.select(saved, "algo.name")
+    if name not in schemas:
+        raise ConfigError(
+            f"algo.name={name!r} is invalid in the run's config.yaml: must be one of {sorted(schemas)}"
+        )
+    return OmegaConf.merge(OmegaConf.structured(Config(algo=schemas[name]())), saved)
+
+
 def prepare_run(
     cfg: DictConfig, output_dir: str | Path, overrides: list[str]
 ) -> tuple[DictConfig, Path]:
@@ -50,7 +69,7 @@ def prepare_run(
                 f"resume={cfg.resume!r} is invalid: expected a run directory with config.yaml and "
                 "checkpoints/last.pt"
             )
-        saved = OmegaConf.load(saved_path)
+        saved = _with_current_defaults(OmegaConf.load(saved_path))
         for key in _override_keys(overrides):
             same = OmegaConf.select(cfg, key) == OmegaConf.select(saved, key)
             if not key.startswith(RESUMABLE_KEYS) and not same:
