@@ -1,0 +1,6 @@
+- env=cheetah-run
+- algo=cdpp_b
+- seed=0
+- collector.total_frames=100000
+- logger.eval_iter=5000
+- checkpoint.interval=5000
