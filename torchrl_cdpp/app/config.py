@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 __all__ = [
+    "ALGO_SCHEMAS",
     "AlgoConfig",
     "CDPPConfig",
     "CheckpointConfig",
@@ -232,6 +233,16 @@ def validate_evaluate_config(cfg: Any) -> None:
             checkpoint,
             "must be the path of an existing checkpoint file (e.g. <run dir>/checkpoints/last.pt)",
         )
+
+
+#: The algorithm schemas by ``algo.name`` (CDPP-B is the CDPP schema with another operator).
+ALGO_SCHEMAS: dict[str, type] = {
+    "cdpp": CDPPConfig,
+    "cdpp_b": CDPPConfig,
+    "ddpg": DDPGConfig,
+    "td3": TD3Config,
+    "sac": SACConfig,
+}
 
 
 def config_dir() -> Path:

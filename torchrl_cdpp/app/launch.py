@@ -32,21 +32,14 @@ def _override_keys(overrides: list[str]) -> list[str]:
 
 def _with_current_defaults(saved: DictConfig) -> DictConfig:
     """A saved run config on today's schema: keys added since the run take their defaults."""
-    from torchrl_cdpp.app.config import CDPPConfig, Config, DDPGConfig, SACConfig, TD3Config
+    from torchrl_cdpp.app.config import ALGO_SCHEMAS, Config
 
-    schemas = {
-        "cdpp": CDPPConfig,
-        "cdpp_b": CDPPConfig,
-        "ddpg": DDPGConfig,
-        "td3": TD3Config,
-        "sac": SACConfig,
-    }
     name = OmegaConf.select(saved, "algo.name")
-    if name not in schemas:
+    if name not in ALGO_SCHEMAS:
         raise ConfigError(
-            f"algo.name={name!r} is invalid in the run's config.yaml: must be one of {sorted(schemas)}"
+            f"algo.name={name!r} is invalid in the run's config.yaml: must be one of {sorted(ALGO_SCHEMAS)}"
         )
-    return OmegaConf.merge(OmegaConf.structured(Config(algo=schemas[name]())), saved)
+    return OmegaConf.merge(OmegaConf.structured(Config(algo=ALGO_SCHEMAS[name]())), saved)
 
 
 def prepare_run(

@@ -14,7 +14,7 @@ import warnings
 from collections.abc import Mapping
 from pathlib import Path
 
-__all__ = ["MetricsWriter", "make_torchrl_logger", "read_metrics"]
+__all__ = ["MetricsWriter", "make_torchrl_logger"]
 
 HEADER = ("step", "key", "value")
 
@@ -88,13 +88,6 @@ class MetricsWriter:
             os.fsync(f.fileno())
         os.replace(tmp, path)
         return dropped
-
-
-def read_metrics(path: str | os.PathLike):
-    """Loads a ``metrics.csv`` as a pandas DataFrame with columns ``step, key, value``."""
-    import pandas as pd
-
-    return pd.read_csv(path)
 
 
 def make_torchrl_logger(cfg, run_dir: Path, config: dict, run_id: str | None = None):
