@@ -1,7 +1,8 @@
 """Environment steps/s of the app's collectors with the CDPP exploration policy (no learning).
 
 Compares ``collector.kind=sync`` (one env), batched envs (``env_per_collector=2``, a
-ParallelEnv) and ``multi_sync`` / ``multi_async`` with 2 workers, on the same task and policy.
+ParallelEnv), ``multi_sync`` / ``multi_async`` with 2 workers and ``ray`` with 2 actors on a
+local Ray instance (when Ray is installed), on the same task and policy.
 
     python benchmarks/collection_speed.py --env cheetah-run --frames 4000
 """
@@ -9,6 +10,7 @@ ParallelEnv) and ``multi_sync`` / ``multi_async`` with 2 workers, on the same ta
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import os
 import time
 
@@ -25,6 +27,7 @@ SETTINGS = [
     ("sync, 2 batched envs (ParallelEnv)", {"kind": "sync", "env_per_collector": 2}),
     ("multi_sync, 2 workers", {"kind": "multi_sync", "num_workers": 2}),
     ("multi_async, 2 workers", {"kind": "multi_async", "num_workers": 2}),
+    ("ray, 2 actors (local instance)", {"kind": "ray", "num_workers": 2}),
 ]
 
 
@@ -64,6 +67,9 @@ def main() -> None:
     print("| collection | env steps/s |")
     print("| --- | --- |")
     for name, collector in SETTINGS:
+        if collector["kind"] == "ray" and importlib.util.find_spec("ray") is None:
+            print(f"| {name} | skipped: Ray is not installed |")
+            continue
         cfg = OmegaConf.structured(Config(algo=CDPPConfig()))
         cfg.env.name = args.env
         cfg.collector.frames_per_batch = args.frames_per_batch

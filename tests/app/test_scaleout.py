@@ -10,8 +10,11 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
+from tensordict.nn import TensorDictModule
 
+from torchrl_cdpp.app.collectors import make_collector
 from torchrl_cdpp.app.config import ConfigError, config_dir, register_configs, validate_config
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -73,11 +76,51 @@ def test_multi_async_collects_and_trains(tmp_path):
     check_trained(run_dir, proc)
 
 
-def test_ray_kind_is_refused_with_a_clear_message(tmp_path):
-    # TorchRL 0.14's RayCollector weight sync timed out on a local Ray instance: not offered yet.
-    _, proc = train(tmp_path, "collector.kind=ray")
-    assert proc.returncode == 2
-    assert "collector.kind" in proc.stderr and "multi_sync" in proc.stderr
+def test_ray_collector_trains_on_a_local_ray_instance(tmp_path):
+    pytest.importorskip("ray", reason="Ray is not installed (pip install -e '.[ray]')")
+    run_dir, proc = train(tmp_path, "collector.kind=ray", "collector.num_workers=2")
+    check_trained(run_dir, proc)
+
+
+def _compose(*overrides: str):
+    register_configs()
+    with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
+        return compose("config", overrides=list(overrides))
+
+
+@pytest.mark.parametrize("kind", ["sync", "multi_sync", "ray"])
+def test_new_weights_reach_the_collecting_policy_before_the_next_batch(kind):
+    if kind == "ray":
+        pytest.importorskip("ray", reason="Ray is not installed (pip install -e '.[ray]')")
+    cfg = _compose(
+        "env=Pendulum-v1",
+        f"collector.kind={kind}",
+        "collector.num_workers=2",
+        "collector.frames_per_batch=20",
+    )
+    # A constant policy: every action of a batch shows which weights collected it.
+    linear = torch.nn.Linear(3, 1)
+    with torch.no_grad():
+        linear.weight.zero_()
+        linear.bias.fill_(0.5)
+    policy = TensorDictModule(linear, in_keys=["observation"], out_keys=["action"])
+    collector = make_collector(
+        cfg, policy, seed=0, total_frames=60, init_random_frames=0, policy_device="cpu"
+    )
+    try:
+        batches = iter(collector)
+        assert torch.allclose(next(batches)["action"], torch.tensor(0.5))
+        with torch.no_grad():
+            linear.bias.fill_(-1.0)
+        collector.update_policy_weights_()
+        assert torch.allclose(next(batches)["action"], torch.tensor(-1.0))
+    finally:
+        collector.shutdown()
+
+
+def test_ray_needs_a_cpu_learner():
+    with pytest.raises(ConfigError, match="device='cuda' is invalid"):
+        validate_config(_compose("collector.kind=ray", "device=cuda"))
 
 
 def test_frames_per_batch_must_split_across_workers_and_envs():

@@ -14,8 +14,14 @@ process. How stale the exploring policy can be with each kind:
 * ``multi_async``: :class:`~torchrl.collectors.MultiAsyncCollector`, workers keep collecting
   while the learner updates; a batch can come from weights one or more update rounds old.
 
-``ray`` (TorchRL's Ray collector) is not offered yet: with TorchRL 0.14 its weight
-synchronisation to the Ray actors timed out in our tests on a local Ray instance.
+* ``ray``: TorchRL's Ray collector (``Collector(backend="ray")``), ``collector.num_workers``
+  Ray actors, each running a TorchRL ``Collector``, on a local Ray instance or on the cluster at
+  ``collector.ray_address``. Collection is synchronous: the learner asks every actor for its
+  share of a batch, updates, then pushes the new weights (TorchRL's Ray weight-sync scheme)
+  before asking again, so the staleness is the same as ``multi_sync``.
+
+A local Ray instance starts its workers at normal priority (``RAY_worker_niceness=0`` unless
+set): Ray's default of nice 15 lets a busy learner starve its own collectors on a small machine.
 
 ``collector.env_per_collector > 1`` batches environments inside each collector (a
 :class:`~torchrl.envs.ParallelEnv` of that many processes for ``sync``, a
@@ -25,9 +31,12 @@ synchronisation to the Ray actors timed out in our tests on a local Ray instance
 from __future__ import annotations
 
 import functools
+import os
 
+import torch
 from torchrl.envs import EnvBase, ParallelEnv, SerialEnv
 
+from torchrl_cdpp.app.config import ConfigError
 from torchrl_cdpp.app.envs import make_env
 
 __all__ = ["COLLECTOR_KINDS", "env_from_config", "make_collector", "make_train_env"]
@@ -96,4 +105,39 @@ def make_collector(
 
         cls = MultiSyncCollector if kind == "multi_sync" else MultiAsyncCollector
         return cls(env_fns, policy, **common)
+    if kind == "ray":
+        return _make_ray_collector(cfg, policy, env_fns, common)
     raise ValueError(f"collector.kind={kind!r} is invalid: must be one of {COLLECTOR_KINDS}")
+
+
+def _make_ray_collector(cfg, policy, env_fns, common):
+    """TorchRL's Ray collector: one remote ``Collector`` per worker, synchronous batches."""
+    from torchrl.collectors import Collector
+
+    if torch.device(common["policy_device"]).type != "cpu":
+        raise ConfigError(
+            f"device={cfg.device} is invalid: must resolve to 'cpu' with collector.kind=ray"
+        )
+    address = cfg.collector.ray_address
+    workers = len(env_fns)
+    ray_init = {"address": address, "include_dashboard": False, "log_to_driver": False}
+    if address is None:
+        # A local instance: enough logical CPUs for every actor (more actors than cores would
+        # otherwise wait for resources forever), and workers at the learner's priority.
+        ray_init["num_cpus"] = max(os.cpu_count() or 1, workers)
+        os.environ.setdefault("RAY_worker_niceness", "0")
+    collector = Collector(
+        env_fns,
+        policy,
+        backend="ray",
+        num_collectors=workers,
+        sync=True,
+        backend_options={
+            "ray_init_config": ray_init,
+            "remote_configs": {"num_cpus": 1, "num_gpus": 0},
+        },
+        **common,
+    )
+    # The first push also connects TorchRL's weight-sync scheme to every actor.
+    collector.update_policy_weights_()
+    return collector

@@ -16,6 +16,7 @@ Example:
 
 from __future__ import annotations
 
+import importlib.util
 import re
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -51,7 +52,7 @@ MISSING: Any = "???"
 ENV_BACKENDS = ("auto", "dm_control", "gym")
 CDPP_NAMES = ("cdpp", "cdpp_b")
 OPERATORS = ("mellowmax", "boltzmann")
-COLLECTOR_KINDS = ("sync", "multi_sync", "multi_async")
+COLLECTOR_KINDS = ("sync", "multi_sync", "multi_async", "ray")
 ACTIVATIONS = ("relu", "tanh", "elu")
 LOGGER_BACKENDS = ("csv", "wandb", "tensorboard", "none")
 WANDB_MODES = ("online", "offline")
@@ -144,8 +145,10 @@ class CollectorConfig:
     init_random_frames: int = 10_000
     frames_per_batch: int = 100
     env_per_collector: int = 1
-    kind: str = "sync"  # sync | multi_sync | multi_async (torchrl_cdpp.app.collectors)
-    num_workers: int = 2  # collector processes for the multi kinds
+    kind: str = "sync"  # sync | multi_sync | multi_async | ray (torchrl_cdpp.app.collectors)
+    num_workers: int = 2  # collector processes (multi kinds) or Ray actors (ray)
+    # kind=ray: the cluster to join ("auto", "ray://head:10001"); null starts a local instance.
+    ray_address: str | None = None
 
 
 @dataclass
@@ -425,6 +428,12 @@ def _check_collector(collector: Any) -> None:
     _choice("collector.kind", kind, COLLECTOR_KINDS)
     workers = _get(collector, "collector", "num_workers")
     _int("collector.num_workers", workers, 1)
+    address = _get(collector, "collector", "ray_address")
+    if address is not None and (not isinstance(address, str) or not address.strip()):
+        _fail("collector.ray_address", address, "must be null (a local instance) or a Ray address")
+    # Checked here, before any environment or network is built.
+    if kind == "ray" and importlib.util.find_spec("ray") is None:
+        _fail("collector.kind", kind, "needs Ray: pip install -e '.[ray]'")
     if kind != "sync" and per_batch % (workers * num_envs):
         _fail(
             "collector.frames_per_batch",
@@ -491,7 +500,12 @@ def validate_config(cfg: Any) -> None:
     _check_top_level(cfg)
     _check_env(_get(cfg, "", "env"))
     _check_algo(_get(cfg, "", "algo"))
-    _check_collector(_get(cfg, "", "collector"))
+    collector = _get(cfg, "", "collector")
+    _check_collector(collector)
+    device = _get(cfg, "", "device")
+    if _get(collector, "collector", "kind") == "ray" and device.startswith("cuda"):
+        # The policy travels pickled to CPU-only Ray actors; a CUDA learner is not wired up yet.
+        _fail("device", device, "must be 'cpu' or 'auto' with collector.kind=ray")
     buffer_size = _get(_get(cfg, "", "replay_buffer"), "replay_buffer", "size")
     _int("replay_buffer.size", buffer_size, 1)
     _check_optim(_get(cfg, "", "optim"), buffer_size)

@@ -262,7 +262,9 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
                             agent, rollouts, cfg.algo.gamma
                         )
                         if probe is None:
-                            probe = buffer.sample(256).select("observation").clone()
+                            # Indexing, not sample(256): the buffer's own batch size is the training one.
+                            index = torch.randint(len(buffer), (256,))
+                            probe = buffer[index].select("observation").clone()
                         shift, probe_actions = policy_shift(agent.eval_policy, probe, probe_actions)
                         if not math.isnan(shift):
                             eval_log["diag/policy_shift"] = shift
