@@ -1,9 +1,10 @@
 """Run a benchmark suite: every algorithm x seed on a task, through examples/cdpp.py.
 
 Each run writes benchmarks/results/<suite>/<task>/<algo>/seed<k>/ (metrics.csv, config.yaml,
-learning_curve.png; checkpoints are not committed). Runs execute ``--jobs`` at a time, each with
-one torch thread. A run that already finished is skipped; one that was interrupted is resumed
-from its checkpoint, so the same command continues a suite after a stop.
+learning_curve.png, stdout.log and checkpoints/last.pt, committed so that a stopped suite
+resumes from a clone). Runs execute ``--jobs`` at a time, each with one torch thread. A run
+that already finished is skipped; one that was interrupted is resumed from its checkpoint, so
+the same command continues a suite after a stop.
 
     python benchmarks/run_suite.py --suite cheetah100k --task cheetah-run --frames 100000
     python -m torchrl_cdpp.app.analysis benchmarks/results/cheetah100k
