@@ -1,6 +1,6 @@
 seed: 0
 device: cpu
-resume: null
+resume: /work/main/benchmarks/results/cheetah100k/cheetah-run/sac/seed0
 compile: false
 cudagraphs: false
 env:

@@ -1,6 +1,2 @@
-- env=cheetah-run
-- algo=cdpp_b
-- seed=0
+- resume=/work/main/benchmarks/results/cheetah100k/cheetah-run/cdpp_b/seed0
 - collector.total_frames=100000
-- logger.eval_iter=5000
-- checkpoint.interval=5000
