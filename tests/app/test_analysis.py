@@ -7,7 +7,14 @@ from pathlib import Path
 
 import pytest
 
-from torchrl_cdpp.app.analysis import load_suite, main, steps_to_threshold, summary_table
+from torchrl_cdpp.app.analysis import (
+    complete_runs,
+    load_suite,
+    main,
+    overestimation_table,
+    steps_to_threshold,
+    summary_table,
+)
 
 
 def write_run(path: Path, returns: list[float], over: list[float]) -> None:
@@ -66,6 +73,32 @@ def test_main_writes_plots_and_summary(suite):
     ):
         assert (out / name).stat().st_size > 1000
     assert "| cdpp |" in (out / "summary.md").read_text()
+
+
+def test_overestimation_table_means_per_run_then_over_seeds(suite):
+    table = overestimation_table(load_suite(suite), after=10_000)
+    cdpp = next(line for line in table.splitlines() if line.startswith("| cdpp"))
+    ddpg = next(line for line in table.splitlines() if line.startswith("| ddpg"))
+    assert cdpp == "| cdpp | 2 | 2.8 +- 0.0 (n=2) | 1.5 +- 0.0 (n=2) | 1.0 +- 0.0 (n=2) |"
+    assert ddpg == "| ddpg | 2 | 35.0 +- 0.0 (n=2) | 45.0 +- 0.0 (n=2) | 50.0 +- 0.0 (n=2) |"
+
+
+def test_runs_in_progress_are_left_out_and_listed(suite):
+    # A third seed stopped after two evaluations: it must not pull the curves or the table.
+    write_run(suite / "cheetah-run" / "cdpp" / "seed2", [0.0, 0.0], [99, 99])
+    df, incomplete = complete_runs(load_suite(suite))
+    assert incomplete == {("cdpp", 2): 10000}
+    assert set(zip(df["algo"], df["seed"], strict=True)) == {
+        ("cdpp", 0),
+        ("cdpp", 1),
+        ("ddpg", 0),
+        ("ddpg", 1),
+    }
+    summary = (main([str(suite), "--budgets", "10000", "20000"]) / "summary.md").read_text()
+    assert "cdpp seed2 at 10000" in summary
+    assert "| cdpp | 2 | 305.0 +- 5.0 (n=2)" in summary  # seed 2 is not averaged in
+    # With an explicit budget no run is complete yet.
+    assert complete_runs(load_suite(suite), frames=25_000)[0].empty
 
 
 def test_empty_results_dir_is_a_clear_error(tmp_path):

@@ -1,12 +1,17 @@
 """Analysis of a benchmark suite: curves, steps-to-threshold, overestimation, tables.
 
-    python -m torchrl_cdpp.app.analysis benchmarks/results/cheetah100k [--threshold 300]
+    python -m torchrl_cdpp.app.analysis benchmarks/results/cheetah100k [--frames 100000]
 
 Reads ``<results>/<task>/<algo>/seed<k>/metrics.csv`` (the app's long format) and writes, in
 ``<results>/analysis/``: ``curves_<task>.png`` (mean and standard-deviation band of the
 evaluation return per algorithm, the paper's Fig. 3 style), ``steps_to_threshold_<task>.png``
 (Fig. 4 style), ``overestimation_<task>.png`` (Fig. 11 style) and ``summary.md`` (return at each
-budget, final and max, mean +- std over seeds, with the number of seeds that reached it).
+budget, final and max, mean +- std over seeds, with the number of seeds that reached it, and the
+mean overestimation per algorithm).
+
+Only complete runs enter the plots and tables: those whose last evaluation is at ``--frames``
+(default: the latest evaluation step of any run of the task). Runs still in progress are listed
+in ``summary.md`` with the step they reached, so a partial suite cannot pass for a finished one.
 """
 
 from __future__ import annotations
@@ -14,7 +19,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-__all__ = ["load_suite", "main", "summary_table"]
+__all__ = ["complete_runs", "load_suite", "main", "overestimation_table", "summary_table"]
 
 
 def load_suite(results: Path):
@@ -32,6 +37,49 @@ def load_suite(results: Path):
     if not frames:
         raise FileNotFoundError(f"no <task>/<algo>/seed<k>/metrics.csv under {results}")
     return pd.concat(frames, ignore_index=True)
+
+
+def complete_runs(df, frames: int | None = None):
+    """Split a task's runs into complete ones and the last step of each incomplete one.
+
+    A run is complete when its last ``eval/return`` is at ``frames`` or beyond (default: the
+    latest evaluation step of any run in ``df``). Returns ``(df of complete runs, {(algo,
+    seed): last step})``.
+    """
+    evals = df[df["key"] == "eval/return"]
+    last = evals.groupby(["algo", "seed"])["step"].max()
+    target = int(last.max()) if frames is None else frames
+    incomplete = {run: int(step) for run, step in last.items() if step < target}
+    keep = ~df.set_index(["algo", "seed"]).index.isin(list(incomplete))
+    return df[keep], incomplete
+
+
+def overestimation_table(df, after: int) -> str:
+    """Markdown: mean ``diag/overestimation`` per run, then mean +- std over seeds per algorithm.
+
+    Three columns: over all evaluations, over evaluations after step ``after``, and at the last.
+    """
+    table = _curves(df, "diag/overestimation")
+    header = ["algo", "seeds", "all evaluations", f"after {after // 1000}k", "last evaluation"]
+    lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
+    for algo in sorted({a for a, _ in table.columns}):
+        runs = table[algo]
+        per_run = [
+            runs.mean(),
+            runs.loc[runs.index > after].mean(),
+            runs.apply(lambda s: s.dropna().iloc[-1] if s.notna().any() else float("nan")),
+        ]
+        lines.append(
+            "| " + " | ".join([algo, str(runs.shape[1])] + [_fmt(v) for v in per_run]) + " |"
+        )
+    return "\n".join(lines)
+
+
+def _fmt(values) -> str:
+    values = values.dropna()
+    if not len(values):
+        return "-"
+    return f"{values.mean():.1f} +- {values.std(ddof=0):.1f} (n={len(values)})"
 
 
 def _curves(df, key: str):
@@ -108,22 +156,16 @@ def summary_table(df, budgets: list[int]) -> str:
     header = ["algo", "seeds"] + [f"return @ {b // 1000}k" for b in budgets] + ["final", "max"]
     lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
 
-    def fmt(values) -> str:
-        values = values.dropna()
-        if not len(values):
-            return "-"
-        return f"{values.mean():.1f} +- {values.std(ddof=0):.1f} (n={len(values)})"
-
     for algo in sorted({a for a, _ in table.columns}):
         runs = table[algo]
         cells = [algo, str(runs.shape[1])]
         for budget in budgets:
             at = runs.loc[runs.index <= budget]
-            cells.append(fmt(at.iloc[-1]) if len(at) and at.index[-1] == budget else "-")
+            cells.append(_fmt(at.iloc[-1]) if len(at) and at.index[-1] == budget else "-")
         cells.append(
-            fmt(runs.apply(lambda s: s.dropna().iloc[-1] if s.notna().any() else float("nan")))
+            _fmt(runs.apply(lambda s: s.dropna().iloc[-1] if s.notna().any() else float("nan")))
         )
-        cells.append(fmt(runs.max()))
+        cells.append(_fmt(runs.max()))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -137,12 +179,22 @@ def main(argv: list[str] | None = None) -> Path:
         "--threshold", type=float, default=None, help="default: half the best mean final return"
     )
     parser.add_argument("--budgets", type=int, nargs="+", default=[25_000, 50_000, 100_000])
+    parser.add_argument(
+        "--frames",
+        type=int,
+        default=None,
+        help="a run is complete when it was evaluated at this step (default: the latest step)",
+    )
     args = parser.parse_args(argv)
     df = load_suite(args.results)
     out = args.results / "analysis"
     out.mkdir(parents=True, exist_ok=True)
     sections = [f"# Suite `{args.results.name}`", ""]
     for task, task_df in df.groupby("task"):
+        task_df, incomplete = complete_runs(task_df, args.frames)
+        if task_df.empty:
+            sections += [f"## {task}", "", "No complete run yet.", ""]
+            continue
         _plot_bands(
             task_df,
             "eval/return",
@@ -168,14 +220,33 @@ def main(argv: list[str] | None = None) -> Path:
             f"{task}: steps to return {threshold:g}",
             out / f"steps_to_threshold_{task}.png",
         )
+        complete = sorted(set(zip(task_df["algo"], task_df["seed"], strict=True)))
         sections += [
             f"## {task}",
+            "",
+            "Complete runs: " + ", ".join(f"{a} seed{k}" for a, k in complete) + ".",
             "",
             summary_table(task_df, args.budgets),
             "",
             f"Threshold for the steps chart: {threshold:g}.",
             "",
         ]
+        if incomplete:
+            sections += [
+                "Not included (in progress): "
+                + ", ".join(f"{a} seed{k} at {step}" for (a, k), step in sorted(incomplete.items()))
+                + ".",
+                "",
+            ]
+        if (task_df["key"] == "diag/overestimation").any():
+            after = max(args.budgets) // 2
+            sections += [
+                "Overestimation (`diag/overestimation`: predicted value minus Monte Carlo "
+                "discounted return), per run mean, then mean +- std over seeds:",
+                "",
+                overestimation_table(task_df, after),
+                "",
+            ]
     (out / "summary.md").write_text("\n".join(sections))
     print(f"wrote {out}")
     return out
