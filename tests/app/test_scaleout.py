@@ -116,6 +116,10 @@ def test_new_weights_reach_the_collecting_policy_before_the_next_batch(kind):
         assert torch.allclose(next(batches)["action"], torch.tensor(-1.0))
     finally:
         collector.shutdown()
+        if kind == "ray":  # the local instance started in this process: free its CPUs
+            import ray
+
+            ray.shutdown()
 
 
 def test_ray_needs_a_cpu_learner():
