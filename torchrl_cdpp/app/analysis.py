@@ -67,12 +67,17 @@ def overestimation_table(df, after: int) -> str:
         per_run = [
             runs.mean(),
             runs.loc[runs.index > after].mean(),
-            runs.apply(lambda s: s.dropna().iloc[-1] if s.notna().any() else float("nan")),
+            _last(runs),
         ]
         lines.append(
             "| " + " | ".join([algo, str(runs.shape[1])] + [_fmt(v) for v in per_run]) + " |"
         )
     return "\n".join(lines)
+
+
+def _last(runs):
+    """Each run's (column's) last non-missing value."""
+    return runs.apply(lambda s: s.dropna().iloc[-1] if s.notna().any() else float("nan"))
 
 
 def _fmt(values) -> str:
@@ -162,9 +167,7 @@ def summary_table(df, budgets: list[int]) -> str:
         for budget in budgets:
             at = runs.loc[runs.index <= budget]
             cells.append(_fmt(at.iloc[-1]) if len(at) and at.index[-1] == budget else "-")
-        cells.append(
-            _fmt(runs.apply(lambda s: s.dropna().iloc[-1] if s.notna().any() else float("nan")))
-        )
+        cells.append(_fmt(_last(runs)))
         cells.append(_fmt(runs.max()))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
