@@ -1,4 +1,4 @@
-"""The suite analysis: curves, steps-to-threshold, overestimation and the summary table."""
+"""The suite analysis: curves, steps-to-threshold, diagnostics, stability and the summary."""
 
 from __future__ import annotations
 
@@ -9,9 +9,12 @@ import pytest
 
 from torchrl_cdpp.app.analysis import (
     complete_runs,
+    diagnostic_table,
+    largest_drop,
     load_suite,
     main,
     overestimation_table,
+    stability_table,
     steps_to_threshold,
     summary_table,
 )
@@ -26,6 +29,9 @@ def write_run(path: Path, returns: list[float], over: list[float]) -> None:
             step = (i + 1) * 5000
             writer.writerow([step, "eval/return", ret])
             writer.writerow([step, "diag/overestimation", gap])
+            # As in the app: no shift at the first evaluation (nothing to compare with).
+            if i:
+                writer.writerow([step, "diag/policy_shift", 0.1 * gap])
             writer.writerow([step, "time/fps", 50.0])
 
 
@@ -69,10 +75,13 @@ def test_main_writes_plots_and_summary(suite):
     for name in (
         "curves_cheetah-run.png",
         "overestimation_cheetah-run.png",
+        "policy_shift_cheetah-run.png",
         "steps_to_threshold_cheetah-run.png",
     ):
         assert (out / name).stat().st_size > 1000
-    assert "| cdpp |" in (out / "summary.md").read_text()
+    summary = (out / "summary.md").read_text()
+    assert "| cdpp |" in summary
+    assert "Stability" in summary and "Policy shift" in summary
 
 
 def test_overestimation_table_means_per_run_then_over_seeds(suite):
@@ -81,6 +90,24 @@ def test_overestimation_table_means_per_run_then_over_seeds(suite):
     ddpg = next(line for line in table.splitlines() if line.startswith("| ddpg"))
     assert cdpp == "| cdpp | 2 | 2.8 +- 0.0 (n=2) | 1.5 +- 0.0 (n=2) | 1.0 +- 0.0 (n=2) |"
     assert ddpg == "| ddpg | 2 | 35.0 +- 0.0 (n=2) | 45.0 +- 0.0 (n=2) | 50.0 +- 0.0 (n=2) |"
+
+
+def test_policy_shift_table_skips_the_first_evaluation(suite):
+    table = diagnostic_table(load_suite(suite), "diag/policy_shift", after=10_000)
+    ddpg = next(line for line in table.splitlines() if line.startswith("| ddpg"))
+    # Shifts 3, 4, 5 (0.1 x the gaps 30, 40, 50): the first evaluation has none.
+    assert ddpg == "| ddpg | 2 | 4.0 +- 0.0 (n=2) | 4.5 +- 0.0 (n=2) | 5.0 +- 0.0 (n=2) |"
+
+
+def test_largest_drop_measures_falls_below_the_running_best(suite):
+    write_run(suite / "cheetah-run" / "td3" / "seed0", [100, 400, 150, 300], [0, 0, 0, 0])
+    write_run(suite / "cheetah-run" / "td3" / "seed1", [100, 200, 180, 50], [0, 0, 0, 0])
+    df = load_suite(suite)
+    drops = largest_drop(df)
+    assert drops[("td3", 0)] == 250 and drops[("td3", 1)] == 150
+    assert drops[("cdpp", 0)] == 0  # a curve that never goes down
+    td3 = next(line for line in stability_table(df).splitlines() if line.startswith("| td3"))
+    assert td3 == "| td3 | 2 | 200.0 +- 50.0 (n=2) | 1.5 +- 0.5 (n=2) |"
 
 
 def test_runs_in_progress_are_left_out_and_listed(suite):

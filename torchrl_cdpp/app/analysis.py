@@ -5,9 +5,10 @@
 Reads ``<results>/<task>/<algo>/seed<k>/metrics.csv`` (the app's long format) and writes, in
 ``<results>/analysis/``: ``curves_<task>.png`` (mean and standard-deviation band of the
 evaluation return per algorithm, the paper's Fig. 3 style), ``steps_to_threshold_<task>.png``
-(Fig. 4 style), ``overestimation_<task>.png`` (Fig. 11 style) and ``summary.md`` (return at each
-budget, final and max, mean +- std over seeds, with the number of seeds that reached it, and the
-mean overestimation per algorithm).
+(Fig. 4 style), ``overestimation_<task>.png`` (Fig. 11 style), ``policy_shift_<task>.png``
+(Fig. 10 style) and ``summary.md``: the return at each budget, final and max, mean +- std over
+seeds with the number of seeds that reached it; the largest drop of each curve below its
+running best (stability); and the mean overestimation and policy shift per algorithm.
 
 Only complete runs enter the plots and tables: those whose last evaluation is at ``--frames``
 (default: the latest evaluation step of any run of the task). Runs still in progress are listed
@@ -19,7 +20,16 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-__all__ = ["complete_runs", "load_suite", "main", "overestimation_table", "summary_table"]
+__all__ = [
+    "complete_runs",
+    "diagnostic_table",
+    "largest_drop",
+    "load_suite",
+    "main",
+    "overestimation_table",
+    "stability_table",
+    "summary_table",
+]
 
 
 def load_suite(results: Path):
@@ -54,12 +64,12 @@ def complete_runs(df, frames: int | None = None):
     return df[keep], incomplete
 
 
-def overestimation_table(df, after: int) -> str:
-    """Markdown: mean ``diag/overestimation`` per run, then mean +- std over seeds per algorithm.
+def diagnostic_table(df, key: str, after: int) -> str:
+    """Markdown: mean of a ``diag/*`` metric per run, then mean +- std over seeds per algorithm.
 
     Three columns: over all evaluations, over evaluations after step ``after``, and at the last.
     """
-    table = _curves(df, "diag/overestimation")
+    table = _curves(df, key)
     header = ["algo", "seeds", "all evaluations", f"after {after // 1000}k", "last evaluation"]
     lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
     for algo in sorted({a for a, _ in table.columns}):
@@ -71,6 +81,45 @@ def overestimation_table(df, after: int) -> str:
         ]
         lines.append(
             "| " + " | ".join([algo, str(runs.shape[1])] + [_fmt(v) for v in per_run]) + " |"
+        )
+    return "\n".join(lines)
+
+
+def overestimation_table(df, after: int) -> str:
+    """:func:`diagnostic_table` of ``diag/overestimation`` (the paper's Fig. 11 quantity)."""
+    return diagnostic_table(df, "diag/overestimation", after)
+
+
+def largest_drop(df):
+    """Per run, the largest fall of the evaluation return below its own best so far.
+
+    ``max_t (max_{t' <= t} R_t' - R_t)``: 0 for a curve that never goes down, large for one
+    that collapses after learning. A simple, assumption-free reading of the paper's "more
+    stable" claim (Sec. V), computed on the same evaluations as the curves.
+    """
+    table = _curves(df, "eval/return")
+    return (table.cummax() - table).max()
+
+
+def stability_table(df) -> str:
+    """Markdown: :func:`largest_drop` and the number of evaluations that fell, per algorithm."""
+    table = _curves(df, "eval/return")
+    drops = largest_drop(df)
+    falls = (table.diff() < 0).sum()
+    header = ["algo", "seeds", "largest drop below the running best", "evaluations that fell"]
+    lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
+    for algo in sorted({a for a, _ in table.columns}):
+        lines.append(
+            "| "
+            + " | ".join(
+                [
+                    algo,
+                    str(table[algo].shape[1]),
+                    _fmt(drops[algo]),
+                    _fmt(falls[algo].astype(float)),
+                ]
+            )
+            + " |"
         )
     return "\n".join(lines)
 
@@ -213,6 +262,14 @@ def main(argv: list[str] | None = None) -> Path:
                 f"{task}: overestimation",
                 out / f"overestimation_{task}.png",
             )
+        if (task_df["key"] == "diag/policy_shift").any():
+            _plot_bands(
+                task_df,
+                "diag/policy_shift",
+                "mean ||mu(s) - mu_prev(s)|| on fixed replay states",
+                f"{task}: policy shift between evaluations",
+                out / f"policy_shift_{task}.png",
+            )
         threshold = args.threshold
         if threshold is None:
             finals = _curves(task_df, "eval/return").ffill().iloc[-1].groupby(level=0).mean()
@@ -241,13 +298,28 @@ def main(argv: list[str] | None = None) -> Path:
                 + ".",
                 "",
             ]
+        sections += [
+            "Stability of the learning curves (per run, then mean +- std over seeds):",
+            "",
+            stability_table(task_df),
+            "",
+        ]
+        after = max(args.budgets) // 2
         if (task_df["key"] == "diag/overestimation").any():
-            after = max(args.budgets) // 2
             sections += [
                 "Overestimation (`diag/overestimation`: predicted value minus Monte Carlo "
                 "discounted return), per run mean, then mean +- std over seeds:",
                 "",
                 overestimation_table(task_df, after),
+                "",
+            ]
+        if (task_df["key"] == "diag/policy_shift").any():
+            sections += [
+                "Policy shift (`diag/policy_shift`: mean L2 distance between the deterministic "
+                "actions of consecutive evaluations on fixed replay states), per run mean, then "
+                "mean +- std over seeds:",
+                "",
+                diagnostic_table(task_df, "diag/policy_shift", after),
                 "",
             ]
     (out / "summary.md").write_text("\n".join(sections))
