@@ -1,6 +1,6 @@
 seed: 2
 device: cpu
-resume: null
+resume: /work/main/benchmarks/results/cheetah100k/cheetah-run/td3/seed2
 compile: true
 cudagraphs: false
 env:

@@ -1,7 +1,2 @@
-- env=cheetah-run
-- algo=td3
-- seed=2
+- resume=/work/main/benchmarks/results/cheetah100k/cheetah-run/td3/seed2
 - collector.total_frames=100000
-- logger.eval_iter=5000
-- checkpoint.interval=5000
-- compile=true
