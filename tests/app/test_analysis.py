@@ -107,7 +107,8 @@ def test_largest_drop_measures_falls_below_the_running_best(suite):
     assert drops[("td3", 0)] == 250 and drops[("td3", 1)] == 150
     assert drops[("cdpp", 0)] == 0  # a curve that never goes down
     td3 = next(line for line in stability_table(df).splitlines() if line.startswith("| td3"))
-    assert td3 == "| td3 | 2 | 200.0 +- 50.0 (n=2) | 1.5 +- 0.5 (n=2) |"
+    # Relative to the ranges 300 and 150: 83.3% and 100%.
+    assert td3 == "| td3 | 2 | 200.0 +- 50.0 (n=2) | 91.7 +- 8.3 (n=2) | 1.5 +- 0.5 (n=2) |"
 
 
 def test_runs_in_progress_are_left_out_and_listed(suite):

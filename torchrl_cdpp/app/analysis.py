@@ -102,25 +102,25 @@ def largest_drop(df):
 
 
 def stability_table(df) -> str:
-    """Markdown: :func:`largest_drop` and the number of evaluations that fell, per algorithm."""
+    """Markdown: :func:`largest_drop`, absolute and as a share of each run's return range
+    (max - min, so that returns of any sign and scale compare), and the number of
+    evaluations that were lower than the one before, per algorithm."""
     table = _curves(df, "eval/return")
     drops = largest_drop(df)
+    relative = 100 * drops / (table.max() - table.min())
     falls = (table.diff() < 0).sum()
-    header = ["algo", "seeds", "largest drop below the running best", "evaluations that fell"]
+    header = [
+        "algo",
+        "seeds",
+        "largest drop below the running best",
+        "same, % of the run's range",
+        "evaluations that fell",
+    ]
     lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
     for algo in sorted({a for a, _ in table.columns}):
-        lines.append(
-            "| "
-            + " | ".join(
-                [
-                    algo,
-                    str(table[algo].shape[1]),
-                    _fmt(drops[algo]),
-                    _fmt(falls[algo].astype(float)),
-                ]
-            )
-            + " |"
-        )
+        cells = [algo, str(table[algo].shape[1]), _fmt(drops[algo]), _fmt(relative[algo])]
+        cells.append(_fmt(falls[algo].astype(float)))
+        lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
