@@ -9,6 +9,7 @@ import pytest
 
 from torchrl_cdpp.app.analysis import (
     complete_runs,
+    default_threshold,
     diagnostic_table,
     largest_drop,
     load_suite,
@@ -61,6 +62,14 @@ def test_steps_to_threshold(suite):
     steps = steps_to_threshold(load_suite(suite), 300)
     assert steps[("cdpp", 0)] == 10000 and steps[("cdpp", 1)] == 10000
     assert all(v != v for (algo, _), v in steps.items() if algo == "ddpg")  # never reached: NaN
+
+
+def test_default_threshold_is_halfway_from_the_start_to_the_best_final(suite, tmp_path):
+    # First evaluations 100, 110, 50, 60 (mean 80); best mean final: cdpp's 600.
+    assert default_threshold(load_suite(suite)) == 340.0
+    # Negative returns (Pendulum-like): halfway from -1400 to -200, not half of -200.
+    write_run(tmp_path / "p" / "Pendulum-v1" / "sac" / "seed0", [-1400, -600, -200], [0, 0, 0])
+    assert default_threshold(load_suite(tmp_path / "p")) == -800.0
 
 
 def test_summary_table_reports_budgets_final_and_max(suite):

@@ -22,6 +22,7 @@ from pathlib import Path
 
 __all__ = [
     "complete_runs",
+    "default_threshold",
     "diagnostic_table",
     "largest_drop",
     "load_suite",
@@ -124,6 +125,11 @@ def stability_table(df) -> str:
     return "\n".join(lines)
 
 
+def _first(runs):
+    """Each run's (column's) first non-missing value."""
+    return runs.apply(lambda s: s.dropna().iloc[0] if s.notna().any() else float("nan"))
+
+
 def _last(runs):
     """Each run's (column's) last non-missing value."""
     return runs.apply(lambda s: s.dropna().iloc[-1] if s.notna().any() else float("nan"))
@@ -179,6 +185,18 @@ def steps_to_threshold(df, threshold: float):
     return out
 
 
+def default_threshold(df) -> float:
+    """Halfway from the mean first evaluation to the best algorithm's mean final return.
+
+    Measured from where the runs start rather than from 0, so that it also means something for
+    tasks whose returns are negative (Pendulum) or start far from 0.
+    """
+    table = _curves(df, "eval/return")
+    start = _first(table).mean()
+    best_final = _last(table).groupby(level=0).mean().max()
+    return float(round(start + (best_final - start) / 2, 1))
+
+
 def _plot_threshold(df, threshold: float, title: str, path: Path) -> None:
     import matplotlib
 
@@ -228,7 +246,10 @@ def main(argv: list[str] | None = None) -> Path:
     )
     parser.add_argument("results", type=Path)
     parser.add_argument(
-        "--threshold", type=float, default=None, help="default: half the best mean final return"
+        "--threshold",
+        type=float,
+        default=None,
+        help="default: halfway from the mean first evaluation to the best mean final return",
     )
     parser.add_argument("--budgets", type=int, nargs="+", default=[25_000, 50_000, 100_000])
     parser.add_argument(
@@ -270,10 +291,7 @@ def main(argv: list[str] | None = None) -> Path:
                 f"{task}: policy shift between evaluations",
                 out / f"policy_shift_{task}.png",
             )
-        threshold = args.threshold
-        if threshold is None:
-            finals = _curves(task_df, "eval/return").ffill().iloc[-1].groupby(level=0).mean()
-            threshold = float(round(finals.max() / 2, 1))
+        threshold = default_threshold(task_df) if args.threshold is None else args.threshold
         _plot_threshold(
             task_df,
             threshold,
