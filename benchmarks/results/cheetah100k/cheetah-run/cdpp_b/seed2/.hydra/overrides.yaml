@@ -1,0 +1,7 @@
+- env=cheetah-run
+- algo=cdpp_b
+- seed=2
+- collector.total_frames=100000
+- logger.eval_iter=5000
+- checkpoint.interval=5000
+- compile=true
