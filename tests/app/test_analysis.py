@@ -18,6 +18,7 @@ from torchrl_cdpp.app.analysis import (
     stability_table,
     steps_to_threshold,
     summary_table,
+    threshold_table,
 )
 
 
@@ -64,6 +65,12 @@ def test_steps_to_threshold(suite):
     assert all(v != v for (algo, _), v in steps.items() if algo == "ddpg")  # never reached: NaN
 
 
+def test_threshold_table_counts_seeds_and_averages_those_that_reached(suite):
+    table = threshold_table(load_suite(suite), 300)
+    assert "| cdpp | 2 of 2 | 10000 +- 0 (n=2) |" in table
+    assert "| ddpg | 0 of 2 | - |" in table
+
+
 def test_default_threshold_is_halfway_from_the_start_to_the_best_final(suite, tmp_path):
     # First evaluations 100, 110, 50, 60 (mean 80); best mean final: cdpp's 600.
     assert default_threshold(load_suite(suite)) == 340.0
@@ -91,6 +98,7 @@ def test_main_writes_plots_and_summary(suite):
     summary = (out / "summary.md").read_text()
     assert "| cdpp |" in summary
     assert "Stability" in summary and "Policy shift" in summary
+    assert "Steps to the threshold" in summary
 
 
 def test_overestimation_table_means_per_run_then_over_seeds(suite):

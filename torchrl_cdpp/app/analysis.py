@@ -30,6 +30,7 @@ __all__ = [
     "overestimation_table",
     "stability_table",
     "summary_table",
+    "threshold_table",
 ]
 
 
@@ -135,11 +136,12 @@ def _last(runs):
     return runs.apply(lambda s: s.dropna().iloc[-1] if s.notna().any() else float("nan"))
 
 
-def _fmt(values) -> str:
+def _fmt(values, digits: int = 1) -> str:
     values = values.dropna()
     if not len(values):
         return "-"
-    return f"{values.mean():.1f} +- {values.std(ddof=0):.1f} (n={len(values)})"
+    mean, std = values.mean(), values.std(ddof=0)
+    return f"{mean:.{digits}f} +- {std:.{digits}f} (n={len(values)})"
 
 
 def _curves(df, key: str):
@@ -183,6 +185,19 @@ def steps_to_threshold(df, threshold: float):
         hit = series[series >= threshold]
         out[column] = hit.index[0] if len(hit) else np.nan
     return out
+
+
+def threshold_table(df, threshold: float) -> str:
+    """Markdown: how many seeds reached ``threshold`` and their steps to it (mean +- std)."""
+    import pandas as pd
+
+    steps = pd.Series(steps_to_threshold(df, threshold), dtype=float)
+    header = ["algo", "seeds that reached it", f"steps to return >= {threshold:g}"]
+    lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
+    for algo, runs in steps.groupby(level=0):
+        reached = f"{int(runs.notna().sum())} of {len(runs)}"
+        lines.append(f"| {algo} | {reached} | {_fmt(runs, digits=0)} |")
+    return "\n".join(lines)
 
 
 def default_threshold(df) -> float:
@@ -306,7 +321,10 @@ def main(argv: list[str] | None = None) -> Path:
             "",
             summary_table(task_df, args.budgets),
             "",
-            f"Threshold for the steps chart: {threshold:g}.",
+            f"Steps to the threshold {threshold:g} (the first evaluation at or above it; "
+            "mean +- std over the seeds that reached it):",
+            "",
+            threshold_table(task_df, threshold),
             "",
         ]
         if incomplete:
