@@ -159,7 +159,8 @@ def _plot_bands(df, key: str, ylabel: str, title: str, path: Path) -> None:
     fig, ax = plt.subplots(figsize=(6.5, 4))
     for algo in sorted({a for a, _ in table.columns}):
         runs = table[algo]
-        mean, std = runs.mean(axis=1), runs.std(axis=1).fillna(0)
+        # The same (population) standard deviation as the tables.
+        mean, std = runs.mean(axis=1), runs.std(axis=1, ddof=0).fillna(0)
         line = ax.plot(mean.index, mean, label=f"{algo} ({runs.shape[1]} seeds)")[0]
         ax.fill_between(mean.index, mean - std, mean + std, color=line.get_color(), alpha=0.2)
     if key.startswith("diag/"):
