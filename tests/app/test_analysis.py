@@ -99,6 +99,8 @@ def test_main_writes_plots_and_summary(suite):
     assert "| cdpp |" in summary
     assert "Stability" in summary and "Policy shift" in summary
     assert "Steps to the threshold" in summary
+    # Policy shifts are small fractions of the action range: two digits in the summary.
+    assert "| ddpg | 2 | 4.00 +- 0.00 (n=2) |" in summary
 
 
 def test_overestimation_table_means_per_run_then_over_seeds(suite):

@@ -66,13 +66,13 @@ def complete_runs(df, frames: int | None = None):
     return df[keep], incomplete
 
 
-def diagnostic_table(df, key: str, after: int) -> str:
+def diagnostic_table(df, key: str, after: int, digits: int = 1) -> str:
     """Markdown: mean of a ``diag/*`` metric per run, then mean +- std over seeds per algorithm.
 
     Three columns: over all evaluations, over evaluations after step ``after``, and at the last.
     """
     table = _curves(df, key)
-    header = ["algo", "seeds", "all evaluations", f"after {after // 1000}k", "last evaluation"]
+    header = ["algo", "seeds", "all evaluations", f"after {after / 1000:g}k", "last evaluation"]
     lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
     for algo in sorted({a for a, _ in table.columns}):
         runs = table[algo]
@@ -82,7 +82,9 @@ def diagnostic_table(df, key: str, after: int) -> str:
             _last(runs),
         ]
         lines.append(
-            "| " + " | ".join([algo, str(runs.shape[1])] + [_fmt(v) for v in per_run]) + " |"
+            "| "
+            + " | ".join([algo, str(runs.shape[1])] + [_fmt(v, digits) for v in per_run])
+            + " |"
         )
     return "\n".join(lines)
 
@@ -356,7 +358,8 @@ def main(argv: list[str] | None = None) -> Path:
                 "actions of consecutive evaluations on fixed replay states), per run mean, then "
                 "mean +- std over seeds:",
                 "",
-                diagnostic_table(task_df, "diag/policy_shift", after),
+                # Shifts are fractions of the action range: two digits.
+                diagnostic_table(task_df, "diag/policy_shift", after, digits=2),
                 "",
             ]
     (out / "summary.md").write_text("\n".join(sections))

@@ -6,7 +6,8 @@
   return is known to within 1% of the discounted horizon count: ``gamma^(T - t) < 0.01`` or an
   episode that terminated (a truncated tail would otherwise look like overestimation). If an
   episode is too short for that (e.g. 200-step Pendulum with gamma = 0.99), its first half is
-  used and the value is biased upwards by the missing tail.
+  used and the gap is biased by the missing tail gamma^(T - t) V(s_T): upwards where rewards
+  are positive, downwards where they are negative (Pendulum's are <= 0).
 * ``diag/policy_shift`` (Fig. 10): mean L2 distance between the deterministic actions mu(s) of
   two consecutive evaluations on a fixed set of replay states (drawn at the first evaluation).
 """

@@ -1,0 +1,7 @@
+- env=Pendulum-v1
+- algo=sac
+- seed=2
+- collector.total_frames=15000
+- logger.eval_iter=1000
+- checkpoint.interval=5000
+- collector.init_random_frames=1000

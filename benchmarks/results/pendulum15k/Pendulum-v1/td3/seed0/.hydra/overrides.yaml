@@ -1,0 +1,7 @@
+- env=Pendulum-v1
+- algo=td3
+- seed=0
+- collector.total_frames=15000
+- logger.eval_iter=1000
+- checkpoint.interval=5000
+- collector.init_random_frames=1000
