@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import NamedTuple
 
 __all__ = [
     "complete_runs",
@@ -32,6 +33,38 @@ __all__ = [
     "summary_table",
     "threshold_table",
 ]
+
+
+class _Diagnostic(NamedTuple):
+    key: str  # in metrics.csv
+    name: str  # plot file: <name>_<task>.png
+    ylabel: str
+    title: str
+    heading: str  # above its table in summary.md
+    digits: int
+
+
+_DIAGNOSTICS = (
+    _Diagnostic(
+        "diag/overestimation",
+        "overestimation",
+        "predicted value - MC discounted return",
+        "overestimation",
+        "Overestimation (`diag/overestimation`: predicted value minus Monte Carlo discounted "
+        "return), per run mean, then mean +- std over seeds:",
+        1,
+    ),
+    _Diagnostic(
+        "diag/policy_shift",
+        "policy_shift",
+        "mean ||mu(s) - mu_prev(s)|| on fixed replay states",
+        "policy shift between evaluations",
+        "Policy shift (`diag/policy_shift`: mean L2 distance between the deterministic actions "
+        "of consecutive evaluations on fixed replay states), per run mean, then mean +- std "
+        "over seeds:",
+        2,  # shifts are fractions of the action range
+    ),
+)
 
 
 def load_suite(results: Path):
@@ -73,20 +106,12 @@ def diagnostic_table(df, key: str, after: int, digits: int = 1) -> str:
     """
     table = _curves(df, key)
     header = ["algo", "seeds", "all evaluations", f"after {after / 1000:g}k", "last evaluation"]
-    lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
-    for algo in sorted({a for a, _ in table.columns}):
+    rows = []
+    for algo in _algos(table):
         runs = table[algo]
-        per_run = [
-            runs.mean(),
-            runs.loc[runs.index > after].mean(),
-            _last(runs),
-        ]
-        lines.append(
-            "| "
-            + " | ".join([algo, str(runs.shape[1])] + [_fmt(v, digits) for v in per_run])
-            + " |"
-        )
-    return "\n".join(lines)
+        per_run = [runs.mean(), runs.loc[runs.index > after].mean(), _last(runs)]
+        rows.append([algo, str(runs.shape[1])] + [_fmt(v, digits) for v in per_run])
+    return _markdown(header, rows)
 
 
 def overestimation_table(df, after: int) -> str:
@@ -101,7 +126,10 @@ def largest_drop(df):
     that collapses after learning. A simple, assumption-free reading of the paper's "more
     stable" claim (Sec. V), computed on the same evaluations as the curves.
     """
-    table = _curves(df, "eval/return")
+    return _largest_drop(_curves(df, "eval/return"))
+
+
+def _largest_drop(table):
     return (table.cummax() - table).max()
 
 
@@ -110,7 +138,7 @@ def stability_table(df) -> str:
     (max - min, so that returns of any sign and scale compare), and the number of
     evaluations that were lower than the one before, per algorithm."""
     table = _curves(df, "eval/return")
-    drops = largest_drop(df)
+    drops = _largest_drop(table)
     relative = 100 * drops / (table.max() - table.min())
     falls = (table.diff() < 0).sum()
     header = [
@@ -120,22 +148,37 @@ def stability_table(df) -> str:
         "same, % of the run's range",
         "evaluations that fell",
     ]
-    lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
-    for algo in sorted({a for a, _ in table.columns}):
-        cells = [algo, str(table[algo].shape[1]), _fmt(drops[algo]), _fmt(relative[algo])]
-        cells.append(_fmt(falls[algo].astype(float)))
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    rows = [
+        [
+            algo,
+            str(table[algo].shape[1]),
+            _fmt(drops[algo]),
+            _fmt(relative[algo]),
+            _fmt(falls[algo]),
+        ]
+        for algo in _algos(table)
+    ]
+    return _markdown(header, rows)
 
 
 def _first(runs):
-    """Each run's (column's) first non-missing value."""
-    return runs.apply(lambda s: s.dropna().iloc[0] if s.notna().any() else float("nan"))
+    """Each run's (column's) first non-missing value (NaN for an empty column)."""
+    return runs.bfill().iloc[0]
 
 
 def _last(runs):
-    """Each run's (column's) last non-missing value."""
-    return runs.apply(lambda s: s.dropna().iloc[-1] if s.notna().any() else float("nan"))
+    """Each run's (column's) last non-missing value (NaN for an empty column)."""
+    return runs.ffill().iloc[-1]
+
+
+def _algos(table) -> list[str]:
+    """The algorithms of an ``(algo, seed)``-column table, sorted."""
+    return sorted({algo for algo, _ in table.columns})
+
+
+def _markdown(header: list[str], rows: list[list[str]]) -> str:
+    lines = [header, ["---"] * len(header), *rows]
+    return "\n".join("| " + " | ".join(cells) + " |" for cells in lines)
 
 
 def _fmt(values, digits: int = 1) -> str:
@@ -159,7 +202,7 @@ def _plot_bands(df, key: str, ylabel: str, title: str, path: Path) -> None:
 
     table = _curves(df, key)
     fig, ax = plt.subplots(figsize=(6.5, 4))
-    for algo in sorted({a for a, _ in table.columns}):
+    for algo in _algos(table):
         runs = table[algo]
         # The same (population) standard deviation as the tables.
         mean, std = runs.mean(axis=1), runs.std(axis=1, ddof=0).fillna(0)
@@ -192,15 +235,19 @@ def steps_to_threshold(df, threshold: float):
 
 def threshold_table(df, threshold: float) -> str:
     """Markdown: how many seeds reached ``threshold`` and their steps to it (mean +- std)."""
+    header = ["algo", "seeds that reached it", f"steps to return >= {threshold:g}"]
+    rows = [
+        [algo, f"{runs.notna().sum()} of {len(runs)}", _fmt(runs, digits=0)]
+        for algo, runs in _steps_by_algo(df, threshold)
+    ]
+    return _markdown(header, rows)
+
+
+def _steps_by_algo(df, threshold: float):
+    """:func:`steps_to_threshold` as a Series grouped by algorithm (NaN: never reached)."""
     import pandas as pd
 
-    steps = pd.Series(steps_to_threshold(df, threshold), dtype=float)
-    header = ["algo", "seeds that reached it", f"steps to return >= {threshold:g}"]
-    lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
-    for algo, runs in steps.groupby(level=0):
-        reached = f"{int(runs.notna().sum())} of {len(runs)}"
-        lines.append(f"| {algo} | {reached} | {_fmt(runs, digits=0)} |")
-    return "\n".join(lines)
+    return pd.Series(steps_to_threshold(df, threshold), dtype=float).groupby(level=0)
 
 
 def default_threshold(df) -> float:
@@ -220,19 +267,13 @@ def _plot_threshold(df, threshold: float, title: str, path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
 
-    steps = steps_to_threshold(df, threshold)
-    algos = sorted({a for a, _ in steps})
-    means, stds, labels = [], [], []
-    for algo in algos:
-        values = np.array([v for (a, _), v in steps.items() if a == algo], dtype=float)
-        reached = values[~np.isnan(values)]
-        means.append(reached.mean() if len(reached) else np.nan)
-        stds.append(reached.std() if len(reached) else 0.0)
-        labels.append(f"{algo}\n{len(reached)}/{len(values)} reached")
+    steps = _steps_by_algo(df, threshold)
+    labels = [f"{algo}\n{runs.notna().sum()}/{len(runs)} reached" for algo, runs in steps]
+    # Over the seeds that reached it, as in threshold_table; a bar of 0 where none did.
+    means, stds = steps.mean().fillna(0), steps.std(ddof=0).fillna(0)
     fig, ax = plt.subplots(figsize=(6.5, 4))
-    ax.bar(labels, np.nan_to_num(means), yerr=stds, capsize=4)
+    ax.bar(labels, means, yerr=stds, capsize=4)
     ax.set_ylabel(f"steps to eval return >= {threshold:g}")
     ax.set_title(title)
     fig.tight_layout()
@@ -244,18 +285,16 @@ def summary_table(df, budgets: list[int]) -> str:
     """Markdown: return at each budget and final / max, mean +- std over seeds, per algorithm."""
     table = _curves(df, "eval/return")
     header = ["algo", "seeds"] + [f"return @ {b // 1000}k" for b in budgets] + ["final", "max"]
-    lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
-
-    for algo in sorted({a for a, _ in table.columns}):
+    rows = []
+    for algo in _algos(table):
         runs = table[algo]
         cells = [algo, str(runs.shape[1])]
         for budget in budgets:
             at = runs.loc[runs.index <= budget]
             cells.append(_fmt(at.iloc[-1]) if len(at) and at.index[-1] == budget else "-")
-        cells.append(_fmt(_last(runs)))
-        cells.append(_fmt(runs.max()))
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+        cells += [_fmt(_last(runs)), _fmt(runs.max())]
+        rows.append(cells)
+    return _markdown(header, rows)
 
 
 def main(argv: list[str] | None = None) -> Path:
@@ -293,22 +332,6 @@ def main(argv: list[str] | None = None) -> Path:
             f"{task}: evaluation return",
             out / f"curves_{task}.png",
         )
-        if (task_df["key"] == "diag/overestimation").any():
-            _plot_bands(
-                task_df,
-                "diag/overestimation",
-                "predicted value - MC discounted return",
-                f"{task}: overestimation",
-                out / f"overestimation_{task}.png",
-            )
-        if (task_df["key"] == "diag/policy_shift").any():
-            _plot_bands(
-                task_df,
-                "diag/policy_shift",
-                "mean ||mu(s) - mu_prev(s)|| on fixed replay states",
-                f"{task}: policy shift between evaluations",
-                out / f"policy_shift_{task}.png",
-            )
         threshold = default_threshold(task_df) if args.threshold is None else args.threshold
         _plot_threshold(
             task_df,
@@ -344,22 +367,20 @@ def main(argv: list[str] | None = None) -> Path:
             "",
         ]
         after = max(args.budgets) // 2
-        if (task_df["key"] == "diag/overestimation").any():
+        for diag in _DIAGNOSTICS:
+            if not (task_df["key"] == diag.key).any():
+                continue
+            _plot_bands(
+                task_df,
+                diag.key,
+                diag.ylabel,
+                f"{task}: {diag.title}",
+                out / f"{diag.name}_{task}.png",
+            )
             sections += [
-                "Overestimation (`diag/overestimation`: predicted value minus Monte Carlo "
-                "discounted return), per run mean, then mean +- std over seeds:",
+                diag.heading,
                 "",
-                overestimation_table(task_df, after),
-                "",
-            ]
-        if (task_df["key"] == "diag/policy_shift").any():
-            sections += [
-                "Policy shift (`diag/policy_shift`: mean L2 distance between the deterministic "
-                "actions of consecutive evaluations on fixed replay states), per run mean, then "
-                "mean +- std over seeds:",
-                "",
-                # Shifts are fractions of the action range: two digits.
-                diagnostic_table(task_df, "diag/policy_shift", after, digits=2),
+                diagnostic_table(task_df, diag.key, after, diag.digits),
                 "",
             ]
     (out / "summary.md").write_text("\n".join(sections))
