@@ -17,6 +17,10 @@ OUT_KEYS = [
     "target_value",
     "pred_value_max",
     "target_value_max",
+    "kl_term",
+    "mellowmax_entropy",
+    "psi_spread",
+    "eta",
 ]
 
 

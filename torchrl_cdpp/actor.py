@@ -7,6 +7,10 @@ critic and executes one drawn with probabilities::
     p_j = softmax_j(beta * Psi^-(s, a_j))                                   (eq. 22, beta = 1)
 
 At evaluation (``ExplorationType.DETERMINISTIC``) it executes the actor's action ``mu(s)``.
+
+Every exploring call also writes, per row, the normalised entropy of that distribution
+(``sampling_entropy``: 1 is uniform, i.e. plain Gaussian noise around the actor; 0 is greedy), so
+that it travels with the collected data from any collector.
 """
 
 from __future__ import annotations
@@ -25,6 +29,13 @@ from torchrl_cdpp.sampling import (
     critic_on_candidates,
     monte_carlo_actions,
 )
+from torchrl_cdpp.temperature import (
+    AUTO,
+    BETA_TARGET_ENTROPY,
+    AutoTemperature,
+    check_temperature,
+    normalized_entropy,
+)
 from torchrl_cdpp.value import _params
 
 __all__ = ["BoltzmannSamplingActor", "BoltzmannSamplingModule", "boltzmann_sample"]
@@ -36,13 +47,15 @@ def _explores() -> bool:
     return mode is None or mode == ExplorationType.RANDOM
 
 
-def boltzmann_sample(candidates: torch.Tensor, psi: torch.Tensor, beta: float) -> torch.Tensor:
+def boltzmann_sample(
+    candidates: torch.Tensor, psi: torch.Tensor, beta: float | torch.Tensor
+) -> torch.Tensor:
     """Draws one candidate per row with probabilities ``softmax(beta * psi)`` (eq. 22).
 
     Args:
         candidates: shape ``[*B, n, action_dim]``.
         psi: the candidates' scores, shape ``[*B, n]``.
-        beta: inverse temperature (>= 0).
+        beta: inverse temperature (>= 0; a float or a 0-dim tensor).
 
     Returns:
         the drawn actions, shape ``[*B, action_dim]``.
@@ -78,6 +91,10 @@ class _WithParams(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         if not _explores():
             return self.module(tensordict)
+        return self.explore(tensordict)
+
+    def explore(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """The module with the exploration parameters, whatever the exploration type."""
         with _params(self.module, self.params):
             return self.module(tensordict)
 
@@ -95,14 +112,22 @@ class BoltzmannSamplingModule(TensorDictModuleBase):
         action_spec: bounded action spec (or a Composite holding ``action_key``).
         num_samples: ``m``, noisy candidates per state (the set has ``m + 1``). Paper: 50.
         noise_std: standard deviation of the candidates' noise (the paper's xi). Paper: 0.1.
-        beta: inverse temperature of the sampling softmax; 1 in eq. 22, 0 samples uniformly
-            from the candidates, large values pick the best-scored one.
+        beta: inverse temperature of the sampling softmax: a number >= 0 (1 in eq. 22; 0
+            samples uniformly from the candidates, large values pick the best-scored one), or
+            ``"auto"``: adapted by :meth:`adapt` (called in the update, on replay states) so
+            that the normalised entropy of eq. 22's distribution tracks
+            ``beta_target_entropy`` (:class:`~torchrl_cdpp.temperature.AutoTemperature`, reward
+            scale invariant; its state is in ``state_dict`` under ``beta_tuner``).
+        beta_target_entropy: the target of ``beta="auto"``, in ``(0, 1)``.
         action_key: the action entry. Defaults to ``"action"``.
         value_key: the critic's output entry. Defaults to ``"state_action_value"``.
         critic_params: parameters to run the critic with (e.g. the loss's target critic);
             ``None`` uses the critic's own.
         noise_std_end, annealing_num_steps: optional linear annealing of ``noise_std`` to
             ``noise_std_end`` over ``annealing_num_steps`` calls of :meth:`step` (frames).
+        entropy_key: where each exploring call writes the normalised entropy of every row's
+            sampling distribution (``[*B, 1]``). Defaults to ``"sampling_entropy"``. The mean of
+            the last call is also kept in the 0-dim buffer :attr:`sampling_entropy`.
     """
 
     def __init__(
@@ -112,12 +137,14 @@ class BoltzmannSamplingModule(TensorDictModuleBase):
         action_spec: TensorSpec,
         num_samples: int = 50,
         noise_std: float = 0.1,
-        beta: float = 1.0,
+        beta: float | str = 1.0,
+        beta_target_entropy: float = BETA_TARGET_ENTROPY,
         action_key: NestedKey = "action",
         value_key: NestedKey = "state_action_value",
         critic_params: TensorDictBase | None = None,
         noise_std_end: float | None = None,
         annealing_num_steps: int = 1,
+        entropy_key: NestedKey = "sampling_entropy",
     ) -> None:
         self.num_samples = check_num_samples(num_samples)
         self.noise_std_init = check_non_negative(noise_std, "noise_std")
@@ -127,7 +154,10 @@ class BoltzmannSamplingModule(TensorDictModuleBase):
             else check_non_negative(noise_std_end, "noise_std_end")
         )
         self.annealing_num_steps = check_num_samples(annealing_num_steps, "annealing_num_steps")
-        self.beta = check_non_negative(beta, "beta")
+        self.beta = check_temperature(beta, "beta", allow_zero=True)
+        tuner = (
+            AutoTemperature(beta_target_entropy, "beta_target_entropy") if beta == AUTO else None
+        )
         low, high = action_bounds(action_spec, action_key)
         super().__init__()
         self.action_key = unravel_key(action_key)
@@ -135,10 +165,14 @@ class BoltzmannSamplingModule(TensorDictModuleBase):
         self.critic = critic
         self.critic_params = critic_params
         self.state_keys = [k for k in critic.in_keys if unravel_key(k) != self.action_key]
+        self.entropy_key = unravel_key(entropy_key)
         self.in_keys = [*self.state_keys, self.action_key]
-        self.out_keys = [self.action_key]
+        self.out_keys = [self.action_key, self.entropy_key]
         self.register_buffer("low", low)
         self.register_buffer("high", high)
+        self.beta_tuner = tuner
+        # 1 until the first exploring call: nothing has been sampled yet.
+        self.register_buffer("sampling_entropy", torch.ones(()))
         self.noise_std = self.noise_std_init
         self._frames = 0
 
@@ -148,10 +182,11 @@ class BoltzmannSamplingModule(TensorDictModuleBase):
         progress = min(self._frames / self.annealing_num_steps, 1.0)
         self.noise_std = self.noise_std_init + progress * (self.noise_std_end - self.noise_std_init)
 
-    @torch.no_grad()
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        if not _explores():
-            return tensordict
+    def current_beta(self, psi: torch.Tensor | None = None) -> torch.Tensor | float:
+        """The inverse temperature in use (a 0-dim tensor with ``beta="auto"``)."""
+        return self.beta if self.beta_tuner is None else self.beta_tuner.temperature(psi)
+
+    def _scored_candidates(self, tensordict: TensorDictBase):
         centre = tensordict.get(self.action_key)
         candidates = monte_carlo_actions(
             centre, self.num_samples, self.noise_std, self.low, self.high
@@ -165,8 +200,31 @@ class BoltzmannSamplingModule(TensorDictModuleBase):
                 action_key=self.action_key,
                 value_key=self.value_key,
             )
-        tensordict.set(self.action_key, boltzmann_sample(candidates, psi, self.beta))
+        return candidates, psi
+
+    @torch.no_grad()
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if not _explores():
+            return tensordict
+        candidates, psi = self._scored_candidates(tensordict)
+        beta = self.current_beta(psi)
+        entropy = normalized_entropy(psi * beta)
+        self.sampling_entropy.copy_(entropy.mean())
+        tensordict.set(self.action_key, boltzmann_sample(candidates, psi, beta))
+        tensordict.set(self.entropy_key, entropy.unsqueeze(-1))
         return tensordict
+
+    @torch.no_grad()
+    def adapt(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """One step of ``beta="auto"`` on states whose centre actions are in ``tensordict``.
+
+        Returns the mean normalised sampling entropy of those states at the current ``beta``
+        (also for a fixed ``beta``, which is left unchanged).
+        """
+        _, psi = self._scored_candidates(tensordict)
+        if self.beta_tuner is None:
+            return normalized_entropy(psi * self.beta).mean()
+        return self.beta_tuner.step(psi)
 
 
 class BoltzmannSamplingActor(TensorDictSequential):
@@ -188,9 +246,9 @@ class BoltzmannSamplingActor(TensorDictSequential):
 
     Keyword Args:
         action_spec: bounded action spec (or a Composite holding ``action_key``).
-        num_samples, noise_std, beta, action_key, value_key, noise_std_end,
-            annealing_num_steps: see :class:`BoltzmannSamplingModule`. Paper: m = 50,
-            noise 0.1, beta = 1.
+        num_samples, noise_std, beta, beta_target_entropy, action_key, value_key,
+            noise_std_end, annealing_num_steps, entropy_key: see
+            :class:`BoltzmannSamplingModule`. Paper: m = 50, noise 0.1, beta = 1.
         actor_params, critic_params: parameters to run the networks with (by reference, so
             in-place updates such as :class:`~torchrl.objectives.SoftUpdate` are seen);
             ``None`` uses the networks' own. :meth:`from_loss` fills them from a loss.
@@ -222,13 +280,15 @@ class BoltzmannSamplingActor(TensorDictSequential):
         action_spec: TensorSpec,
         num_samples: int = 50,
         noise_std: float = 0.1,
-        beta: float = 1.0,
+        beta: float | str = 1.0,
+        beta_target_entropy: float = BETA_TARGET_ENTROPY,
         action_key: NestedKey = "action",
         value_key: NestedKey = "state_action_value",
         actor_params: TensorDictBase | None = None,
         critic_params: TensorDictBase | None = None,
         noise_std_end: float | None = None,
         annealing_num_steps: int = 1,
+        entropy_key: NestedKey = "sampling_entropy",
     ) -> None:
         sampler = BoltzmannSamplingModule(
             critic,
@@ -236,11 +296,13 @@ class BoltzmannSamplingActor(TensorDictSequential):
             num_samples=num_samples,
             noise_std=noise_std,
             beta=beta,
+            beta_target_entropy=beta_target_entropy,
             action_key=action_key,
             value_key=value_key,
             critic_params=critic_params,
             noise_std_end=noise_std_end,
             annealing_num_steps=annealing_num_steps,
+            entropy_key=entropy_key,
         )
         if actor_params is not None:
             actor = _WithParams(actor, actor_params)
@@ -273,3 +335,28 @@ class BoltzmannSamplingActor(TensorDictSequential):
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase, **kwargs) -> TensorDictBase:
         return super().forward(tensordict, **kwargs)
+
+    @torch.no_grad()
+    def adapt_temperature(self, tensordict: TensorDictBase, num_states: int = 16) -> torch.Tensor:
+        """Adapts ``beta="auto"`` on replay states, as exploration would score them.
+
+        Call it in the update with the replayed batch: the first ``num_states`` rows (a replay
+        sample is already random) get their Monte Carlo sets around the exploring actor's
+        action, scored by the exploring critic, and one
+        :class:`~torchrl_cdpp.temperature.AutoTemperature` step is taken on them. Adapting here,
+        not in the collector, keeps ``beta`` on the learner and the same for every collector
+        kind; the new value reaches workers with the policy's weights.
+
+        Returns:
+            the mean normalised sampling entropy of those states before the step (for a fixed
+            ``beta``, nothing is adapted and this is only a diagnostic).
+        """
+        actor, sampler = self[0], self[-1]
+        td = tensordict[:num_states].select(*actor.in_keys, *sampler.state_keys).clone(False)
+        td = actor.explore(td) if isinstance(actor, _WithParams) else actor(td)
+        return sampler.adapt(td)
+
+    @property
+    def sampling_entropy(self) -> torch.Tensor:
+        """The mean normalised sampling entropy of the last exploring call (0-dim buffer)."""
+        return self[-1].sampling_entropy

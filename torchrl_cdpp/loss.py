@@ -13,8 +13,8 @@ from torchrl.objectives.common import LossModule
 from torchrl.objectives.utils import _cache_values, dispatch_value_estimator, distance_loss
 from torchrl.objectives.value import ValueEstimatorBase
 
-from torchrl_cdpp.operators import check_eta
 from torchrl_cdpp.sampling import action_bounds, check_non_negative, check_num_samples
+from torchrl_cdpp.temperature import AUTO, ETA_TARGET_ENTROPY, AutoTemperature, check_temperature
 from torchrl_cdpp.value import check_operator
 
 __all__ = ["CDPPLoss"]
@@ -34,6 +34,13 @@ class CDPPLoss(LossModule):
     * Actor (Algorithm 3): the deterministic policy gradient ``loss_actor = -Psi(s, mu(s))`` with
       the critic's parameters detached, so it only reaches the actor.
 
+    The output also says whether CDPP's target does anything at this reward scale (detached,
+    reduced like ``pred_value``): ``kl_term``, the relative-entropy term
+    ``Psi^-(s, a) - M_eta[Psi^-(s, A_MC(s, a))]`` before ``alpha``; ``mellowmax_entropy``, the
+    entropy of ``softmax(eta * Psi^-)`` over the next-state set divided by ``log(m + 1)`` (1: the
+    soft maximum is the mean, 0: it is the max); ``psi_spread``, the population standard
+    deviation of Psi^- over that set; and ``eta``, the inverse temperature used.
+
     Both losses use the prioritized-replay weights (``priority_weight``) when present, and the
     squared TD error is written to the input under ``td_error`` for priority updates.
 
@@ -45,7 +52,12 @@ class CDPPLoss(LossModule):
     Keyword Args:
         action_spec: the bounded action spec (or a Composite holding ``action``). If omitted,
             it is taken from the actor's ``spec``; an unbounded spec is an error.
-        eta: inverse temperature of the KL regularisation (> 0). Paper: 0.05.
+        eta: inverse temperature of the KL regularisation: a number > 0 (paper: 0.05), or
+            ``"auto"``, adapted in every forward call in training mode so that the normalised
+            entropy of ``softmax(eta * Psi^-)`` over the next-state set tracks
+            ``eta_target_entropy`` (:class:`~torchrl_cdpp.temperature.AutoTemperature`;
+            reward-scale invariant; its state is in ``state_dict`` under ``eta_tuner``).
+        eta_target_entropy: the target of ``eta="auto"``, in ``(0, 1)``.
         num_samples: Monte Carlo samples ``m`` per set for the critic target (>= 1). Paper: 30.
         noise_std: standard deviation of the target's sampling noise (>= 0). Paper: 0.1.
         alpha: coefficient of the relative-entropy term (>= 0; 0 removes it). Paper: 1.
@@ -84,8 +96,9 @@ class CDPPLoss(LossModule):
         ...     ("next", "terminated"): torch.zeros(4, 1, dtype=torch.bool),
         ... }, [4])
         >>> out = loss(data)
-        >>> sorted(out.keys())
-        ['loss_actor', 'loss_value', 'pred_value', 'pred_value_max', 'target_value', 'target_value_max']
+        >>> sorted(out.keys())  # doctest: +NORMALIZE_WHITESPACE
+        ['eta', 'kl_term', 'loss_actor', 'loss_value', 'mellowmax_entropy', 'pred_value',
+         'pred_value_max', 'psi_spread', 'target_value', 'target_value_max']
         >>> (out["loss_actor"] + out["loss_value"]).backward()
         >>> data["td_error"].shape
         torch.Size([4])
@@ -131,6 +144,10 @@ class CDPPLoss(LossModule):
         "target_value",
         "pred_value_max",
         "target_value_max",
+        "kl_term",
+        "mellowmax_entropy",
+        "psi_spread",
+        "eta",
     ]
 
     actor_network: TensorDictModule
@@ -146,7 +163,8 @@ class CDPPLoss(LossModule):
         value_network: TensorDictModule,
         *,
         action_spec: TensorSpec | None = None,
-        eta: float = 0.05,
+        eta: float | str = 0.05,
+        eta_target_entropy: float = ETA_TARGET_ENTROPY,
         num_samples: int = 30,
         noise_std: float = 0.1,
         alpha: float = 1.0,
@@ -158,7 +176,8 @@ class CDPPLoss(LossModule):
         use_prioritized_weights: str | bool = "auto",
     ) -> None:
         # Validate everything before touching the networks: a bad value fails fast and clearly.
-        self.eta = check_eta(eta)
+        self.eta = check_temperature(eta, "eta")
+        tuner = AutoTemperature(eta_target_entropy, "eta_target_entropy") if eta == AUTO else None
         self.num_samples = check_num_samples(num_samples)
         self.noise_std = check_non_negative(noise_std, "noise_std")
         self.alpha = check_non_negative(alpha, "alpha")
@@ -191,6 +210,8 @@ class CDPPLoss(LossModule):
         self.delay_value = delay_value
         self.register_buffer("action_low", low)
         self.register_buffer("action_high", high)
+        # Owned (and checkpointed) here; the value estimator reads it by reference.
+        self.eta_tuner = tuner
 
         self.convert_to_functional(actor_network, "actor_network", create_target_params=delay_actor)
         self.convert_to_functional(value_network, "value_network", create_target_params=delay_value)
@@ -316,9 +337,15 @@ class CDPPLoss(LossModule):
         with self.value_network_params.to_module(self.value_network, preserve_module_state=False):
             td = self.value_network(td)
         pred = td.get(self.tensor_keys.state_action_value).squeeze(-1)
-        target = self.value_estimator.value_estimate(
-            tensordict, target_params=self._cached_target_params
-        ).squeeze(-1)
+        estimator = self.value_estimator
+        if hasattr(estimator, "target_and_diagnostics"):
+            target, diagnostics = estimator.target_and_diagnostics(
+                tensordict, target_params=self._cached_target_params
+            )
+        else:  # a user's own estimator: the target only
+            target = estimator.value_estimate(tensordict, target_params=self._cached_target_params)
+            diagnostics = {}
+        target = target.squeeze(-1)
         loss = distance_loss(pred, target, loss_function=self.loss_function)
 
         td_error = (pred - target).pow(2).detach()
@@ -335,6 +362,12 @@ class CDPPLoss(LossModule):
             "pred_value_max": pred.max(),
             "target_value_max": target.max(),
         }
+        for name, value in diagnostics.items():
+            metadata[name] = (
+                value
+                if value.ndim == 0
+                else self._reduce_loss(value, reduction=self._diag_reduction)
+            )
         return loss, metadata
 
     @property

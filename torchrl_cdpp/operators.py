@@ -25,7 +25,7 @@ __all__ = ["OPERATORS", "boltzmann_softmax", "check_eta", "mellowmax"]
 
 
 def check_eta(eta: float) -> float:
-    """Validates the inverse temperature ``eta`` (strictly positive, finite)."""
+    """Validates a fixed inverse temperature ``eta`` (strictly positive, finite)."""
     if isinstance(eta, torch.Tensor):
         if eta.numel() != 1:
             raise ValueError(f"eta must be a scalar, got a tensor of shape {tuple(eta.shape)}.")
@@ -35,7 +35,13 @@ def check_eta(eta: float) -> float:
     return float(eta)
 
 
-def mellowmax(x: torch.Tensor, eta: float, dim: int = -1) -> torch.Tensor:
+def _eta(eta: float | torch.Tensor) -> float | torch.Tensor:
+    # A tensor eta (an adaptive temperature, see torchrl_cdpp.temperature) is used as it is:
+    # validating it would read it on the host, a sync per call and a graph break under compile.
+    return eta if isinstance(eta, torch.Tensor) else check_eta(eta)
+
+
+def mellowmax(x: torch.Tensor, eta: float | torch.Tensor, dim: int = -1) -> torch.Tensor:
     """Mellowmax ``M_eta`` of the values of ``x`` along ``dim`` (paper eq. 13).
 
     ``M_eta`` lies between the mean (``eta -> 0``) and the max (``eta -> inf``) of the values,
@@ -43,7 +49,7 @@ def mellowmax(x: torch.Tensor, eta: float, dim: int = -1) -> torch.Tensor:
 
     Args:
         x: the values (for CDPP, Psi at the m+1 Monte Carlo actions).
-        eta: inverse temperature, > 0.
+        eta: inverse temperature, > 0 (a float, validated, or a 0-dim tensor, used as is).
         dim: the dimension that holds the set. It is reduced.
 
     Example:
@@ -58,7 +64,7 @@ def mellowmax(x: torch.Tensor, eta: float, dim: int = -1) -> torch.Tensor:
         >>> mellowmax(torch.tensor([500.0, 1000.0]), eta=1.0)  # no overflow
         tensor(999.30...)
     """
-    eta = check_eta(eta)
+    eta = _eta(eta)
     # logsumexp(eta X) - log n = c + log(mean(exp(eta (X - c)))), written with expm1/log1p so that
     # it neither overflows (X - c <= 0 with c = max X) nor cancels catastrophically for small
     # eta (where logsumexp(eta X) - log n would subtract two nearly equal numbers), and so that n
@@ -68,7 +74,7 @@ def mellowmax(x: torch.Tensor, eta: float, dim: int = -1) -> torch.Tensor:
     return c.squeeze(dim) + soft
 
 
-def boltzmann_softmax(x: torch.Tensor, eta: float, dim: int = -1) -> torch.Tensor:
+def boltzmann_softmax(x: torch.Tensor, eta: float | torch.Tensor, dim: int = -1) -> torch.Tensor:
     """Boltzmann softmax operator ``B_eta(X) = sum_i softmax(eta X)_i X_i`` along ``dim``.
 
     The operator of the CDPP-B ablation. Like Mellowmax it lies between the mean and the max of
@@ -76,7 +82,7 @@ def boltzmann_softmax(x: torch.Tensor, eta: float, dim: int = -1) -> torch.Tenso
 
     Args:
         x: the values.
-        eta: inverse temperature, > 0.
+        eta: inverse temperature, > 0 (a float, validated, or a 0-dim tensor, used as is).
         dim: the dimension that holds the set. It is reduced.
 
     Example:
@@ -86,7 +92,7 @@ def boltzmann_softmax(x: torch.Tensor, eta: float, dim: int = -1) -> torch.Tenso
         >>> boltzmann_softmax(torch.tensor([500.0, 1000.0]), eta=1.0)
         tensor(1000.)
     """
-    eta = check_eta(eta)
+    eta = _eta(eta)
     return (torch.softmax(x * eta, dim=dim) * x).sum(dim)
 
 

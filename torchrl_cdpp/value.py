@@ -25,13 +25,21 @@ from torchrl.data import TensorSpec
 from torchrl.objectives.utils import register_value_estimator
 from torchrl.objectives.value import ValueEstimatorBase
 
-from torchrl_cdpp.operators import OPERATORS, check_eta
+from torchrl_cdpp.operators import OPERATORS
 from torchrl_cdpp.sampling import (
     action_bounds,
     check_non_negative,
     check_num_samples,
     critic_on_candidates,
     monte_carlo_actions,
+)
+from torchrl_cdpp.temperature import (
+    AUTO,
+    ETA_TARGET_ENTROPY,
+    AutoTemperature,
+    check_temperature,
+    normalized_entropy,
+    population_spread,
 )
 
 __all__ = ["BoltzmannEstimator", "MellowmaxEstimator", "check_operator"]
@@ -65,7 +73,12 @@ class MellowmaxEstimator(ValueEstimatorBase):
         action_spec: bounded action spec (or a Composite holding it); alternatively give
             ``low`` and ``high``.
         low, high: the action bounds, if no spec is given.
-        eta: inverse temperature of the KL regularisation, > 0. Paper: 0.05.
+        eta: inverse temperature of the KL regularisation: a number > 0 (paper: 0.05),
+            ``"auto"`` (adapted so that the normalised entropy of ``softmax(eta * Psi^-)`` over
+            the next-state set tracks ``eta_target_entropy``, see
+            :class:`~torchrl_cdpp.temperature.AutoTemperature`), or an
+            :class:`~torchrl_cdpp.temperature.AutoTemperature` to share (a loss passes its own).
+        eta_target_entropy: the target of ``eta="auto"``, in ``(0, 1)``.
         num_samples: ``m``, Monte Carlo samples per set (the set has ``m + 1`` actions). Paper: 30.
         noise_std: standard deviation of the sampling noise. Paper: 0.1.
         alpha: coefficient of the relative-entropy term ``Psi(s,a) - M(s)``; 0 removes it.
@@ -128,7 +141,8 @@ class MellowmaxEstimator(ValueEstimatorBase):
         action_spec: TensorSpec | None = None,
         low: torch.Tensor | None = None,
         high: torch.Tensor | None = None,
-        eta: float = 0.05,
+        eta: float | str | AutoTemperature = 0.05,
+        eta_target_entropy: float = ETA_TARGET_ENTROPY,
         num_samples: int = 30,
         noise_std: float = 0.1,
         alpha: float = 1.0,
@@ -139,7 +153,11 @@ class MellowmaxEstimator(ValueEstimatorBase):
     ) -> None:
         if not 0 < float(gamma) <= 1:
             raise ValueError(f"gamma must be in (0, 1], got {gamma!r}.")
-        self.eta = check_eta(eta)
+        shared_tuner = eta if isinstance(eta, AutoTemperature) else None
+        self.eta = AUTO if shared_tuner is not None else check_temperature(eta, "eta")
+        own_tuner = None
+        if self.eta == AUTO and shared_tuner is None:
+            own_tuner = AutoTemperature(eta_target_entropy, "eta_target_entropy")
         self.num_samples = check_num_samples(num_samples)
         self.noise_std = check_non_negative(noise_std, "noise_std")
         self.alpha = check_non_negative(alpha, "alpha")
@@ -152,6 +170,11 @@ class MellowmaxEstimator(ValueEstimatorBase):
         self.gamma = float(gamma)
         # Stored outside the module tree: the loss owns (and checkpoints) the networks.
         self.__dict__["actor_network"] = actor_network
+        # A shared tuner belongs to (and is checkpointed by) the loss; an own one is a submodule.
+        if own_tuner is not None:
+            self.eta_tuner = own_tuner
+        else:
+            self.__dict__["eta_tuner"] = shared_tuner
         # Non-persistent buffers: they follow .to(device) but stay out of the loss's state_dict.
         self.register_buffer("low", torch.as_tensor(low, device=device), persistent=False)
         self.register_buffer("high", torch.as_tensor(high, device=device), persistent=False)
@@ -159,8 +182,10 @@ class MellowmaxEstimator(ValueEstimatorBase):
     @classmethod
     def for_loss(cls, loss_module, **hyperparams):
         """Builds the estimator for a :class:`~torchrl_cdpp.CDPPLoss` (registry hook)."""
-        for name in ("eta", "num_samples", "noise_std", "alpha"):
+        for name in ("num_samples", "noise_std", "alpha"):
             hyperparams.setdefault(name, getattr(loss_module, name))
+        tuner = getattr(loss_module, "eta_tuner", None)
+        hyperparams.setdefault("eta", tuner if tuner is not None else loss_module.eta)
         hyperparams.setdefault("operator", cls._default_operator(loss_module))
         hyperparams.setdefault("actor_network", loss_module.actor_network)
         hyperparams.setdefault("value_network", loss_module.value_network)
@@ -214,10 +239,36 @@ class MellowmaxEstimator(ValueEstimatorBase):
                 "next_value is not supported by MellowmaxEstimator: the soft value of s' is "
                 "computed from the Monte Carlo action set."
             )
+        return self.target_and_diagnostics(tensordict, target_params, noise=noise)[0]
+
+    def target_and_diagnostics(
+        self,
+        tensordict: TensorDictBase,
+        target_params: TensorDictBase | None = None,
+        *,
+        noise: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """The target ``y`` of eq. 19 (``[*B, 1]``) and what says whether CDPP's target acts.
+
+        With ``eta="auto"`` and the estimator in training mode, this also adapts ``eta`` (one
+        :meth:`~torchrl_cdpp.temperature.AutoTemperature.step` on the next-state sets).
+
+        Returns:
+            ``(y, diagnostics)``; the diagnostics are detached, one value per transition
+            (``[*B]``) except ``eta`` (0-dim):
+
+            * ``kl_term``: ``Psi^-(s, a) - M_eta[Psi^-(s, A_MC(s, a))]``, the relative-entropy
+              term before ``alpha``;
+            * ``mellowmax_entropy``: the entropy of ``softmax(eta * Psi^-)`` over the next-state
+              set divided by ``log(m + 1)``: 1 when the soft maximum is the mean, 0 when it is
+              the max;
+            * ``psi_spread``: the population standard deviation of Psi^- over that set;
+            * ``eta``: the inverse temperature used.
+        """
         with torch.set_grad_enabled(self.differentiable and torch.is_grad_enabled()):
             return self._target(tensordict, target_params, noise)
 
-    def _target(self, tensordict, target_params, noise) -> torch.Tensor:
+    def _target(self, tensordict, target_params, noise):
         keys = self.tensor_keys
         actor, critic = self.actor_network, self.value_network
         actor_params = value_params = None
@@ -239,15 +290,31 @@ class MellowmaxEstimator(ValueEstimatorBase):
             psi = critic_on_candidates(
                 critic, states, candidates, action_key=keys.action, value_key=keys.value
             )
-        soft = OPERATORS[self.operator](psi, self.eta, dim=-1)
+        tuner = self.eta_tuner
+        psi_next = psi[1].detach()
+        eta = self.eta if tuner is None else tuner.temperature(psi_next)
+        soft = OPERATORS[self.operator](psi, eta, dim=-1)
         # Candidate 0 of the current-state set is the replayed action: Psi^-(s, a) for free.
         psi_sa, soft_s, soft_next = psi[0, ..., 0], soft[0], soft[1]
 
         reward = tensordict.get(("next", keys.reward))
         terminated = tensordict.get(("next", keys.terminated))
         not_terminated = (~terminated).to(reward.dtype)
-        kl_term = (psi_sa - soft_s).unsqueeze(-1)
-        return reward + self.gamma * not_terminated * soft_next.unsqueeze(-1) + self.alpha * kl_term
+        kl_term = psi_sa - soft_s
+        target = (
+            reward
+            + self.gamma * not_terminated * soft_next.unsqueeze(-1)
+            + self.alpha * kl_term.unsqueeze(-1)
+        )
+        diagnostics = {
+            "kl_term": kl_term.detach(),
+            "mellowmax_entropy": normalized_entropy(psi_next * eta),
+            "psi_spread": population_spread(psi_next),
+            "eta": torch.as_tensor(eta, dtype=psi.dtype, device=psi.device).detach(),
+        }
+        if tuner is not None and self.training:
+            tuner.step(psi_next)
+        return target, diagnostics
 
     def forward(
         self,
