@@ -16,6 +16,7 @@ from torchrl_cdpp.app.config import (
     Config,
     ConfigError,
     DDPGConfig,
+    EnvConfig,
     config_dir,
     register_configs,
     validate_config,
@@ -40,8 +41,36 @@ def test_config_dir_is_the_repository_conf() -> None:
 
 def test_defaults_resolve() -> None:
     cfg = compose_cfg()
-    assert (cfg.algo.eta, cfg.env.name, cfg.optim.batch_size) == (0.05, "cheetah-run", 64)
+    assert (cfg.env.name, cfg.optim.batch_size, cfg.env.reward_scale) == ("cheetah-run", 64, 1.0)
     assert (cfg.algo.name, cfg.algo.operator, cfg.logger.backend) == ("cdpp", "mellowmax", "csv")
+
+
+@pytest.mark.parametrize("env", ["cheetah-run", "walker-walk", "hopper-hop"])
+@pytest.mark.parametrize("algo", ["cdpp", "cdpp_b"])
+def test_dm_control_presets_run_cdpp_with_automatic_temperatures(env, algo) -> None:
+    # The paper's fixed values are inert at DM Control's reward scale (docs/MECHANISMS.md).
+    cfg = compose_cfg(f"env={env}", f"algo={algo}")
+    assert (cfg.algo.name, cfg.algo.eta, cfg.algo.beta) == (algo, "auto", "auto")
+    validate_config(cfg)
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        ["env=cheetah-run", "algo=cdpp_paper"],
+        ["env=cheetah-run", "algo.eta=0.05", "algo.beta=1.0"],
+        ["env=HalfCheetah-v5"],
+    ],
+)
+def test_the_papers_temperatures_are_one_override_away(overrides) -> None:
+    cfg = compose_cfg(*overrides)
+    assert (cfg.algo.name, cfg.algo.eta, cfg.algo.beta) == ("cdpp", 0.05, 1.0)
+    assert OmegaConf.to_object(cfg.algo) == CDPPConfig()  # the schema's (paper) defaults
+
+
+def test_baseline_defaults_do_not_change_on_dm_control() -> None:
+    cfg = compose_cfg("env=cheetah-run", "algo=ddpg")
+    assert OmegaConf.to_object(cfg.algo) == DDPGConfig()
 
 
 def test_defaults_are_valid() -> None:
@@ -49,8 +78,9 @@ def test_defaults_are_valid() -> None:
 
 
 def test_defaults_match_the_dataclasses() -> None:
-    cfg = OmegaConf.to_object(compose_cfg())
-    assert cfg == Config(algo=CDPPConfig())
+    cfg = OmegaConf.to_object(compose_cfg("env=HalfCheetah-v5"))
+    assert cfg == Config(env=cfg.env, algo=CDPPConfig())
+    assert cfg.env == EnvConfig(name="HalfCheetah-v5")
 
 
 def test_ddpg_option() -> None:
@@ -60,7 +90,7 @@ def test_ddpg_option() -> None:
 
 
 def test_cdpp_b_option() -> None:
-    cfg = compose_cfg("algo=cdpp_b")
+    cfg = compose_cfg("algo=cdpp_b", "env=HalfCheetah-v5")
     assert (cfg.algo.name, cfg.algo.operator, cfg.algo.eta) == ("cdpp_b", "boltzmann", 0.05)
 
 
@@ -92,7 +122,9 @@ def test_key_of_another_algorithm_fails_at_composition() -> None:
         compose_cfg("algo=ddpg", "algo.eta=0.1")
 
 
-@pytest.mark.parametrize("override", ["algo.eta=abc", "env.frame_skip=1.5", "logger.video=maybe"])
+@pytest.mark.parametrize(
+    "override", ["algo.num_samples=abc", "env.frame_skip=1.5", "logger.video=maybe"]
+)
 def test_wrong_type_fails_at_composition(override: str) -> None:
     with pytest.raises(ConfigCompositionException):
         compose_cfg(override)
@@ -112,14 +144,28 @@ def test_sweep_dir_is_under_multirun() -> None:
 @pytest.mark.parametrize(
     ("overrides", "message"),
     [
-        (["algo.eta=-1"], "algo.eta=-1.0 is invalid: must be > 0"),
+        (["algo.eta=-1"], "algo.eta=-1 is invalid: must be a number > 0 or 'auto'"),
+        (["algo.eta=fast"], "algo.eta='fast' is invalid: must be a number > 0 or 'auto'"),
+        (["algo.eta=0"], "algo.eta=0 is invalid: must be a number > 0 or 'auto'"),
+        (
+            ["algo.eta_target_entropy=1.0"],
+            "algo.eta_target_entropy=1.0 is invalid: must be in the open interval (0, 1)",
+        ),
+        (
+            ["algo.beta_target_entropy=0"],
+            "algo.beta_target_entropy=0.0 is invalid: must be in the open interval (0, 1)",
+        ),
+        (["algo.beta=warm"], "algo.beta='warm' is invalid: must be a number >= 0 or 'auto'"),
+        (["env.reward_scale=0"], "env.reward_scale=0.0 is invalid: must be > 0"),
+        (["env.reward_scale=-2"], "env.reward_scale=-2.0 is invalid: must be > 0"),
+        (["checkpoint.buffer_dir=''"], "checkpoint.buffer_dir='' is invalid"),
         (["algo.num_samples=0"], "algo.num_samples=0 is invalid: must be an integer >= 1"),
         (["algo.noise_std=-0.1"], "algo.noise_std=-0.1 is invalid: must be >= 0"),
         (["algo.alpha=-1"], "algo.alpha=-1.0 is invalid: must be >= 0"),
         (["algo.operator=softmax"], "algo.operator='softmax' is invalid: must be one of"),
         (["algo.policy_num_samples=0"], "algo.policy_num_samples=0 is invalid"),
         (["algo.policy_noise_std=-1"], "algo.policy_noise_std=-1.0 is invalid: must be >= 0"),
-        (["algo.beta=-2"], "algo.beta=-2.0 is invalid: must be >= 0"),
+        (["algo.beta=-2"], "algo.beta=-2 is invalid: must be a number >= 0 or 'auto'"),
         (["algo.gamma=0"], "algo.gamma=0.0 is invalid: must be in (0, 1]"),
         (["algo.gamma=1.5"], "algo.gamma=1.5 is invalid: must be in (0, 1]"),
         (["algo.tau=0"], "algo.tau=0.0 is invalid: must be in (0, 1]"),

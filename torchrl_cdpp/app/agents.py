@@ -32,6 +32,7 @@ from torchrl.modules import (
 from torchrl.objectives import DDPGLoss, LossModule, SACLoss, SoftUpdate, TD3Loss
 
 from torchrl_cdpp import BoltzmannSamplingActor, CDPPLoss
+from torchrl_cdpp.temperature import AutoTemperature
 
 __all__ = [
     "ALGORITHMS",
@@ -82,6 +83,7 @@ def _cdpp_loss(algo, actor, critic, action_spec) -> LossModule:
         critic,
         action_spec=action_spec,
         eta=algo.eta,
+        eta_target_entropy=algo.eta_target_entropy,
         num_samples=algo.num_samples,
         noise_std=algo.noise_std,
         alpha=algo.alpha,
@@ -99,6 +101,7 @@ def _cdpp_policy(algo, loss, actor, action_spec) -> TensorDictModuleBase:
         num_samples=algo.policy_num_samples,
         noise_std=algo.policy_noise_std,
         beta=algo.beta,
+        beta_target_entropy=algo.beta_target_entropy,
     )
 
 
@@ -230,6 +233,11 @@ class Agent:
     def __post_init__(self) -> None:
         self._update = self._update_eager
         self._num_updates = 0
+        # beta="auto" adapts in the update, on replay states (BoltzmannSamplingActor).
+        policy = self.exploration_policy
+        self._adapts_beta = (
+            isinstance(policy, BoltzmannSamplingActor) and policy[-1].beta_tuner is not None
+        )
 
     def compile(self, *, cudagraphs: bool = False) -> None:
         """Compiles the whole update (loss, backward, Adam steps, target update), as LeanRL."""
@@ -258,12 +266,27 @@ class Agent:
             optim.zero_grad(set_to_none=True)
         if update_actor:
             self.updater.step()
+        if self._adapts_beta:
+            self.exploration_policy.adapt_temperature(batch)
         return out.detach()
 
     def update(self, batch: TensorDictBase) -> TensorDict:
         """One gradient step (critic; actor and targets every ``policy_delay`` steps)."""
         self._num_updates += 1
         return self._update(batch, self._num_updates % self.policy_delay == 0)
+
+    @property
+    def sampling_entropy_key(self):
+        """Where the exploration policy writes its sampling entropy (None if it does not)."""
+        policy = self.exploration_policy
+        return policy[-1].entropy_key if isinstance(policy, BoltzmannSamplingActor) else None
+
+    def current_beta(self) -> torch.Tensor | float | None:
+        """The Boltzmann policy's inverse temperature (None for other exploration policies)."""
+        policy = self.exploration_policy
+        if not isinstance(policy, BoltzmannSamplingActor):
+            return None
+        return policy[-1].current_beta()
 
     @torch.no_grad()
     def predict_value(self, tensordict: TensorDictBase) -> torch.Tensor:
@@ -274,18 +297,34 @@ class Agent:
                 return self.loss.qvalue_network(td)["state_action_value"].squeeze(-1)
         return self.loss.value_network(td)["state_action_value"].squeeze(-1)
 
+    def _policy_temperatures(self) -> dict[str, AutoTemperature]:
+        # The exploration policy's own state (beta="auto"); its networks are the loss's.
+        return {
+            name: module
+            for name, module in self.exploration_policy.named_modules()
+            if isinstance(module, AutoTemperature)
+        }
+
     def state_dict(self) -> dict:
         return {
             "loss": self.loss.state_dict(),
             "optimizers": {name: optim.state_dict() for name, optim in self.optimizers.items()},
             "num_updates": self._num_updates,
+            "policy_temperatures": {
+                name: module.state_dict() for name, module in self._policy_temperatures().items()
+            },
         }
 
     def load_state_dict(self, state: dict) -> None:
+        """Loads :meth:`state_dict`; entries an older version did not save keep their defaults."""
         self.loss.load_state_dict(state["loss"])
         for name, optim in self.optimizers.items():
             optim.load_state_dict(state["optimizers"][name])
         self._num_updates = int(state.get("num_updates", 0))
+        saved = state.get("policy_temperatures", {})
+        for name, module in self._policy_temperatures().items():
+            if name in saved:
+                module.load_state_dict(saved[name])
 
 
 def make_agent(cfg, n_obs: int, action_spec: Bounded, device: torch.device) -> Agent:

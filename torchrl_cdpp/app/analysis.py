@@ -6,9 +6,12 @@ Reads ``<results>/<task>/<algo>/seed<k>/metrics.csv`` (the app's long format) an
 ``<results>/analysis/``: ``curves_<task>.png`` (mean and standard-deviation band of the
 evaluation return per algorithm, the paper's Fig. 3 style), ``steps_to_threshold_<task>.png``
 (Fig. 4 style), ``overestimation_<task>.png`` (Fig. 11 style), ``policy_shift_<task>.png``
-(Fig. 10 style) and ``summary.md``: the return at each budget, final and max, mean +- std over
-seeds with the number of seeds that reached it; the largest drop of each curve below its
-running best (stability); and the mean overestimation and policy shift per algorithm.
+(Fig. 10 style), the CDPP mechanism diagnostics (``sampling_entropy_<task>.png``,
+``mellowmax_entropy_<task>.png``, ``kl_term_<task>.png``) and ``summary.md``: the return at each
+budget, final and max, mean +- std over seeds with the number of seeds that reached it; each
+run's score (its mean over the last evaluations) with a bootstrap confidence interval over seeds
+and Welch's t-test against a reference algorithm; the largest drop of each curve below its
+running best (stability); and the per-algorithm means of the diagnostics.
 
 Only complete runs enter the plots and tables: those whose last evaluation is at ``--frames``
 (default: the latest evaluation step of any run of the task). Runs still in progress are listed
@@ -27,8 +30,11 @@ __all__ = [
     "diagnostic_table",
     "largest_drop",
     "load_suite",
+    "markdown_table",
     "main",
     "overestimation_table",
+    "run_scores",
+    "significance_table",
     "stability_table",
     "summary_table",
     "threshold_table",
@@ -63,6 +69,35 @@ _DIAGNOSTICS = (
         "of consecutive evaluations on fixed replay states), per run mean, then mean +- std "
         "over seeds:",
         2,  # shifts are fractions of the action range
+    ),
+    _Diagnostic(
+        "train/sampling_entropy",
+        "sampling_entropy",
+        "H(eq. 22) / log(m + 1)",
+        "normalised sampling entropy",
+        "Normalised entropy of the Boltzmann sampling distribution (`train/sampling_entropy`; "
+        "1 = uniform, i.e. plain Gaussian noise around the actor), per run mean, then mean +- "
+        "std over seeds:",
+        3,
+    ),
+    _Diagnostic(
+        "train/mellowmax_entropy",
+        "mellowmax_entropy",
+        "H(softmax(eta Psi)) / log(m + 1)",
+        "normalised Mellowmax entropy",
+        "Normalised entropy of the Mellowmax weights over the next-state set "
+        "(`train/mellowmax_entropy`; 1 = Mellowmax is the mean), per run mean, then mean +- std "
+        "over seeds:",
+        3,
+    ),
+    _Diagnostic(
+        "train/kl_term",
+        "kl_term",
+        "Psi(s, a) - M_eta(s)",
+        "relative-entropy term",
+        "Relative-entropy term of the target (`train/kl_term`: Psi^-(s, a) - M_eta(s), before "
+        "alpha), per run mean, then mean +- std over seeds:",
+        3,
     ),
 )
 
@@ -111,7 +146,7 @@ def diagnostic_table(df, key: str, after: int, digits: int = 1) -> str:
         runs = table[algo]
         per_run = [runs.mean(), runs.loc[runs.index > after].mean(), _last(runs)]
         rows.append([algo, str(runs.shape[1])] + [_fmt(v, digits) for v in per_run])
-    return _markdown(header, rows)
+    return markdown_table(header, rows)
 
 
 def overestimation_table(df, after: int) -> str:
@@ -158,7 +193,7 @@ def stability_table(df) -> str:
         ]
         for algo in _algos(table)
     ]
-    return _markdown(header, rows)
+    return markdown_table(header, rows)
 
 
 def _first(runs):
@@ -176,7 +211,8 @@ def _algos(table) -> list[str]:
     return sorted({algo for algo, _ in table.columns})
 
 
-def _markdown(header: list[str], rows: list[list[str]]) -> str:
+def markdown_table(header: list[str], rows: list[list[str]]) -> str:
+    """A GitHub markdown table of string cells."""
     lines = [header, ["---"] * len(header), *rows]
     return "\n".join("| " + " | ".join(cells) + " |" for cells in lines)
 
@@ -240,7 +276,7 @@ def threshold_table(df, threshold: float) -> str:
         [algo, f"{runs.notna().sum()} of {len(runs)}", _fmt(runs, digits=0)]
         for algo, runs in _steps_by_algo(df, threshold)
     ]
-    return _markdown(header, rows)
+    return markdown_table(header, rows)
 
 
 def _steps_by_algo(df, threshold: float):
@@ -281,6 +317,59 @@ def _plot_threshold(df, threshold: float, title: str, path: Path) -> None:
     plt.close(fig)
 
 
+def run_scores(df, last: int = 4):
+    """Each run's score: its mean ``eval/return`` over its last ``last`` evaluations.
+
+    Returns a Series indexed by ``(algo, seed)``. With few seeds, a mean over the last few
+    evaluations is steadier than the final one.
+    """
+    table = _curves(df, "eval/return")
+    return table.apply(lambda run: run.dropna().iloc[-last:].mean())
+
+
+def significance_table(df, reference: str = "cdpp", last: int = 4, seed: int = 0) -> str:
+    """Markdown: run scores per algorithm, a 95% bootstrap CI over seeds, Welch's t vs reference.
+
+    The confidence interval is SciPy's percentile bootstrap of the mean over seeds (10,000
+    resamples); with 3 seeds it is wide and only roughly calibrated, which is the point of
+    showing it. Welch's t-test compares each algorithm's scores with ``reference``'s.
+    """
+    import numpy as np
+    from scipy import stats
+
+    scores = run_scores(df, last)
+    header = [
+        "algo",
+        "seeds",
+        f"score (mean of last {last} evals)",
+        "95% bootstrap CI",
+        f"Welch t vs {reference}",
+        "p",
+    ]
+    rows = []
+    algos = sorted(scores.index.get_level_values(0).unique())
+    ref = scores[reference].to_numpy() if reference in algos else None
+    for algo in algos:
+        values = scores[algo].to_numpy()
+        if len(values) > 1 and np.ptp(values) > 0:
+            ci = stats.bootstrap(
+                (values,),
+                np.mean,
+                n_resamples=10_000,
+                method="percentile",
+                rng=np.random.default_rng(seed),
+            ).confidence_interval
+            interval = f"[{ci.low:.1f}, {ci.high:.1f}]"
+        else:
+            interval = "-"
+        t_cell = p_cell = "-"
+        if ref is not None and algo != reference and len(values) > 1 and len(ref) > 1:
+            test = stats.ttest_ind(values, ref, equal_var=False)
+            t_cell, p_cell = f"{test.statistic:.2f}", f"{test.pvalue:.2f}"
+        rows.append([algo, str(len(values)), _fmt(scores[algo]), interval, t_cell, p_cell])
+    return markdown_table(header, rows)
+
+
 def summary_table(df, budgets: list[int]) -> str:
     """Markdown: return at each budget and final / max, mean +- std over seeds, per algorithm."""
     table = _curves(df, "eval/return")
@@ -294,7 +383,7 @@ def summary_table(df, budgets: list[int]) -> str:
             cells.append(_fmt(at.iloc[-1]) if len(at) and at.index[-1] == budget else "-")
         cells += [_fmt(_last(runs)), _fmt(runs.max())]
         rows.append(cells)
-    return _markdown(header, rows)
+    return markdown_table(header, rows)
 
 
 def main(argv: list[str] | None = None) -> Path:
@@ -315,6 +404,8 @@ def main(argv: list[str] | None = None) -> Path:
         default=None,
         help="a run is complete when it was evaluated at this step (default: the latest step)",
     )
+    parser.add_argument("--reference", default="cdpp", help="the algorithm the t-tests compare to")
+    parser.add_argument("--last", type=int, default=4, help="evaluations in a run's score")
     args = parser.parse_args(argv)
     df = load_suite(args.results)
     out = args.results / "analysis"
@@ -346,6 +437,11 @@ def main(argv: list[str] | None = None) -> Path:
             "Complete runs: " + ", ".join(f"{a} seed{k}" for a, k in complete) + ".",
             "",
             summary_table(task_df, args.budgets),
+            "",
+            f"Scores (each run's mean over its last {args.last} evaluations), a bootstrap "
+            f"confidence interval over seeds and Welch's t-test against `{args.reference}`:",
+            "",
+            significance_table(task_df, args.reference, args.last),
             "",
             f"Steps to the threshold {threshold:g} (the first evaluation at or above it; "
             "mean +- std over the seeds that reached it):",

@@ -11,7 +11,7 @@ Example:
     >>> validate_config(cfg)
     Traceback (most recent call last):
     ...
-    torchrl_cdpp.app.config.ConfigError: algo.eta=-1.0 is invalid: must be > 0
+    torchrl_cdpp.app.config.ConfigError: algo.eta=-1.0 is invalid: must be a number > 0 or 'auto'
 """
 
 from __future__ import annotations
@@ -22,6 +22,8 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NoReturn
+
+from torchrl_cdpp.temperature import AUTO, BETA_TARGET_ENTROPY, ETA_TARGET_ENTROPY
 
 __all__ = [
     "ALGO_SCHEMAS",
@@ -68,6 +70,9 @@ class EnvConfig:
     backend: str = "auto"
     frame_skip: int = 1
     max_episode_steps: int | None = None
+    # Multiplies the rewards the loss sees (a replay-buffer transform, every algorithm); returns
+    # are logged in the task's own units and value diagnostics divided by it.
+    reward_scale: float = 1.0
 
 
 @dataclass
@@ -89,14 +94,17 @@ class CDPPConfig(AlgoConfig):
     tau: float = 5e-3
     actor_lr: float = 5e-5
     critic_lr: float = 5e-4
-    eta: float = 0.05
+    # A number or "auto" (typed Any: OmegaConf has no float-or-string type).
+    eta: Any = 0.05
+    eta_target_entropy: float = ETA_TARGET_ENTROPY  # the target of eta=auto
     num_samples: int = 30  # Monte Carlo samples for the critic target
     noise_std: float = 0.1  # sampling noise of the critic-target actions
     alpha: float = 1.0  # KL term coefficient
     operator: str = "mellowmax"
     policy_num_samples: int = 50
     policy_noise_std: float = 0.1
-    beta: float = 1.0  # inverse temperature of the Boltzmann policy
+    beta: Any = 1.0  # inverse temperature of the Boltzmann policy: a number or "auto"
+    beta_target_entropy: float = BETA_TARGET_ENTROPY  # the target of beta=auto
     policy_use_target: bool = True  # explore with the target networks, as in the paper
 
 
@@ -185,6 +193,9 @@ class LoggerConfig:
 class CheckpointConfig:
     interval: int = 50_000  # frames
     save_buffer: bool = False
+    # Where the buffer dump goes (null: <run dir>/checkpoints/buffer); a cache outside the run
+    # keeps large dumps out of a committed results tree.
+    buffer_dir: str | None = None
 
 
 @dataclass
@@ -326,6 +337,18 @@ def _non_negative(key: str, value: Any) -> None:
         _fail(key, value, "must be >= 0")
 
 
+def _temperature(key: str, value: Any, *, allow_zero: bool) -> None:
+    if value == AUTO:
+        return
+    if not _is_number(value) or not (value >= 0 if allow_zero else value > 0):
+        _fail(key, value, f"must be a number {'>= 0' if allow_zero else '> 0'} or '{AUTO}'")
+
+
+def _open_unit_interval(key: str, value: Any) -> None:
+    if not _is_number(value) or not 0 < value < 1:
+        _fail(key, value, "must be in the open interval (0, 1)")
+
+
 def _unit_interval(key: str, value: Any) -> None:
     if not _is_number(value) or not 0 < value <= 1:
         _fail(key, value, "must be in (0, 1]")
@@ -373,6 +396,7 @@ def _check_env(env: Any) -> None:
     except ValueError as err:
         raise ConfigError(str(err)) from None
     _int("env.frame_skip", _get(env, "env", "frame_skip"), 1)
+    _positive("env.reward_scale", _get(env, "env", "reward_scale"))
     max_steps = _get(env, "env", "max_episode_steps")
     if max_steps is not None:
         _int("env.max_episode_steps", max_steps, 1)
@@ -396,14 +420,16 @@ def _check_algo(algo: Any) -> None:
         _positive("algo.alpha_init", _get(algo, "algo", "alpha_init"))
     if name not in CDPP_NAMES:
         return
-    _positive("algo.eta", _get(algo, "algo", "eta"))
+    _temperature("algo.eta", _get(algo, "algo", "eta"), allow_zero=False)
+    _open_unit_interval("algo.eta_target_entropy", _get(algo, "algo", "eta_target_entropy"))
     _int("algo.num_samples", _get(algo, "algo", "num_samples"), 1)
     _non_negative("algo.noise_std", _get(algo, "algo", "noise_std"))
     _non_negative("algo.alpha", _get(algo, "algo", "alpha"))
     _choice("algo.operator", _get(algo, "algo", "operator"), OPERATORS)
     _int("algo.policy_num_samples", _get(algo, "algo", "policy_num_samples"), 1)
     _non_negative("algo.policy_noise_std", _get(algo, "algo", "policy_noise_std"))
-    _non_negative("algo.beta", _get(algo, "algo", "beta"))
+    _temperature("algo.beta", _get(algo, "algo", "beta"), allow_zero=True)
+    _open_unit_interval("algo.beta_target_entropy", _get(algo, "algo", "beta_target_entropy"))
     _bool("algo.policy_use_target", _get(algo, "algo", "policy_use_target"))
 
 
@@ -480,6 +506,7 @@ def _check_logger(logger: Any) -> None:
 def _check_checkpoint(checkpoint: Any) -> None:
     _int("checkpoint.interval", _get(checkpoint, "checkpoint", "interval"), 1)
     _bool("checkpoint.save_buffer", _get(checkpoint, "checkpoint", "save_buffer"))
+    _optional_name("checkpoint.buffer_dir", _get(checkpoint, "checkpoint", "buffer_dir"))
 
 
 def validate_config(cfg: Any) -> None:

@@ -6,7 +6,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from omegaconf import OmegaConf
 
 from torchrl_cdpp.app.checkpoint import CheckpointError, load_checkpoint
 from torchrl_cdpp.app.config import ConfigError, validate_evaluate_config
@@ -25,10 +24,12 @@ def evaluate_checkpoint(
     """Returns ``{"returns": [...], "mean": m, "std": s, "frames": n, "video": path | None}``."""
     from torchrl_cdpp.app.agents import make_agent
     from torchrl_cdpp.app.collectors import env_from_config
+    from torchrl_cdpp.app.launch import config_with_current_defaults
     from torchrl_cdpp.app.trainer import evaluate, resolve_device
 
     state = load_checkpoint(checkpoint_path)
-    cfg = OmegaConf.create(state["config"])
+    # A checkpoint of an older version lacks the keys added since: they take their defaults.
+    cfg = config_with_current_defaults(state["config"])
     env = env_from_config(cfg, seed)
     n_obs = env.observation_spec["observation"].shape[-1]
     agent = make_agent(cfg, n_obs, env.action_spec, resolve_device(device))

@@ -12,7 +12,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from torchrl_cdpp.app.config import ConfigError, validate_config
 
-__all__ = ["RESUMABLE_KEYS", "main", "prepare_run"]
+__all__ = ["RESUMABLE_KEYS", "config_with_current_defaults", "main", "prepare_run"]
 
 #: Keys that may differ from the original run's when resuming (prefixes).
 RESUMABLE_KEYS = (
@@ -30,10 +30,11 @@ def _override_keys(overrides: list[str]) -> list[str]:
     return [o.split("=", 1)[0].lstrip("+~") for o in overrides]
 
 
-def _with_current_defaults(saved: DictConfig) -> DictConfig:
+def config_with_current_defaults(saved: DictConfig | dict) -> DictConfig:
     """A saved run config on today's schema: keys added since the run take their defaults."""
     from torchrl_cdpp.app.config import ALGO_SCHEMAS, Config
 
+    saved = OmegaConf.create(saved) if isinstance(saved, dict) else saved
     name = OmegaConf.select(saved, "algo.name")
     if name not in ALGO_SCHEMAS:
         raise ConfigError(
@@ -62,7 +63,7 @@ def prepare_run(
                 f"resume={cfg.resume!r} is invalid: expected a run directory with config.yaml and "
                 "checkpoints/last.pt"
             )
-        saved = _with_current_defaults(OmegaConf.load(saved_path))
+        saved = config_with_current_defaults(OmegaConf.load(saved_path))
         for key in _override_keys(overrides):
             same = OmegaConf.select(cfg, key) == OmegaConf.select(saved, key)
             if not key.startswith(RESUMABLE_KEYS) and not same:

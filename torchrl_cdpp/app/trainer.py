@@ -18,6 +18,7 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs import RewardScaling
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_cdpp.app.agents import Agent, make_agent
@@ -29,7 +30,7 @@ from torchrl_cdpp.app.checkpoint import (
 )
 from torchrl_cdpp.app.collectors import env_from_config, make_collector
 from torchrl_cdpp.app.config import ConfigError
-from torchrl_cdpp.app.diagnostics import overestimation, policy_shift
+from torchrl_cdpp.app.diagnostics import InertMechanismWarning, overestimation, policy_shift
 from torchrl_cdpp.app.faults import GracefulStop, NonFiniteError, first_non_finite
 from torchrl_cdpp.app.metrics import MetricsWriter, make_torchrl_logger
 from torchrl_cdpp.app.plots import plot_learning_curve
@@ -77,17 +78,32 @@ def _finished_episode_returns(data: TensorDictBase) -> torch.Tensor:
     return data["next", "episode_reward"].squeeze(-1)[done]
 
 
-def _save_buffer(buffer: TensorDictReplayBuffer, directory: Path) -> None:
+_BUFFER_FRAMES = "frames.txt"  # in a buffer dump: the frame count of the checkpoint it matches
+
+
+def _save_buffer(buffer: TensorDictReplayBuffer, directory: Path, frames: int) -> None:
     """Dumps the replay buffer with TorchRL's storage checkpointer, replacing the old dump whole."""
     tmp = directory.with_name(directory.name + ".tmp")
     old = directory.with_name(directory.name + ".old")
     shutil.rmtree(tmp, ignore_errors=True)
     directory.parent.mkdir(parents=True, exist_ok=True)
     buffer.dumps(tmp)
+    (tmp / _BUFFER_FRAMES).write_text(str(frames))
     if directory.exists():
         directory.rename(old)
     tmp.rename(directory)
     shutil.rmtree(old, ignore_errors=True)
+
+
+def _buffer_dump_matches(directory: Path, frames: int) -> str | None:
+    """Why the dump in ``directory`` cannot restore the checkpoint at ``frames`` (None: it can)."""
+    if not directory.is_dir():
+        return f"no buffer dump in {directory}"
+    marker = directory / _BUFFER_FRAMES
+    # Dumps written before the marker existed were always the checkpoint's own.
+    if marker.is_file() and marker.read_text().strip() != str(frames):
+        return f"the dump in {directory} is of frame {marker.read_text().strip()}, not {frames}"
+    return None
 
 
 def _wandb_run_id(logger) -> str | None:
@@ -117,6 +133,7 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
     run_dir = Path(run_dir)
     ckpt_dir = run_dir / "checkpoints"
     ckpt_path = ckpt_dir / "last.pt"
+    buffer_dir = Path(cfg.checkpoint.buffer_dir or ckpt_dir / "buffer").expanduser()
     device = resolve_device(cfg.device)
     checkpoint = load_checkpoint(ckpt_path) if cfg.resume else None
     seed_everything(cfg.seed)
@@ -125,9 +142,14 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
     eval_env = env_from_config(cfg, seed=cfg.seed + 10_000)
     n_obs = eval_env.observation_spec["observation"].shape[-1]
     agent: Agent = make_agent(cfg, n_obs, eval_env.action_spec, device)
+    reward_scale = float(cfg.env.reward_scale)
     buffer = TensorDictReplayBuffer(
         storage=LazyTensorStorage(cfg.replay_buffer.size, device=device),
         batch_size=cfg.optim.batch_size,
+        # The stored data stay in the task's units; the losses see scaled rewards.
+        transform=None
+        if reward_scale == 1.0
+        else RewardScaling(loc=0.0, scale=reward_scale, in_keys=[("next", "reward")]),
     )
 
     frames = 0
@@ -139,15 +161,19 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
         set_rng_state(checkpoint["rng"])
         wandb_id = checkpoint.get("wandb_id")
         MetricsWriter.truncate(run_dir / "metrics.csv", frames)
-        if checkpoint.get("buffer_saved") and (ckpt_dir / "buffer").is_dir():
-            buffer.loads(ckpt_dir / "buffer")
+        missing = (
+            _buffer_dump_matches(buffer_dir, frames)
+            if checkpoint.get("buffer_saved")
+            else "the replay buffer was not saved (checkpoint.save_buffer=false)"
+        )
+        if missing is None:
+            buffer.loads(buffer_dir)
         else:
             # Learning resumes once the current policy has refilled part of the lost buffer.
             learning_starts = frames + min(cfg.collector.init_random_frames, frames)
             print(
-                f"note: the replay buffer was not saved (checkpoint.save_buffer=false); "
-                f"refilling it with the current policy until frame {learning_starts} before "
-                "updates resume",
+                f"note: {missing}; refilling the replay buffer with the current policy until "
+                f"frame {learning_starts} before updates resume",
                 flush=True,
             )
     if cfg.compile:
@@ -169,7 +195,7 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
         # The buffer first: a checkpoint that says "buffer saved" always has one on disk.
         buffer_saved = bool(cfg.checkpoint.save_buffer) and path == ckpt_path
         if buffer_saved:
-            _save_buffer(buffer, ckpt_dir / "buffer")
+            _save_buffer(buffer, buffer_dir, frames)
         save_checkpoint(
             {
                 "version": CHECKPOINT_VERSION,
@@ -199,6 +225,8 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
     pending_updates = 0.0
     last_eval = math.nan
     probe = probe_actions = None  # fixed replay states for diag/policy_shift
+    entropy_key = agent.sampling_entropy_key
+    inert_check = InertMechanismWarning()
     status = "finished"
     start = time.perf_counter()
     tic, tic_frames = start, frames
@@ -217,7 +245,14 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
                 if frames >= total:
                     break
                 data = data.reshape(-1)
+                # Random warm-up frames carry no sampling distribution to report.
+                from_policy = frames >= cfg.collector.init_random_frames
                 frames += data.numel()
+                sampling_entropy = None
+                if entropy_key is not None and entropy_key in data.keys():
+                    if from_policy:
+                        sampling_entropy = data.get(entropy_key).mean()
+                    data = data.exclude(entropy_key)  # a diagnostic, not replay data
                 buffer.extend(data.to(device))
                 step_schedule = getattr(agent.exploration_policy[-1], "step", None)
                 if step_schedule is not None:  # the annealing hook of exploration modules
@@ -227,6 +262,8 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
                 returns = _finished_episode_returns(data)
                 if returns.numel():
                     train_log["train/return"] = returns.mean()
+                if sampling_entropy is not None:
+                    train_log["train/sampling_entropy"] = sampling_entropy
                 if frames > learning_starts and len(buffer) >= cfg.optim.batch_size:
                     pending_updates += cfg.optim.utd_ratio * data.numel()
                     n_updates, pending_updates = int(pending_updates), pending_updates % 1
@@ -238,10 +275,24 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
                         mean = torch.stack(losses).mean()
                         train_log["train/loss_value"] = mean[agent.loss_keys["critic"]]
                         train_log["train/loss_actor"] = mean["loss_actor"]
-                        for key in ("pred_value", "target_value", "alpha"):
+                        # Values compare with returns in the task's units; the mechanism
+                        # diagnostics stay in the critic's, where eta and beta act on them.
+                        for key in ("pred_value", "target_value"):
+                            if key in mean.keys():
+                                train_log[f"train/{key}"] = mean[key] / reward_scale
+                        for key in ("alpha", "kl_term", "mellowmax_entropy", "psi_spread", "eta"):
                             if key in mean.keys():
                                 train_log[f"train/{key}"] = mean[key]
+                        beta = agent.current_beta()
+                        if beta is not None:
+                            train_log["train/beta"] = beta
                         check_finite(train_log)
+                        if "mellowmax_entropy" in mean.keys():
+                            warning = inert_check.observe(
+                                len(losses), mean["mellowmax_entropy"], sampling_entropy
+                            )
+                            if warning:
+                                tqdm.write(warning, file=sys.stdout)
                 now = time.perf_counter()
                 train_log["time/fps"] = (frames - tic_frames) / max(now - tic, 1e-9)
                 tic, tic_frames = now, frames
@@ -259,7 +310,7 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
                     }
                     if frames > learning_starts:
                         eval_log["diag/overestimation"] = overestimation(
-                            agent, rollouts, cfg.algo.gamma
+                            agent, rollouts, cfg.algo.gamma, value_scale=reward_scale
                         )
                         if probe is None:
                             # Indexing, not sample(256): the buffer's own batch size is the training one.
@@ -288,6 +339,9 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
                     )
                     break
             save()
+            warning = inert_check.finish()  # a run shorter than the check's window
+            if warning:
+                tqdm.write(warning, file=sys.stdout)
     finally:
         bar.close()
         collector.shutdown()
