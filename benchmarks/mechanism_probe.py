@@ -94,7 +94,8 @@ def main() -> None:
     torch.set_num_threads(1)
     rows = [probe(path, args.steps, args.seed) for path in args.checkpoints]
     header = list(rows[0])
-    cells = [[v if isinstance(v, str) else f"{v:.4g}" for v in row.values()] for row in rows]
+    cells = [[v if isinstance(v, (str, int)) else f"{v:.5g}" for v in row.values()] for row in rows]
+    cells = [[str(v) for v in row] for row in cells]
     text = markdown_table(header, cells)
     print(text)
     print(f"\nlog(m+1) for m = 50: {math.log(51):.4f}")

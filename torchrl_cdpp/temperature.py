@@ -114,7 +114,7 @@ class AutoTemperature(nn.Module):
     leaves ``t * Psi``, the entropies and ``log_t``'s trajectory unchanged: the adaptation is
     exactly invariant to the reward scale (while the spread is above ``1e-8``, the floor that
     keeps the temperature of a flat critic finite). ``log_t = 0`` (the start) is already the right order
-    of magnitude (a softmax at temperature ``1 / spread`` has a normalised entropy of about 0.85
+    of magnitude (a softmax at temperature ``1 / spread`` has a normalised entropy of about 0.87
     for 51 Gaussian-spread candidates), so a plain step reaches the target in hundreds of updates
     from any scale, where an Adam step on ``log t`` would need tens of thousands.
 

@@ -35,7 +35,7 @@ from torchrl_cdpp.app.faults import GracefulStop, NonFiniteError, first_non_fini
 from torchrl_cdpp.app.metrics import MetricsWriter, make_torchrl_logger
 from torchrl_cdpp.app.plots import plot_learning_curve
 
-__all__ = ["evaluate", "resolve_device", "seed_everything", "train"]
+__all__ = ["evaluate", "make_replay_buffer", "resolve_device", "seed_everything", "train"]
 
 CHECKPOINT_VERSION = 1
 
@@ -71,6 +71,22 @@ def evaluate(
             returns.append(rollout["next", "reward"].sum().item())
             rollouts.append(rollout)
     return (returns, rollouts) if return_rollouts else returns
+
+
+def make_replay_buffer(cfg, device: torch.device) -> TensorDictReplayBuffer:
+    """The replay buffer; with ``env.reward_scale`` != 1 its samples carry scaled rewards.
+
+    The scaling is a transform applied when sampling (TorchRL's :class:`RewardScaling` on
+    ``("next", "reward")``): the stored data, and buffer dumps, stay in the task's units.
+    """
+    scale = float(cfg.env.reward_scale)
+    return TensorDictReplayBuffer(
+        storage=LazyTensorStorage(cfg.replay_buffer.size, device=device),
+        batch_size=cfg.optim.batch_size,
+        transform=None
+        if scale == 1.0
+        else RewardScaling(loc=0.0, scale=scale, in_keys=[("next", "reward")]),
+    )
 
 
 def _finished_episode_returns(data: TensorDictBase) -> torch.Tensor:
@@ -143,14 +159,7 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
     n_obs = eval_env.observation_spec["observation"].shape[-1]
     agent: Agent = make_agent(cfg, n_obs, eval_env.action_spec, device)
     reward_scale = float(cfg.env.reward_scale)
-    buffer = TensorDictReplayBuffer(
-        storage=LazyTensorStorage(cfg.replay_buffer.size, device=device),
-        batch_size=cfg.optim.batch_size,
-        # The stored data stay in the task's units; the losses see scaled rewards.
-        transform=None
-        if reward_scale == 1.0
-        else RewardScaling(loc=0.0, scale=reward_scale, in_keys=[("next", "reward")]),
-    )
+    buffer = make_replay_buffer(cfg, device)
 
     frames = 0
     learning_starts = cfg.collector.init_random_frames

@@ -1,0 +1,103 @@
+"""The app's side of CDPP's mechanisms: reward scaling, the logged diagnostics, the warning."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from torchrl_cdpp.app.config import CDPPConfig, Config, EnvConfig
+from torchrl_cdpp.app.diagnostics import InertMechanismWarning
+from torchrl_cdpp.app.trainer import make_replay_buffer
+
+from .test_train_app import metrics, train
+
+
+def _transitions(n: int = 50) -> TensorDict:
+    return TensorDict(
+        {
+            "observation": torch.randn(n, 3),
+            ("next", "reward"): torch.arange(n, dtype=torch.float32)[:, None],
+        },
+        [n],
+    )
+
+
+def test_reward_scale_scales_what_the_loss_samples_but_not_what_is_stored():
+    cfg = Config(env=EnvConfig(name="Pendulum-v1", reward_scale=100.0), algo=CDPPConfig())
+    buffer = make_replay_buffer(cfg, torch.device("cpu"))
+    data = _transitions()
+    buffer.extend(data)
+    sample = buffer.sample(16)
+    assert torch.equal(buffer.storage[:50]["next", "reward"], data["next", "reward"])
+    # Every sampled reward is 100 x a stored one (rewards are distinct integers).
+    stored = set(data["next", "reward"].flatten().tolist())
+    assert all(r / 100 in stored for r in sample["next", "reward"].flatten().tolist())
+    assert sample["next", "reward"].max() > 0
+    plain = make_replay_buffer(
+        Config(env=EnvConfig(name="Pendulum-v1"), algo=CDPPConfig()), torch.device("cpu")
+    )
+    plain.extend(data)
+    assert set(plain.sample(16)["next", "reward"].flatten().tolist()) <= stored
+
+
+def test_the_inert_warning_fires_once_only_when_both_entropies_are_near_one():
+    check = InertMechanismWarning(window=10)
+    assert check.observe(5, torch.tensor(0.999), torch.tensor(0.999)) is None
+    message = check.observe(5, torch.tensor(0.998), torch.tensor(0.9995))
+    assert "inert" in message and "algo.eta=auto" in message and "env.reward_scale" in message
+    assert check.observe(5, torch.tensor(1.0), torch.tensor(1.0)) is None  # once
+    active = InertMechanismWarning(window=10)
+    assert active.observe(10, torch.tensor(0.999), torch.tensor(0.9)) is None
+    short = InertMechanismWarning(window=1000)  # a run shorter than the window
+    short.observe(3, torch.tensor(1.0), torch.tensor(1.0))
+    assert "over the first 3 updates" in short.finish()
+
+
+@pytest.mark.slow
+def test_reward_scale_leaves_returns_in_task_units(tmp_path):
+    runs = {}
+    for scale in (1.0, 100.0):
+        run_dir, proc = train(
+            tmp_path,
+            "env=Pendulum-v1",
+            "seed=4",
+            f"env.reward_scale={scale}",
+            run_dir=tmp_path / f"scale{scale}",
+        )
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        runs[scale] = metrics(run_dir)
+    # Before any update (random warm-up frames) the two runs saw the same episodes.
+    first = {
+        s: df[(df["key"] == "train/return") & (df["step"] <= 200)]["value"].tolist()
+        for s, df in runs.items()
+    }
+    assert first[1.0] == first[100.0] and first[1.0]
+    evals = {s: df[df["key"] == "eval/return"]["value"] for s, df in runs.items()}
+    # Pendulum returns are about -1000 per 100-step episode x 10, never -100000.
+    assert evals[100.0].abs().max() < 2000
+    preds = {s: df[df["key"] == "train/pred_value"]["value"] for s, df in runs.items()}
+    assert preds[100.0].abs().max() < 10 * max(preds[1.0].abs().max(), 1.0)
+
+
+@pytest.mark.slow
+def test_the_run_logs_the_mechanisms_and_warns_when_they_are_inert(tmp_path):
+    run_dir, proc = train(tmp_path, "env=Pendulum-v1", "algo=cdpp_paper", "env.reward_scale=0.001")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.count("mechanisms are inert") == 1
+    keys = set(metrics(run_dir)["key"])
+    expected = {
+        "train/kl_term",
+        "train/mellowmax_entropy",
+        "train/psi_spread",
+        "train/sampling_entropy",
+        "train/eta",
+        "train/beta",
+    }
+    assert expected <= keys
+    run_dir, proc = train(tmp_path, "env=Pendulum-v1", "algo=cdpp_auto", run_dir=tmp_path / "auto")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "mechanisms are inert" not in proc.stdout
+    df = metrics(run_dir)
+    entropy = df[df["key"] == "train/sampling_entropy"]["value"]
+    assert entropy.iloc[-1] < 0.95
