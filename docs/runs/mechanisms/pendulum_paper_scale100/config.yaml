@@ -8,14 +8,14 @@ env:
   backend: auto
   frame_skip: 1
   max_episode_steps: null
-  reward_scale: 0.01
+  reward_scale: 100.0
 algo:
   name: cdpp
   gamma: 0.99
   tau: 0.005
   actor_lr: 5.0e-05
   critic_lr: 0.0005
-  eta: auto
+  eta: 0.05
   eta_target_entropy: 0.9
   num_samples: 30
   noise_std: 0.1
@@ -23,7 +23,7 @@ algo:
   operator: mellowmax
   policy_num_samples: 50
   policy_noise_std: 0.1
-  beta: auto
+  beta: 1.0
   beta_target_entropy: 0.8
   policy_use_target: true
 collector:

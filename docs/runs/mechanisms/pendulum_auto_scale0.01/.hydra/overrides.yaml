@@ -1,6 +1,0 @@
-- env=Pendulum-v1
-- collector.total_frames=4000
-- collector.init_random_frames=1000
-- logger.eval_iter=1000
-- algo=cdpp_auto
-- env.reward_scale=0.01
