@@ -11,7 +11,10 @@ steps (exploring, as in training), and on those transitions the script reports:
   next-state set (Mellowmax equals the mean when it is small);
 * the mean Psi on those states, for scale.
 
-    python benchmarks/mechanism_probe.py benchmarks/results/cheetah100k/*/cdpp*/seed*/checkpoints/last.pt
+    python benchmarks/mechanism_probe.py <run dir>/checkpoints/last.pt [...] --out table.md
+
+(The committed suites' table, benchmarks/results/mechanisms_committed_checkpoints.md, was made
+this way before their checkpoints left the tree.)
 """
 
 from __future__ import annotations

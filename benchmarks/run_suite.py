@@ -3,7 +3,9 @@
 Each run writes <results>/<suite>/<task>/<algo>/seed<k>/ (metrics.csv, config.yaml,
 learning_curve.png, stdout.log, and checkpoints/last.pt while it is in progress, committed so
 that a stopped suite resumes from a clone). ``<algo>`` is a preset of conf/algo/ (for example
-``cdpp``, ``cdpp_auto`` or ``ddpg_cdpp_hparams``). Runs execute ``--jobs`` at a time, each with
+``cdpp``, ``cdpp_auto`` or ``ddpg_cdpp_hparams``), or ``NAME=PRESET`` to run a preset under
+another folder name (``cdpp=cdpp_paper`` keeps a suite that ran the paper's values under
+``cdpp/``). Runs execute ``--jobs`` at a time, each with
 one torch thread. A run that already finished is skipped and its checkpoint removed; one that
 was interrupted is resumed from its checkpoint, so the same command continues a suite after a
 stop.
@@ -56,6 +58,8 @@ def _tidy_finished(run_dir: Path, cache: Path | None) -> None:
 
 
 def run_one(args, algo: str, seed: int) -> str:
+    algo, _, preset = algo.partition("=")
+    preset = preset or algo
     relative = Path(args.suite) / args.task / algo / f"seed{seed}"
     run_dir = args.results / relative
     cache = args.buffer_cache / relative if args.buffer_cache else None
@@ -70,7 +74,7 @@ def run_one(args, algo: str, seed: int) -> str:
             f"env={args.task}"
             if (ROOT / "conf" / "env" / f"{args.task}.yaml").exists()
             else f"env.name={args.task}",
-            f"algo={algo}",
+            f"algo={preset}",
             f"seed={seed}",
             f"collector.total_frames={args.frames}",
             f"logger.eval_iter={args.eval_iter}",
@@ -149,7 +153,8 @@ def main() -> None:
     args.results = args.results.expanduser().resolve()
     if args.buffer_cache is not None:
         args.buffer_cache = args.buffer_cache.expanduser().resolve()
-    unknown = [a for a in args.algos if not (ROOT / "conf" / "algo" / f"{a}.yaml").is_file()]
+    presets = [a.partition("=")[2] or a for a in args.algos]
+    unknown = [p for p in presets if not (ROOT / "conf" / "algo" / f"{p}.yaml").is_file()]
     if unknown:
         known = sorted(p.stem for p in (ROOT / "conf" / "algo").glob("*.yaml"))
         parser.error(f"--algos: unknown preset(s) {unknown}; the presets are {known}")

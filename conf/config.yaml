@@ -5,9 +5,6 @@ defaults:
   - env: cheetah-run
   - algo: cdpp
   - logger: csv
-  # Settings of one algorithm on one env preset (conf/algo_env/<algo>_<env>.yaml), if any:
-  # CDPP's temperatures on the DM Control presets, where the paper's fixed values are inert.
-  - optional algo_env@algo: ${algo}_${env}
   - _self_
 
 hydra:

@@ -144,16 +144,20 @@ def test_sampling_entropy_is_one_for_a_constant_critic_and_falls_to_zero_as_beta
     assert entropies[-1] < 0.05
 
 
-def test_sampling_entropy_matches_a_float64_reference():
+def test_sampling_entropy_matches_a_float64_reference(monkeypatch):
     policy = BoltzmannSamplingActor(make_actor(), make_critic(), action_spec=make_spec(), beta=20.0)
-    td = make_actor()(_obs(16))  # any centres
-    cands, psi = policy[1]._scored_candidates(td)
-    net = policy[1].critic.module.double()
-    obs = td["observation"].double().unsqueeze(1).expand(-1, cands.shape[1], -1)
-    psi64 = net(obs, cands.double()).squeeze(-1)
-    torch.testing.assert_close(psi.double(), psi64, atol=1e-5, rtol=1e-5)
-    entropy = normalized_entropy(20.0 * psi)
-    torch.testing.assert_close(entropy.double(), reference_entropy(20.0 * psi64), atol=1e-5, rtol=0)
+    sampler = policy[1]
+    psi = 0.1 * torch.randn(16, 51, dtype=torch.float64)
+    cands = torch.zeros(16, 51, N_ACT)
+    # The module's own forward, on scores we know: what it writes is what eq. 22 gives.
+    monkeypatch.setattr(sampler, "_scored_candidates", lambda td: (cands, psi.float()))
+    out = policy(_obs(16))
+    torch.testing.assert_close(
+        out["sampling_entropy"].squeeze(-1).double(),
+        reference_entropy(20.0 * psi),
+        atol=1e-5,
+        rtol=0,
+    )
 
 
 # -- automatic temperatures ------------------------------------------------------------------
@@ -355,7 +359,7 @@ def test_auto_temperatures_under_torch_compile_match_eager(monkeypatch):
     data = make_batch((32,))
     eager_loss, eager_policy = build()
     compiled_loss, compiled_policy = build()
-    compiled = torch.compile(update)
+    compiled = torch.compile(update, fullgraph=True)  # no graph break, no host sync
     for step in range(6):
         torch.manual_seed(step)
         e_eager = update(eager_loss, eager_policy, data)
@@ -370,3 +374,23 @@ def test_auto_temperatures_under_torch_compile_match_eager(monkeypatch):
     torch.testing.assert_close(
         compiled_policy[1].beta_tuner.log_t, eager_policy[1].beta_tuner.log_t, atol=1e-5, rtol=1e-5
     )
+
+
+def test_make_value_estimator_replaces_or_drops_the_loss_tuner():
+    loss = CDPPLoss(make_actor(), make_critic(), eta="auto")
+    loss.make_value_estimator(eta=0.1)
+    assert loss.eta == 0.1 and loss.eta_tuner is None
+    assert not any("tuner" in k for k in loss.state_dict())
+    loss.make_value_estimator(eta="auto", eta_target_entropy=0.7)
+    assert loss.eta == "auto" and loss.eta_tuner.target_entropy == 0.7
+    assert loss.value_estimator.eta_tuner is loss.eta_tuner
+    assert "eta_tuner.log_t" in loss.state_dict()
+
+
+def test_target_entropies_are_validated_even_for_fixed_temperatures():
+    with pytest.raises(ValueError, match="eta_target_entropy"):
+        CDPPLoss(make_actor(), make_critic(), eta=0.05, eta_target_entropy=5)
+    with pytest.raises(ValueError, match="beta_target_entropy"):
+        BoltzmannSamplingActor(
+            make_actor(), make_critic(), action_spec=make_spec(), beta=1.0, beta_target_entropy=7
+        )

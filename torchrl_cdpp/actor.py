@@ -32,7 +32,9 @@ from torchrl_cdpp.sampling import (
 from torchrl_cdpp.temperature import (
     AUTO,
     BETA_TARGET_ENTROPY,
+    PAPER_BETA,
     AutoTemperature,
+    check_target_entropy,
     check_temperature,
     normalized_entropy,
 )
@@ -137,7 +139,7 @@ class BoltzmannSamplingModule(TensorDictModuleBase):
         action_spec: TensorSpec,
         num_samples: int = 50,
         noise_std: float = 0.1,
-        beta: float | str = 1.0,
+        beta: float | str = PAPER_BETA,
         beta_target_entropy: float = BETA_TARGET_ENTROPY,
         action_key: NestedKey = "action",
         value_key: NestedKey = "state_action_value",
@@ -155,6 +157,7 @@ class BoltzmannSamplingModule(TensorDictModuleBase):
         )
         self.annealing_num_steps = check_num_samples(annealing_num_steps, "annealing_num_steps")
         self.beta = check_temperature(beta, "beta", allow_zero=True)
+        check_target_entropy(beta_target_entropy, "beta_target_entropy")
         tuner = (
             AutoTemperature(beta_target_entropy, "beta_target_entropy") if beta == AUTO else None
         )
@@ -280,7 +283,7 @@ class BoltzmannSamplingActor(TensorDictSequential):
         action_spec: TensorSpec,
         num_samples: int = 50,
         noise_std: float = 0.1,
-        beta: float | str = 1.0,
+        beta: float | str = PAPER_BETA,
         beta_target_entropy: float = BETA_TARGET_ENTROPY,
         action_key: NestedKey = "action",
         value_key: NestedKey = "state_action_value",

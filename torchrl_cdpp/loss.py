@@ -14,7 +14,14 @@ from torchrl.objectives.utils import _cache_values, dispatch_value_estimator, di
 from torchrl.objectives.value import ValueEstimatorBase
 
 from torchrl_cdpp.sampling import action_bounds, check_non_negative, check_num_samples
-from torchrl_cdpp.temperature import AUTO, ETA_TARGET_ENTROPY, AutoTemperature, check_temperature
+from torchrl_cdpp.temperature import (
+    AUTO,
+    ETA_TARGET_ENTROPY,
+    PAPER_ETA,
+    AutoTemperature,
+    check_target_entropy,
+    check_temperature,
+)
 from torchrl_cdpp.value import check_operator
 
 __all__ = ["CDPPLoss"]
@@ -163,7 +170,7 @@ class CDPPLoss(LossModule):
         value_network: TensorDictModule,
         *,
         action_spec: TensorSpec | None = None,
-        eta: float | str = 0.05,
+        eta: float | str = PAPER_ETA,
         eta_target_entropy: float = ETA_TARGET_ENTROPY,
         num_samples: int = 30,
         noise_std: float = 0.1,
@@ -177,6 +184,7 @@ class CDPPLoss(LossModule):
     ) -> None:
         # Validate everything before touching the networks: a bad value fails fast and clearly.
         self.eta = check_temperature(eta, "eta")
+        check_target_entropy(eta_target_entropy, "eta_target_entropy")
         tuner = AutoTemperature(eta_target_entropy, "eta_target_entropy") if eta == AUTO else None
         self.num_samples = check_num_samples(num_samples)
         self.noise_std = check_non_negative(noise_std, "noise_std")
@@ -236,6 +244,16 @@ class CDPPLoss(LossModule):
         """
         if value_type is None:
             value_type = self.operator
+        if "eta" in hyperparams:
+            # One tuner, owned (and checkpointed) by the loss: a new eta replaces or drops it.
+            eta = hyperparams["eta"]
+            if isinstance(eta, str) and eta == AUTO:
+                target = hyperparams.pop("eta_target_entropy", ETA_TARGET_ENTROPY)
+                if self.eta_tuner is None or self.eta_tuner.target_entropy != target:
+                    self.eta_tuner = AutoTemperature(target, "eta_target_entropy")
+                hyperparams["eta"] = self.eta_tuner
+            elif not isinstance(eta, AutoTemperature):
+                self.eta_tuner = None
         if isinstance(value_type, ValueEstimatorBase) or (
             isinstance(value_type, type) and issubclass(value_type, ValueEstimatorBase)
         ):

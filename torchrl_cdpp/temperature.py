@@ -23,6 +23,8 @@ __all__ = [
     "AUTO",
     "BETA_TARGET_ENTROPY",
     "ETA_TARGET_ENTROPY",
+    "PAPER_BETA",
+    "PAPER_ETA",
     "AutoTemperature",
     "check_target_entropy",
     "check_temperature",
@@ -32,6 +34,10 @@ __all__ = [
 
 #: The value of ``eta`` / ``beta`` that asks for an adaptive temperature.
 AUTO = "auto"
+
+#: The paper's fixed temperatures (Table III and eq. 22), the core's defaults.
+PAPER_ETA = 0.05
+PAPER_BETA = 1.0
 
 #: Default targets of the automatic temperatures (normalised entropies). The Mellowmax target is
 #: kept close to 1: Mellowmax sits about ``eta * Var / 2`` above the mean, and the sampling target
@@ -119,7 +125,7 @@ class AutoTemperature(nn.Module):
     from any scale, where an Adam step on ``log t`` would need tens of thousands.
 
     After each batch, :meth:`step` moves ``log_t`` by ``lr * (H - target)`` (a higher entropy
-    than wanted raises the temperature), clamped to ``[log(1 / max_ratio), log(max_ratio)]``, so
+    than wanted raises the inverse temperature), clamped to ``[log(1 / max_ratio), log(max_ratio)]``, so
     that a flat critic (H = 1 whatever ``t``) cannot wind it up without bound. All state lives in
     0-dim buffers updated in place, with no host synchronisation: the adaptation works under
     :func:`torch.compile` and is saved in ``state_dict``.

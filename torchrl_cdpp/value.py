@@ -36,7 +36,9 @@ from torchrl_cdpp.sampling import (
 from torchrl_cdpp.temperature import (
     AUTO,
     ETA_TARGET_ENTROPY,
+    PAPER_ETA,
     AutoTemperature,
+    check_target_entropy,
     check_temperature,
     normalized_entropy,
     population_spread,
@@ -141,7 +143,7 @@ class MellowmaxEstimator(ValueEstimatorBase):
         action_spec: TensorSpec | None = None,
         low: torch.Tensor | None = None,
         high: torch.Tensor | None = None,
-        eta: float | str | AutoTemperature = 0.05,
+        eta: float | str | AutoTemperature = PAPER_ETA,
         eta_target_entropy: float = ETA_TARGET_ENTROPY,
         num_samples: int = 30,
         noise_std: float = 0.1,
@@ -155,6 +157,7 @@ class MellowmaxEstimator(ValueEstimatorBase):
             raise ValueError(f"gamma must be in (0, 1], got {gamma!r}.")
         shared_tuner = eta if isinstance(eta, AutoTemperature) else None
         self.eta = AUTO if shared_tuner is not None else check_temperature(eta, "eta")
+        check_target_entropy(eta_target_entropy, "eta_target_entropy")
         own_tuner = None
         if self.eta == AUTO and shared_tuner is None:
             own_tuner = AutoTemperature(eta_target_entropy, "eta_target_entropy")

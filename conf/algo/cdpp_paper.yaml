@@ -1,5 +1,5 @@
 # CDPP with the paper's literal temperatures (eta = 0.05, beta = 1) on every task, including the
-# DM Control presets, whose cdpp default is eta=auto beta=auto (conf/algo_env/).
+# DM Control tasks, where the cdpp default (eta and beta null) resolves to eta=auto beta=auto.
 defaults:
   - cdpp_schema
   - _self_

@@ -8,6 +8,9 @@ metric:
 parameters:
   algo.eta:
     values: [0.15, 0.05, 0.005, 0.0005]
+  # The paper's Fig. 8 kept eq. 22's beta = 1 (on DM Control tasks the default is auto).
+  algo.beta:
+    value: 1.0
   seed:
     values: [0, 1, 2]
   logger:

@@ -16,9 +16,9 @@ from torchrl_cdpp.app.config import (
     Config,
     ConfigError,
     DDPGConfig,
-    EnvConfig,
     config_dir,
     register_configs,
+    resolve_cdpp_temperatures,
     validate_config,
 )
 
@@ -45,11 +45,15 @@ def test_defaults_resolve() -> None:
     assert (cfg.algo.name, cfg.algo.operator, cfg.logger.backend) == ("cdpp", "mellowmax", "csv")
 
 
-@pytest.mark.parametrize("env", ["cheetah-run", "walker-walk", "hopper-hop"])
+@pytest.mark.parametrize(
+    "overrides",
+    [["env=cheetah-run"], ["env=walker-walk"], ["env=hopper-hop"], ["env.name=reacher-easy"]],
+)
 @pytest.mark.parametrize("algo", ["cdpp", "cdpp_b"])
-def test_dm_control_presets_run_cdpp_with_automatic_temperatures(env, algo) -> None:
+def test_cdpp_runs_with_automatic_temperatures_on_dm_control(overrides, algo) -> None:
     # The paper's fixed values are inert at DM Control's reward scale (docs/MECHANISMS.md).
-    cfg = compose_cfg(f"env={env}", f"algo={algo}")
+    cfg = compose_cfg(*overrides, f"algo={algo}")
+    resolve_cdpp_temperatures(cfg)
     assert (cfg.algo.name, cfg.algo.eta, cfg.algo.beta) == (algo, "auto", "auto")
     validate_config(cfg)
 
@@ -60,17 +64,31 @@ def test_dm_control_presets_run_cdpp_with_automatic_temperatures(env, algo) -> N
         ["env=cheetah-run", "algo=cdpp_paper"],
         ["env=cheetah-run", "algo.eta=0.05", "algo.beta=1.0"],
         ["env=HalfCheetah-v5"],
+        # The backend decides, not the preset: a Gymnasium task named over the default preset.
+        ["env.name=Ant-v5"],
     ],
 )
 def test_the_papers_temperatures_are_one_override_away(overrides) -> None:
     cfg = compose_cfg(*overrides)
+    resolve_cdpp_temperatures(cfg)
     assert (cfg.algo.name, cfg.algo.eta, cfg.algo.beta) == ("cdpp", 0.05, 1.0)
-    assert OmegaConf.to_object(cfg.algo) == CDPPConfig()  # the schema's (paper) defaults
 
 
-def test_baseline_defaults_do_not_change_on_dm_control() -> None:
+def test_explicit_temperatures_are_kept_and_baselines_untouched() -> None:
+    cfg = compose_cfg("env=cheetah-run", "algo.eta=0.2")
+    resolve_cdpp_temperatures(cfg)
+    assert (cfg.algo.eta, cfg.algo.beta) == (0.2, "auto")
     cfg = compose_cfg("env=cheetah-run", "algo=ddpg")
+    resolve_cdpp_temperatures(cfg)
     assert OmegaConf.to_object(cfg.algo) == DDPGConfig()
+
+
+def test_the_saved_config_records_the_resolved_temperatures(tmp_path) -> None:
+    from torchrl_cdpp.app.launch import prepare_run
+
+    cfg, run_dir = prepare_run(compose_cfg("env=cheetah-run"), tmp_path / "run", [])
+    saved = OmegaConf.load(run_dir / "config.yaml")
+    assert (saved.algo.eta, saved.algo.beta) == ("auto", "auto")
 
 
 def test_defaults_are_valid() -> None:
@@ -78,9 +96,7 @@ def test_defaults_are_valid() -> None:
 
 
 def test_defaults_match_the_dataclasses() -> None:
-    cfg = OmegaConf.to_object(compose_cfg("env=HalfCheetah-v5"))
-    assert cfg == Config(env=cfg.env, algo=CDPPConfig())
-    assert cfg.env == EnvConfig(name="HalfCheetah-v5")
+    assert OmegaConf.to_object(compose_cfg()) == Config(algo=CDPPConfig())
 
 
 def test_ddpg_option() -> None:
@@ -91,6 +107,7 @@ def test_ddpg_option() -> None:
 
 def test_cdpp_b_option() -> None:
     cfg = compose_cfg("algo=cdpp_b", "env=HalfCheetah-v5")
+    resolve_cdpp_temperatures(cfg)
     assert (cfg.algo.name, cfg.algo.operator, cfg.algo.eta) == ("cdpp_b", "boltzmann", 0.05)
 
 
@@ -144,9 +161,9 @@ def test_sweep_dir_is_under_multirun() -> None:
 @pytest.mark.parametrize(
     ("overrides", "message"),
     [
-        (["algo.eta=-1"], "algo.eta=-1 is invalid: must be a number > 0 or 'auto'"),
-        (["algo.eta=fast"], "algo.eta='fast' is invalid: must be a number > 0 or 'auto'"),
-        (["algo.eta=0"], "algo.eta=0 is invalid: must be a number > 0 or 'auto'"),
+        (["algo.eta=-1"], "algo.eta=-1 is invalid: must be a number > 0, 'auto' or null"),
+        (["algo.eta=fast"], "algo.eta='fast' is invalid: must be a number > 0, 'auto' or null"),
+        (["algo.eta=0"], "algo.eta=0 is invalid: must be a number > 0, 'auto' or null"),
         (
             ["algo.eta_target_entropy=1.0"],
             "algo.eta_target_entropy=1.0 is invalid: must be in the open interval (0, 1)",
@@ -155,9 +172,10 @@ def test_sweep_dir_is_under_multirun() -> None:
             ["algo.beta_target_entropy=0"],
             "algo.beta_target_entropy=0.0 is invalid: must be in the open interval (0, 1)",
         ),
-        (["algo.beta=warm"], "algo.beta='warm' is invalid: must be a number >= 0 or 'auto'"),
-        (["env.reward_scale=0"], "env.reward_scale=0.0 is invalid: must be > 0"),
-        (["env.reward_scale=-2"], "env.reward_scale=-2.0 is invalid: must be > 0"),
+        (["algo.beta=warm"], "algo.beta='warm' is invalid: must be a number >= 0, 'auto' or null"),
+        (["env.reward_scale=0"], "env.reward_scale=0.0 is invalid: must be a number >= 1e-06"),
+        (["env.reward_scale=-2"], "env.reward_scale=-2.0 is invalid: must be a number >= 1e-06"),
+        (["env.reward_scale=1e-7"], "env.reward_scale=1e-07 is invalid: must be a number >= 1e-06"),
         (["checkpoint.buffer_dir=''"], "checkpoint.buffer_dir='' is invalid"),
         (["algo.num_samples=0"], "algo.num_samples=0 is invalid: must be an integer >= 1"),
         (["algo.noise_std=-0.1"], "algo.noise_std=-0.1 is invalid: must be >= 0"),
@@ -165,7 +183,7 @@ def test_sweep_dir_is_under_multirun() -> None:
         (["algo.operator=softmax"], "algo.operator='softmax' is invalid: must be one of"),
         (["algo.policy_num_samples=0"], "algo.policy_num_samples=0 is invalid"),
         (["algo.policy_noise_std=-1"], "algo.policy_noise_std=-1.0 is invalid: must be >= 0"),
-        (["algo.beta=-2"], "algo.beta=-2 is invalid: must be a number >= 0 or 'auto'"),
+        (["algo.beta=-2"], "algo.beta=-2 is invalid: must be a number >= 0, 'auto' or null"),
         (["algo.gamma=0"], "algo.gamma=0.0 is invalid: must be in (0, 1]"),
         (["algo.gamma=1.5"], "algo.gamma=1.5 is invalid: must be in (0, 1]"),
         (["algo.tau=0"], "algo.tau=0.0 is invalid: must be in (0, 1]"),

@@ -51,6 +51,9 @@ def check_trained(run_dir: Path, proc: subprocess.CompletedProcess) -> pd.DataFr
     df = pd.read_csv(run_dir / "metrics.csv")
     assert df[df["key"] == "eval/return"]["step"].tolist() == [800, 1600]
     assert df[df["key"] == "train/loss_value"]["value"].notna().all()
+    # The sampling entropy travels in the collected rows, from every collector kind.
+    entropy = df[df["key"] == "train/sampling_entropy"]["value"]
+    assert len(entropy) and entropy.between(0, 1).all()
     return df
 
 
@@ -117,6 +120,48 @@ def test_new_weights_reach_the_collecting_policy_before_the_next_batch(kind):
     finally:
         collector.shutdown()
         if kind == "ray":  # the local instance started in this process: free its CPUs
+            import ray
+
+            ray.shutdown()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["multi_sync", "ray"])
+def test_the_adapted_beta_reaches_the_workers_with_the_weights(kind):
+    # beta="auto" adapts on the learner; its state (buffers) must reach the collecting workers.
+    if kind == "ray":
+        pytest.importorskip("ray", reason="Ray is not installed (pip install -e '.[ray]')")
+    from tensordict import TensorDict
+    from torchrl.envs import GymEnv
+
+    from torchrl_cdpp import BoltzmannSamplingActor
+    from torchrl_cdpp.app.agents import make_actor, make_critic
+
+    cfg = _compose(
+        "env=Pendulum-v1",
+        f"collector.kind={kind}",
+        "collector.num_workers=2",
+        "collector.frames_per_batch=20",
+    )
+    spec = GymEnv("Pendulum-v1").action_spec
+    policy = BoltzmannSamplingActor(
+        make_actor(3, spec, [16]), make_critic(3, 1, [16]), action_spec=spec, beta="auto"
+    )
+    tuner = policy[1].beta_tuner
+    policy.adapt_temperature(TensorDict({"observation": torch.randn(64, 3)}, [64]))
+    tuner.log_t.fill_(-tuner.log_bound)  # beta 100x below 1 / spread: uniform sampling
+    collector = make_collector(
+        cfg, policy, seed=0, total_frames=60, init_random_frames=0, policy_device="cpu"
+    )
+    try:
+        batches = iter(collector)
+        assert next(batches)["sampling_entropy"].min() > 0.99
+        tuner.log_t.fill_(tuner.log_bound)  # in place, as the adaptation does: near greedy
+        collector.update_policy_weights_()
+        assert next(batches)["sampling_entropy"].mean() < 0.6
+    finally:
+        collector.shutdown()
+        if kind == "ray":
             import ray
 
             ray.shutdown()

@@ -32,6 +32,7 @@ from torchrl.modules import (
 from torchrl.objectives import DDPGLoss, LossModule, SACLoss, SoftUpdate, TD3Loss
 
 from torchrl_cdpp import BoltzmannSamplingActor, CDPPLoss
+from torchrl_cdpp.app.config import resolve_cdpp_temperatures
 from torchrl_cdpp.temperature import AutoTemperature
 
 __all__ = [
@@ -329,6 +330,7 @@ class Agent:
 
 def make_agent(cfg, n_obs: int, action_spec: Bounded, device: torch.device) -> Agent:
     """Builds the agent named by ``cfg.algo.name`` for a task's observation size and actions."""
+    resolve_cdpp_temperatures(cfg)  # a no-op for a config from prepare_run or a checkpoint
     algo, net = cfg.algo, cfg.network
     spec = ALGORITHMS[algo.name]
     action_spec = action_spec.to(device)

@@ -11,7 +11,7 @@ Example:
     >>> validate_config(cfg)
     Traceback (most recent call last):
     ...
-    torchrl_cdpp.app.config.ConfigError: algo.eta=-1.0 is invalid: must be a number > 0 or 'auto'
+    torchrl_cdpp.app.config.ConfigError: algo.eta=-1.0 is invalid: must be a number > 0, 'auto' or null
 """
 
 from __future__ import annotations
@@ -23,7 +23,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NoReturn
 
-from torchrl_cdpp.temperature import AUTO, BETA_TARGET_ENTROPY, ETA_TARGET_ENTROPY
+from torchrl_cdpp.temperature import (
+    AUTO,
+    BETA_TARGET_ENTROPY,
+    ETA_TARGET_ENTROPY,
+    PAPER_BETA,
+    PAPER_ETA,
+)
 
 __all__ = [
     "ALGO_SCHEMAS",
@@ -44,6 +50,7 @@ __all__ = [
     "ReplayBufferConfig",
     "config_dir",
     "register_configs",
+    "resolve_cdpp_temperatures",
     "validate_config",
     "validate_evaluate_config",
 ]
@@ -60,6 +67,7 @@ LOGGER_BACKENDS = ("csv", "wandb", "tensorboard", "none")
 WANDB_MODES = ("online", "offline")
 _DEVICE = re.compile(r"cpu|cuda|cuda:\d+|auto")
 _MAX_SEED = 2**32 - 1  # NumPy and DM Control reject larger seeds
+MIN_REWARD_SCALE = 1e-6
 
 
 @dataclass
@@ -94,8 +102,9 @@ class CDPPConfig(AlgoConfig):
     tau: float = 5e-3
     actor_lr: float = 5e-5
     critic_lr: float = 5e-4
-    # A number or "auto" (typed Any: OmegaConf has no float-or-string type).
-    eta: Any = 0.05
+    # A number, "auto", or null: "auto" on DM Control tasks, the paper's 0.05 on Gymnasium ones
+    # (resolve_cdpp_temperatures; typed Any: OmegaConf has no float-or-string type).
+    eta: Any = None
     eta_target_entropy: float = ETA_TARGET_ENTROPY  # the target of eta=auto
     num_samples: int = 30  # Monte Carlo samples for the critic target
     noise_std: float = 0.1  # sampling noise of the critic-target actions
@@ -103,7 +112,7 @@ class CDPPConfig(AlgoConfig):
     operator: str = "mellowmax"
     policy_num_samples: int = 50
     policy_noise_std: float = 0.1
-    beta: Any = 1.0  # inverse temperature of the Boltzmann policy: a number or "auto"
+    beta: Any = None  # the Boltzmann policy's: a number, "auto", or null (as eta; paper: 1)
     beta_target_entropy: float = BETA_TARGET_ENTROPY  # the target of beta=auto
     policy_use_target: bool = True  # explore with the target networks, as in the paper
 
@@ -338,10 +347,10 @@ def _non_negative(key: str, value: Any) -> None:
 
 
 def _temperature(key: str, value: Any, *, allow_zero: bool) -> None:
-    if value == AUTO:
+    if value is None or value == AUTO:  # null: resolve_cdpp_temperatures fills it
         return
     if not _is_number(value) or not (value >= 0 if allow_zero else value > 0):
-        _fail(key, value, f"must be a number {'>= 0' if allow_zero else '> 0'} or '{AUTO}'")
+        _fail(key, value, f"must be a number {'>= 0' if allow_zero else '> 0'}, '{AUTO}' or null")
 
 
 def _open_unit_interval(key: str, value: Any) -> None:
@@ -396,7 +405,10 @@ def _check_env(env: Any) -> None:
     except ValueError as err:
         raise ConfigError(str(err)) from None
     _int("env.frame_skip", _get(env, "env", "frame_skip"), 1)
-    _positive("env.reward_scale", _get(env, "env", "reward_scale"))
+    scale = _get(env, "env", "reward_scale")
+    if not _is_number(scale) or not scale >= MIN_REWARD_SCALE:
+        # TorchRL's RewardScaling clamps smaller scales to this floor.
+        _fail("env.reward_scale", scale, f"must be a number >= {MIN_REWARD_SCALE}")
     max_steps = _get(env, "env", "max_episode_steps")
     if max_steps is not None:
         _int("env.max_episode_steps", max_steps, 1)
@@ -507,6 +519,38 @@ def _check_checkpoint(checkpoint: Any) -> None:
     _int("checkpoint.interval", _get(checkpoint, "checkpoint", "interval"), 1)
     _bool("checkpoint.save_buffer", _get(checkpoint, "checkpoint", "save_buffer"))
     _optional_name("checkpoint.buffer_dir", _get(checkpoint, "checkpoint", "buffer_dir"))
+
+
+def resolve_cdpp_temperatures(cfg: Any) -> None:
+    """Fills a CDPP config's ``algo.eta`` / ``algo.beta`` left at null, in place.
+
+    Null means: ``"auto"`` on DM Control tasks, whose rewards (at most 1 per step) leave the
+    paper's fixed values inert (docs/MECHANISMS.md), and the paper's values (0.05, 1) on
+    Gymnasium tasks. The task's backend decides, not the env preset's name. Explicit values,
+    and other algorithms, are left as they are.
+
+    Example:
+        >>> cfg = Config(algo=CDPPConfig())
+        >>> resolve_cdpp_temperatures(cfg)
+        >>> cfg.algo.eta, cfg.algo.beta
+        ('auto', 'auto')
+        >>> cfg = Config(env=EnvConfig(name="HalfCheetah-v5"), algo=CDPPConfig(beta=0.5))
+        >>> resolve_cdpp_temperatures(cfg)
+        >>> cfg.algo.eta, cfg.algo.beta
+        (0.05, 0.5)
+    """
+    algo = cfg.algo
+    if getattr(algo, "name", None) not in CDPP_NAMES:
+        return
+    if algo.eta is not None and algo.beta is not None:
+        return
+    from torchrl_cdpp.app.envs import check_env_name
+
+    dm_control = check_env_name(cfg.env.name, cfg.env.backend) == "dm_control"
+    if algo.eta is None:
+        algo.eta = AUTO if dm_control else PAPER_ETA
+    if algo.beta is None:
+        algo.beta = AUTO if dm_control else PAPER_BETA
 
 
 def validate_config(cfg: Any) -> None:

@@ -107,10 +107,9 @@ class InertMechanismWarning:
         """Adds ``updates`` updates whose mean entropies are given; the warning once it is due."""
         if self.done or updates <= 0 or mellowmax_entropy is None or sampling_entropy is None:
             return None
-        values = torch.stack(
-            [torch.as_tensor(mellowmax_entropy), torch.as_tensor(sampling_entropy)]
-        )
-        values = values.detach().double().cpu() * updates
+        mellowmax_entropy = torch.as_tensor(mellowmax_entropy)
+        sampling_entropy = torch.as_tensor(sampling_entropy, device=mellowmax_entropy.device)
+        values = torch.stack([mellowmax_entropy, sampling_entropy]).detach().double() * updates
         self.sums = values if self.sums is None else self.sums + values
         self.updates += updates
         return self.finish() if self.updates >= self.window else None
@@ -120,7 +119,7 @@ class InertMechanismWarning:
         if self.done or self.sums is None:
             return None
         self.done = True
-        mellowmax, sampling = (self.sums / self.updates).tolist()
+        mellowmax, sampling = (self.sums / self.updates).cpu().tolist()  # the one host read
         if min(mellowmax, sampling) <= self.threshold:
             return None
         return (
@@ -131,5 +130,5 @@ class InertMechanismWarning:
             "this run is DDPG with CDPP's learning rates and tau. Remedies: algo.eta=auto "
             "algo.beta=auto (temperatures that adapt to the reward scale), env.reward_scale=C "
             "(rescales the rewards the loss sees, for every algorithm), or larger algo.eta and "
-            "algo.beta. See docs/MECHANISMS.md."
+            "algo.beta. See docs/MECHANISMS.md#two-remedies."
         )

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from torchrl_cdpp.app.config import ConfigError, validate_config
+from torchrl_cdpp.app.config import ConfigError, resolve_cdpp_temperatures, validate_config
 
 __all__ = ["RESUMABLE_KEYS", "config_with_current_defaults", "main", "prepare_run"]
 
@@ -80,6 +80,7 @@ def prepare_run(
     else:
         run_dir = Path(output_dir)
     validate_config(cfg)
+    resolve_cdpp_temperatures(cfg)  # config.yaml records the values the run uses
     run_dir.mkdir(parents=True, exist_ok=True)
     OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
     return cfg, run_dir

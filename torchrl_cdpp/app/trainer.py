@@ -200,6 +200,9 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
     logger = make_torchrl_logger(cfg, run_dir, config_dict or {}, run_id=wandb_id)
     metrics = MetricsWriter(run_dir / "metrics.csv", logger=logger)
 
+    inert_check = InertMechanismWarning()
+    inert_check.done = bool(checkpoint and checkpoint.get("inert_check_done"))  # once per run
+
     def save(path: Path = ckpt_path) -> None:
         # The buffer first: a checkpoint that says "buffer saved" always has one on disk.
         buffer_saved = bool(cfg.checkpoint.save_buffer) and path == ckpt_path
@@ -214,6 +217,7 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
                 "config": config_dict or {},
                 "buffer_saved": buffer_saved,
                 "wandb_id": _wandb_run_id(logger),
+                "inert_check_done": inert_check.done,
             },
             path,
         )
@@ -235,7 +239,6 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
     last_eval = math.nan
     probe = probe_actions = None  # fixed replay states for diag/policy_shift
     entropy_key = agent.sampling_entropy_key
-    inert_check = InertMechanismWarning()
     status = "finished"
     start = time.perf_counter()
     tic, tic_frames = start, frames
@@ -260,7 +263,8 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
                 sampling_entropy = None
                 if entropy_key is not None and entropy_key in data.keys():
                     if from_policy:
-                        sampling_entropy = data.get(entropy_key).mean()
+                        # On the learner's device, beside the loss's diagnostics.
+                        sampling_entropy = data.get(entropy_key).mean().to(device)
                     data = data.exclude(entropy_key)  # a diagnostic, not replay data
                 buffer.extend(data.to(device))
                 step_schedule = getattr(agent.exploration_policy[-1], "step", None)
