@@ -5,6 +5,7 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.modules import TanhModule
 
 from torchrl_cdpp import BoltzmannSamplingActor, BoltzmannSamplingModule, CDPPLoss
 from torchrl_cdpp.actor import boltzmann_sample
@@ -201,3 +202,22 @@ def test_missing_observation_raises_key_error():
     policy = BoltzmannSamplingActor(make_actor(), make_critic(), action_spec=make_spec())
     with pytest.raises(KeyError, match="observation"):
         policy(TensorDict({"obs": torch.randn(3, 3)}, [3]))
+
+
+def test_from_loss_and_the_constructor_work_with_a_spec_less_tanh_actor():
+    # TorchRL's DDPG actor carries no spec: the bounds come from its TanhModule.
+    actor = TensorDictSequential(
+        TensorDictModule(make_actor().module[0], in_keys=["observation"], out_keys=["param"]),
+        TanhModule(in_keys=["param"], out_keys=["action"], low=-0.25, high=0.25),
+    )
+    loss = CDPPLoss(actor, make_critic())
+    for policy in (
+        BoltzmannSamplingActor.from_loss(loss, noise_std=1.0),
+        BoltzmannSamplingActor(actor, make_critic(), noise_std=1.0),
+    ):
+        assert policy[1].low.item() == -0.25 and policy[1].high.item() == 0.25
+        action = policy(obs(64))["action"]
+        # Noise of std 1 around actions in [-0.25, 0.25]: candidates hit the bounds.
+        assert (action.abs() <= 0.25).all() and (action.abs() == 0.25).any()
+    with pytest.raises(ValueError, match="TanhModule"):
+        BoltzmannSamplingActor(constant_actor(), make_critic())

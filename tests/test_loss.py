@@ -3,7 +3,8 @@
 import pytest
 import torch
 from tensordict import TensorDict
-from tensordict.nn import TensorDictModule
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torchrl.modules import TanhModule
 from torchrl.objectives import DDPGLoss, HardUpdate, SoftUpdate
 
 from torchrl_cdpp import BoltzmannEstimator, CDPPLoss, MellowmaxEstimator
@@ -193,8 +194,10 @@ def test_action_spec_from_the_actor_and_errors():
     loss = CDPPLoss(make_actor(make_spec(low=-2.0, high=0.5)), make_critic())
     assert torch.equal(loss.action_low, torch.full((2,), -2.0))
     bare = TensorDictModule(make_actor().module, in_keys=["observation"], out_keys=["action"])
-    with pytest.raises(ValueError, match="action_spec"):
+    with pytest.raises(ValueError, match="action_spec") as info:
         CDPPLoss(bare, make_critic())
+    # The three places the bounds may come from are all named.
+    assert all(part in str(info.value) for part in ("action_spec=", "spec=", "TanhModule"))
     from torchrl.data import Unbounded
 
     with pytest.raises(ValueError, match="bounded"):
@@ -278,3 +281,22 @@ def test_lazy_keyword_call_with_tensordict_free_modules():
     la, lv = loss(**{"_".join(k) if isinstance(k, tuple) else k: data[k] for k in loss.in_keys})
     assert la.shape == () and lv.shape == ()
     assert isinstance(loss(data), TensorDict)
+
+
+def test_action_bounds_from_the_tanh_module_of_a_ddpg_style_actor(batch):
+    # TorchRL's DDPG actor: TensorDictSequential(MLP writing "param", TanhModule), no spec.
+    actor = TensorDictSequential(
+        TensorDictModule(make_actor().module[0], in_keys=["observation"], out_keys=["param"]),
+        TanhModule(in_keys=["param"], out_keys=["action"], spec=make_spec(low=-2.0, high=2.0)),
+    )
+    assert getattr(actor, "spec", None) is None
+    loss = CDPPLoss(actor, make_critic())
+    assert torch.equal(loss.action_low, torch.full((2,), -2.0))
+    assert torch.equal(loss.action_high, torch.full((2,), 2.0))
+    # The estimator clamps its Monte Carlo actions to those bounds.
+    assert torch.equal(loss.value_estimator.high, loss.action_high)
+    out = loss(batch)
+    assert torch.isfinite(out["loss_value"]) and torch.isfinite(out["loss_actor"])
+    # An explicit action_spec still wins over the TanhModule.
+    explicit = CDPPLoss(actor, make_critic(), action_spec=make_spec(low=-0.5, high=0.5))
+    assert torch.equal(explicit.action_high, torch.full((2,), 0.5))

@@ -5,8 +5,14 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.data import Bounded, Composite, Unbounded
+from torchrl.modules import MLP, Actor, TanhModule
 
-from torchrl_cdpp.sampling import action_bounds, critic_on_candidates, monte_carlo_actions
+from torchrl_cdpp.sampling import (
+    action_bounds,
+    critic_on_candidates,
+    monte_carlo_actions,
+    resolve_action_spec,
+)
 
 from conftest import make_critic
 
@@ -98,3 +104,73 @@ def test_action_bounds_from_bounded_and_composite():
 def test_action_bounds_errors(spec, match):
     with pytest.raises(ValueError, match=match):
         action_bounds(spec)
+
+
+def ddpg_style_actor(**tanh_kwargs) -> TensorDictSequential:
+    """TorchRL's DDPG actor: an MLP writing "param", then a TanhModule writing "action"."""
+    return TensorDictSequential(
+        TensorDictModule(MLP(out_features=2, num_cells=[8]), ["observation"], ["param"]),
+        TanhModule(in_keys=["param"], out_keys=["action"], **tanh_kwargs),
+    )
+
+
+def bounds_of(actor, **kwargs):
+    return action_bounds(resolve_action_spec(actor, **kwargs), kwargs.get("action_key", "action"))
+
+
+def test_resolve_prefers_the_explicit_spec_then_the_actors_spec_then_the_tanh_module():
+    spec2, spec3 = (Bounded(-v * torch.ones(2), v * torch.ones(2), (2,)) for v in (2.0, 3.0))
+    tanh_actor = ddpg_style_actor(low=-0.5, high=0.5)
+    # The TanhModule alone, then an Actor with a spec around the same sequence, then explicit.
+    assert [b.tolist() for b in bounds_of(tanh_actor)] == [-0.5, 0.5]
+    with_spec = Actor(tanh_actor, in_keys=["observation"], spec=spec3)
+    assert torch.equal(bounds_of(with_spec)[0], -3 * torch.ones(2))
+    assert torch.equal(bounds_of(with_spec, action_spec=spec2)[1], 2 * torch.ones(2))
+
+
+def test_tanh_module_default_bounds_and_its_spec():
+    low, high = bounds_of(ddpg_style_actor())
+    assert low.item() == -1.0 and high.item() == 1.0  # TanhModule's default: [-1, 1]
+    spec = Bounded(torch.tensor([-2.0, 0.0]), torch.tensor([2.0, 1.0]), (2,))
+    low, high = bounds_of(ddpg_style_actor(spec=spec))
+    assert low.tolist() == [-2.0, 0.0] and high.tolist() == [2.0, 1.0]
+
+
+def test_tanh_module_found_in_a_nested_sequence_under_a_nested_key():
+    inner = TensorDictSequential(
+        TensorDictModule(MLP(out_features=2, num_cells=[8]), ["observation"], ["param"]),
+        TanhModule(in_keys=["param"], out_keys=[("agent", "action")], low=-2, high=3),
+    )
+    actor = TensorDictSequential(inner)
+    low, high = bounds_of(actor, action_key=("agent", "action"))
+    # Integer bounds become floats, as the actions they clamp.
+    assert low.dtype == torch.float32 and (low.item(), high.item()) == (-2.0, 3.0)
+
+
+def test_tanh_module_writing_another_key_is_ignored():
+    actor = TensorDictSequential(
+        TensorDictModule(MLP(out_features=2, num_cells=[8]), ["observation"], ["param"]),
+        TanhModule(in_keys=["param"], out_keys=["squashed"], low=-5.0, high=5.0),
+        TensorDictModule(lambda x: x / 5, in_keys=["squashed"], out_keys=["action"]),
+    )
+    with pytest.raises(ValueError, match="TanhModule writing 'action'"):
+        resolve_action_spec(actor)
+
+
+def test_without_bounds_anywhere_the_error_names_all_three_options():
+    # An Actor without a spec has spec Composite(action=None): no bounds there either.
+    for actor in (
+        TensorDictModule(MLP(out_features=2, num_cells=[8]), ["observation"], ["action"]),
+        Actor(MLP(out_features=2, num_cells=[8])),
+    ):
+        with pytest.raises(ValueError) as info:
+            resolve_action_spec(actor)
+        message = str(info.value)
+        assert "action_spec=" in message and "Actor(..., spec=" in message
+        assert "TanhModule" in message
+
+
+def test_an_unbounded_spec_on_the_actor_is_an_error_not_skipped():
+    actor = Actor(ddpg_style_actor(), in_keys=["observation"], spec=Unbounded((2,)))
+    with pytest.raises(ValueError, match="must be bounded"):
+        bounds_of(actor)

@@ -24,6 +24,7 @@ from torchrl_cdpp.sampling import (
     check_num_samples,
     critic_on_candidates,
     monte_carlo_actions,
+    resolve_action_spec,
 )
 from torchrl_cdpp.value import _params
 
@@ -187,7 +188,10 @@ class BoltzmannSamplingActor(TensorDictSequential):
         critic: the critic Psi.
 
     Keyword Args:
-        action_spec: bounded action spec (or a Composite holding ``action_key``).
+        action_spec: bounded action spec (or a Composite holding ``action_key``). If omitted,
+            found on the actor as :class:`~torchrl_cdpp.CDPPLoss` does: its ``spec``, else the
+            ``TanhModule`` writing ``action_key`` (see
+            :func:`~torchrl_cdpp.sampling.resolve_action_spec`).
         num_samples, noise_std, beta, action_key, value_key, noise_std_end,
             annealing_num_steps: see :class:`BoltzmannSamplingModule`. Paper: m = 50,
             noise 0.1, beta = 1.
@@ -219,7 +223,7 @@ class BoltzmannSamplingActor(TensorDictSequential):
         actor: TensorDictModuleBase,
         critic: TensorDictModuleBase,
         *,
-        action_spec: TensorSpec,
+        action_spec: TensorSpec | None = None,
         num_samples: int = 50,
         noise_std: float = 0.1,
         beta: float = 1.0,
@@ -232,7 +236,7 @@ class BoltzmannSamplingActor(TensorDictSequential):
     ) -> None:
         sampler = BoltzmannSamplingModule(
             critic,
-            action_spec=action_spec,
+            action_spec=resolve_action_spec(actor, action_spec, action_key),
             num_samples=num_samples,
             noise_std=noise_std,
             beta=beta,

@@ -27,6 +27,7 @@ __all__ = [
     "check_num_samples",
     "critic_on_candidates",
     "monte_carlo_actions",
+    "resolve_action_spec",
 ]
 
 
@@ -95,6 +96,77 @@ def action_bounds(
     if not (torch.isfinite(low).all() and torch.isfinite(high).all()):
         raise ValueError("action_spec must have finite bounds; got infinite low/high values.")
     return low.clone(), high.clone()
+
+
+def _spec_entry(spec: TensorSpec | None, action_key: NestedKey) -> TensorSpec | None:
+    """The leaf of ``spec`` for ``action_key`` (``spec`` itself if it is a leaf), else ``None``."""
+    if not isinstance(spec, Composite):
+        return spec
+    key = unravel_key(action_key)
+    if key not in spec.keys(True, True):
+        return None
+    return spec[key]
+
+
+def resolve_action_spec(
+    actor: torch.nn.Module,
+    action_spec: TensorSpec | None = None,
+    action_key: NestedKey = "action",
+) -> TensorSpec:
+    """Finds the spec that bounds the actor's actions, as DDPG-style TorchRL actors carry it.
+
+    In this order:
+
+    1. ``action_spec``, when given;
+    2. the actor's own ``spec`` (e.g. :class:`~torchrl.modules.Actor` built with ``spec=``),
+       when it has an entry for ``action_key``;
+    3. the last :class:`~torchrl.modules.TanhModule` inside the actor (e.g. the
+       ``TensorDictSequential(MLP actor, TanhModule)`` of TorchRL's DDPG script) whose
+       ``out_keys`` include ``action_key``: its ``low`` and ``high`` (TanhModule's default,
+       without a spec or bounds, is [-1, 1]).
+
+    The spec found is checked by :func:`action_bounds`, so an unbounded one is still an error.
+
+    Raises:
+        ValueError: none of the three exists; the message names all three.
+
+    Example:
+        >>> from tensordict.nn import TensorDictModule, TensorDictSequential
+        >>> from torchrl.modules import MLP, TanhModule
+        >>> actor = TensorDictSequential(
+        ...     TensorDictModule(MLP(out_features=2, num_cells=[8]), ["observation"], ["param"]),
+        ...     TanhModule(in_keys=["param"], out_keys=["action"], low=-2.0, high=2.0),
+        ... )
+        >>> action_bounds(resolve_action_spec(actor))
+        (tensor(-2.), tensor(2.))
+    """
+    if action_spec is not None:
+        return action_spec
+    own = _spec_entry(getattr(actor, "spec", None), action_key)
+    if own is not None:
+        return own
+    from torchrl.modules import TanhModule
+
+    key = unravel_key(action_key)
+    tanh = None
+    # modules() walks nested sequences in registration (= execution) order: keep the last writer.
+    for module in actor.modules():
+        if isinstance(module, TanhModule) and key in [unravel_key(k) for k in module.out_keys]:
+            tanh = module
+    if tanh is not None:
+        # TanhModule keeps its bounds as buffers "<key>_low" / "<key>_high", key joined by "_".
+        name = key if isinstance(key, str) else "_".join(key)
+        low, high = getattr(tanh, f"{name}_low"), getattr(tanh, f"{name}_high")
+        dtype = low.dtype if low.is_floating_point() else torch.get_default_dtype()
+        low, high = low.to(dtype), high.to(dtype)
+        shape = torch.broadcast_shapes(low.shape, high.shape)
+        return Bounded(low.expand(shape), high.expand(shape), shape, device=low.device, dtype=dtype)
+    raise ValueError(
+        "action_spec is required: the action bounds were found nowhere. Either pass "
+        "action_spec=env.action_spec (a Bounded spec), give the actor a bounded spec "
+        "(e.g. Actor(..., spec=env.action_spec)), or end a TensorDictSequential actor with a "
+        f"TanhModule writing {key!r} (its low/high, [-1, 1] by default, are used)."
+    )
 
 
 def monte_carlo_actions(
