@@ -33,8 +33,17 @@ def gl_backend() -> str:
     return backend
 
 
-def test_available_backend_is_a_known_one(gl_backend: str) -> None:
-    assert gl_backend in GL_BACKENDS
+def test_configure_picks_a_backend_that_renders(
+    gl_backend: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Unset, and nothing that freezes the choice imported yet: the probed backend is set.
+    monkeypatch.delenv("MUJOCO_GL", raising=False)
+    monkeypatch.delenv("PYOPENGL_PLATFORM", raising=False)
+    for name in render._GL_LOCKING_MODULES:
+        monkeypatch.delitem(sys.modules, name, raising=False)
+    assert configure_gl_backend() == gl_backend
+    assert os.environ["MUJOCO_GL"] == os.environ["PYOPENGL_PLATFORM"] == gl_backend
+    assert render.probe_gl_backend(os.environ["MUJOCO_GL"])
 
 
 def test_bogus_backend_does_not_render() -> None:
@@ -77,3 +86,101 @@ def test_pixel_env_renders_frames(gl_backend: str, name: str, tmp_path: Path) ->
     assert frame["shape"] == list(_PIXEL_SHAPES[name]) and frame["dtype"] == "torch.uint8"
     assert frame["mean"] > 0, "rendered frames are black"
     assert frame["obs_dim"] == 17, "the state observation must be kept beside the pixels"
+
+
+def _run(script: str, gl_backend: str, cwd: Path, *args: str) -> dict:
+    """Runs ``script`` in a fresh interpreter with the backend set; returns its last JSON line."""
+    env = dict(os.environ, MUJOCO_GL=gl_backend, PYOPENGL_PLATFORM=gl_backend)
+    result = subprocess.run(
+        [sys.executable, "-c", script, *args],
+        env=env,
+        cwd=cwd,  # MuJoCo writes MUJOCO_LOG.TXT into the cwd
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert result.returncode == 0, result.stderr[-2000:]
+    return json.loads(result.stdout.strip().splitlines()[-1])
+
+
+# Renders, through the env the app builds, a still frame with the agent placed at root x, once
+# shown and once with its geoms moved to a geom group the renderer hides (the same floor,
+# without the agent), and prints the fraction of pixels that differ: the agent's share of the
+# frame. With "plain" instead of "app", TorchRL's plain GymEnv renders: Gymnasium's default view.
+_FOLLOW_SCRIPT = """
+import json, sys
+import numpy as np
+import torch
+from torchrl.envs import GymEnv, TransformedEnv
+from torchrl_cdpp.app.envs import make_env
+
+name = sys.argv[1]
+
+def handles(env):
+    base = env.base_env._env
+    if name.endswith("-v5"):
+        sim = base.unwrapped
+        def place(x):
+            qpos = sim.init_qpos.copy()
+            qpos[0] = x
+            sim.set_state(qpos, np.zeros_like(sim.init_qvel))
+        return sim.model, place
+    physics = base.physics
+    def place(x):
+        with physics.reset_context():
+            physics.data.qpos[:] = 0
+            physics.data.qvel[:] = 0
+            physics.data.qpos[0] = x
+    return physics.model, place
+
+def still_frame(env, place, x):
+    td = env.reset()
+    place(x)
+    td["action"] = torch.zeros(env.action_spec.shape)
+    return env.step(td)["next", "pixels"].numpy().astype(int)
+
+def agent_share(env, x):
+    model, place = handles(env)
+    shown = still_frame(env, place, x)
+    groups = model.geom_group.copy()
+    model.geom_group[model.geom_bodyid != 0] = 5  # the default scene shows groups 0-2
+    hidden = still_frame(env, place, x)
+    model.geom_group[:] = groups
+    return float((np.abs(shown - hidden).sum(-1) > 30).mean())
+
+# One env per process: a second MuJoCo renderer in the same process may take over the GL context.
+if sys.argv[2] == "app":
+    env = make_env(name, from_pixels=True, seed=0)
+else:
+    env = TransformedEnv(GymEnv(name, from_pixels=True, pixels_only=False))
+print(json.dumps({x: agent_share(env, x) for x in (0.0, 5.0, 20.0)}))
+"""
+
+
+@pytest.mark.parametrize("name", ["HalfCheetah-v5", "cheetah-run"])
+def test_videos_follow_the_agent_far_along_x(gl_backend: str, name: str, tmp_path: Path) -> None:
+    share = _run(_FOLLOW_SCRIPT, gl_backend, tmp_path, name, "app")
+    # The cheetah covers a few percent of the frame wherever it is: the camera follows it.
+    for x in ("0.0", "5.0", "20.0"):
+        assert share[x] > 0.01, f"{name}: the agent is out of the frame at x={x} ({share})"
+    if name == "HalfCheetah-v5":
+        # Gymnasium's default view (a fixed free camera) sees it at the origin, not at x=20:
+        # the check above would fail with that camera.
+        default = _run(_FOLLOW_SCRIPT, gl_backend, tmp_path, name, "plain")
+        assert default["0.0"] > 0.01 and default["20.0"] == 0.0, default
+
+
+def test_a_mujoco_model_without_a_tracking_camera_keeps_the_default_view(
+    gl_backend: str, tmp_path: Path
+) -> None:
+    # Reacher's model has no camera named "track": MuJoCo resolves it to the free camera (-1).
+    script = (
+        "import json\n"
+        "from torchrl_cdpp.app.envs import make_env\n"
+        "env = make_env('Reacher-v5', from_pixels=True, seed=0)\n"
+        "px = env.rollout(2)['next', 'pixels']\n"
+        "camera = env.base_env._env.unwrapped.mujoco_renderer.camera_id\n"
+        "print(json.dumps({'mean': px.float().mean().item(), 'camera': camera}))\n"
+    )
+    out = _run(script, gl_backend, tmp_path)
+    assert out["mean"] > 0 and out["camera"] == -1

@@ -127,6 +127,36 @@ def check_env_name(name: str, backend: str = "auto") -> str:
     raise ValueError(f"env.backend={backend!r} is invalid: must be one of {allowed}")
 
 
+#: The camera that follows the agent in Gymnasium's MuJoCo models (``mode="trackcom"``).
+GYM_TRACKING_CAMERA = "track"
+
+
+def _is_gym_mujoco(name: str) -> bool:
+    """Whether a Gymnasium id is a MuJoCo task (its entry point subclasses ``MujocoEnv``)."""
+    import gymnasium
+    from gymnasium.envs.registration import load_env_creator
+
+    try:
+        from gymnasium.envs.mujoco import MujocoEnv
+    except ImportError:  # gymnasium without its mujoco extra
+        return False
+    creator = gymnasium.spec(name).entry_point
+    if isinstance(creator, str):
+        creator = load_env_creator(creator)
+    return isinstance(creator, type) and issubclass(creator, MujocoEnv)
+
+
+def _gym_pixel_kwargs(name: str) -> dict:
+    """``gymnasium.make`` options for pixels: MuJoCo tasks render through the tracking camera.
+
+    Gymnasium's default view of some tasks is a fixed free camera (HalfCheetah-v5 and Ant-v5:
+    ``{"distance": 4.0}``), which the agent runs out of within seconds. Their models have a
+    camera named ``"track"`` that follows the agent; a model without one keeps Gymnasium's
+    default view (MuJoCo resolves the missing name to the free camera).
+    """
+    return {"camera_name": GYM_TRACKING_CAMERA} if _is_gym_mujoco(name) else {}
+
+
 def _make_base_env(
     name: str, backend: str, device: str | torch.device, frame_skip: int, from_pixels: bool
 ) -> EnvBase:
@@ -136,8 +166,12 @@ def _make_base_env(
     # Pixels are kept beside the state: they feed videos, while the policy still acts on state.
     pixels = {"from_pixels": True, "pixels_only": False} if from_pixels else {}
     if backend == "dm_control":
+        # TorchRL renders DM Control's camera 0, which tracks the agent in the suite's
+        # locomotion models (cheetah, walker, hopper: mode="trackcom").
         domain, task = name.split("-", 1)
         return DMControlEnv(domain, task, device=device, frame_skip=frame_skip, **pixels)
+    if from_pixels:
+        pixels.update(_gym_pixel_kwargs(name))
     return GymEnv(name, device=device, frame_skip=frame_skip, **pixels)
 
 
