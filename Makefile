@@ -1,24 +1,48 @@
 # Two commands on a fresh machine: `make train` and `make test` (both create .venv first).
+# `make ci` is what CI runs (.ci/run): the full suite on the current TorchRL release in .venv,
+# then the fast tier on the previous release in its own .venv014.
 PYTHON ?= python3
+# The TorchRL / tensordict releases under test (torchrl_cdpp/_compat.py lists the same).
+TORCHRL_CURRENT ?= 0.15
+TORCHRL_PREVIOUS ?= 0.14
 VENV := .venv
+VENV_PREVIOUS := .venv$(subst .,,$(TORCHRL_PREVIOUS))
 BIN := $(VENV)/bin
 ENV ?= cheetah-run
 ARGS ?=
 
-.PHONY: install train test
+.PHONY: install install-previous train test test-previous ci
 
 # torch first, pinned to the local CPU build: the project's range then installs nothing bigger.
-$(VENV)/.installed: pyproject.toml
-	$(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install --upgrade pip
-	$(BIN)/pip install torch==2.13.0
-	$(BIN)/pip install -e ".[app,dev]"
-	touch $@
+# $(1): the venv, $(2): the TorchRL / tensordict release.
+define make_venv
+	$(PYTHON) -m venv $(1)
+	$(1)/bin/pip install --upgrade pip
+	$(1)/bin/pip install torch==2.13.0
+	$(1)/bin/pip install -e ".[app,dev]" "torchrl==$(2).*" "tensordict==$(2).*"
+	touch $(1)/.installed
+endef
+
+$(VENV)/.installed: pyproject.toml Makefile
+	$(call make_venv,$(VENV),$(TORCHRL_CURRENT))
+
+$(VENV_PREVIOUS)/.installed: pyproject.toml Makefile
+	$(call make_venv,$(VENV_PREVIOUS),$(TORCHRL_PREVIOUS))
 
 install: $(VENV)/.installed
+
+install-previous: $(VENV_PREVIOUS)/.installed
 
 train: install
 	$(BIN)/python examples/cdpp.py env=$(ENV) $(ARGS)
 
+# The full suite, on TorchRL $(TORCHRL_CURRENT).
 test: install
 	$(BIN)/python -m pytest -q
+
+# The fast tier (no end-to-end runs of the app), on TorchRL $(TORCHRL_PREVIOUS).
+test-previous: install-previous
+	$(VENV_PREVIOUS)/bin/python -m pytest -q -m "not slow"
+
+ci:
+	.ci/run

@@ -47,7 +47,7 @@ def test_collector_buffer_and_updates_on_pendulum():
     updater = SoftUpdate(loss, tau=0.01)
     policy = BoltzmannSamplingActor.from_loss(loss, num_samples=20)
     optim = torch.optim.Adam(loss.parameters(), lr=1e-3)
-    # TorchRL's PrioritizedSampler needs its C++ extension, which the torchrl 0.14 wheels build
+    # TorchRL's PrioritizedSampler needs its C++ extension, which the torchrl 0.14-0.15 wheels build
     # against another torch than 2.13; the loss's priority handling is tested in test_loss.py.
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(1000), batch_size=32)
     collector = Collector(env, policy, frames_per_batch=50, total_frames=300)

@@ -74,6 +74,7 @@ def logged_steps(run_dir: Path, key: str) -> list[int]:
     return df[df["key"] == key]["step"].tolist()
 
 
+@pytest.mark.slow
 def test_kill_9_then_resume_continues_with_one_history(tmp_path):
     run_dir = tmp_path / "run"
     proc = start(run_dir, "collector.total_frames=2000", "checkpoint.interval=400")
@@ -93,6 +94,7 @@ def test_kill_9_then_resume_continues_with_one_history(tmp_path):
     assert df.groupby(["step", "key"]).size().max() == 1
 
 
+@pytest.mark.slow
 def test_sigterm_writes_a_checkpoint_and_exits_cleanly(tmp_path):
     run_dir = tmp_path / "run"
     proc = start(run_dir, "collector.total_frames=100000", "checkpoint.interval=100000")
@@ -109,6 +111,7 @@ def test_sigterm_writes_a_checkpoint_and_exits_cleanly(tmp_path):
     assert logged_steps(run_dir, "time/fps")[-1] == frames  # logs flushed up to the stop
 
 
+@pytest.mark.slow
 def test_sigint_is_handled_like_sigterm(tmp_path):
     run_dir = tmp_path / "run"
     proc = start(run_dir, "collector.total_frames=100000")
@@ -123,6 +126,7 @@ def test_sigint_is_handled_like_sigterm(tmp_path):
     assert (run_dir / "checkpoints" / "last.pt").is_file()
 
 
+@pytest.mark.slow
 def test_saved_buffer_is_restored_on_resume(tmp_path):
     run_dir = tmp_path / "run"
     first = run(run_dir, "collector.total_frames=400", "checkpoint.save_buffer=true")
@@ -134,6 +138,7 @@ def test_saved_buffer_is_restored_on_resume(tmp_path):
     assert load_checkpoint(run_dir / "checkpoints" / "last.pt")["frames"] == 800
 
 
+@pytest.mark.slow
 def test_non_finite_loss_stops_with_a_diagnostic_checkpoint(tmp_path):
     run_dir = tmp_path / "run"
     proc = run(run_dir, "collector.total_frames=2000", "algo.critic_lr=1e30", "algo.actor_lr=1e30")
@@ -142,6 +147,7 @@ def test_non_finite_loss_stops_with_a_diagnostic_checkpoint(tmp_path):
     assert (run_dir / "checkpoints" / "nonfinite.pt").is_file()
 
 
+@pytest.mark.slow
 def test_unreachable_wandb_falls_back_to_offline(tmp_path):
     run_dir = tmp_path / "run"
     proc = run(
@@ -160,6 +166,7 @@ def test_unreachable_wandb_falls_back_to_offline(tmp_path):
     assert list((run_dir / "wandb").glob("offline-run-*"))
 
 
+@pytest.mark.slow
 def test_same_seed_one_thread_gives_identical_metrics(tmp_path):
     runs = []
     for name in ("a", "b"):

@@ -54,6 +54,7 @@ def check_trained(run_dir: Path, proc: subprocess.CompletedProcess) -> pd.DataFr
     return df
 
 
+@pytest.mark.slow
 def test_batched_envs_with_the_boltzmann_policy(tmp_path):
     run_dir, proc = train(tmp_path, "collector.env_per_collector=2")
     df = check_trained(run_dir, proc)
@@ -61,6 +62,7 @@ def test_batched_envs_with_the_boltzmann_policy(tmp_path):
     assert "train/return" in set(df["key"])
 
 
+@pytest.mark.slow
 def test_multi_sync_with_two_workers_and_two_envs_each(tmp_path):
     run_dir, proc = train(
         tmp_path,
@@ -71,11 +73,13 @@ def test_multi_sync_with_two_workers_and_two_envs_each(tmp_path):
     check_trained(run_dir, proc)
 
 
+@pytest.mark.slow
 def test_multi_async_collects_and_trains(tmp_path):
     run_dir, proc = train(tmp_path, "collector.kind=multi_async", "collector.num_workers=2")
     check_trained(run_dir, proc)
 
 
+@pytest.mark.slow
 def test_ray_collector_trains_on_a_local_ray_instance(tmp_path):
     pytest.importorskip("ray", reason="Ray is not installed (pip install -e '.[ray]')")
     run_dir, proc = train(tmp_path, "collector.kind=ray", "collector.num_workers=2")

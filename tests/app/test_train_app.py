@@ -61,6 +61,7 @@ def cheetah_run(tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
     return train(tmp, "env=cheetah-run", "algo.num_samples=8")
 
 
+@pytest.mark.slow
 def test_cdpp_on_cheetah_run_writes_metrics_checkpoint_and_plot(cheetah_run):
     run_dir, proc = cheetah_run
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -79,6 +80,7 @@ def test_cdpp_on_cheetah_run_writes_metrics_checkpoint_and_plot(cheetah_run):
     assert "eval/return" in proc.stdout
 
 
+@pytest.mark.slow
 def test_resume_continues_the_frame_count(cheetah_run, tmp_path):
     run_dir, proc = cheetah_run
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -100,6 +102,7 @@ def test_resume_continues_the_frame_count(cheetah_run, tmp_path):
     assert df.groupby(["step", "key"]).size().max() == 1
 
 
+@pytest.mark.slow
 def test_resume_refuses_a_different_task(cheetah_run, tmp_path):
     run_dir, _ = cheetah_run
     proc = run(
@@ -113,6 +116,7 @@ def test_resume_refuses_a_different_task(cheetah_run, tmp_path):
     assert "env.name" in proc.stderr and "resuming" in proc.stderr
 
 
+@pytest.mark.slow
 def test_evaluate_scores_a_checkpoint(cheetah_run, tmp_path):
     run_dir, _ = cheetah_run
     proc = run(
@@ -126,6 +130,7 @@ def test_evaluate_scores_a_checkpoint(cheetah_run, tmp_path):
     assert "over 2 deterministic episodes" in proc.stdout
 
 
+@pytest.mark.slow
 def test_evaluate_writes_an_mp4_where_rendering_works(cheetah_run, tmp_path):
     from torchrl_cdpp.app.render import available_gl_backend
 
@@ -146,6 +151,7 @@ def test_evaluate_writes_an_mp4_where_rendering_works(cheetah_run, tmp_path):
     assert video.stat().st_size > 10_000
 
 
+@pytest.mark.slow
 def test_ddpg_on_a_gymnasium_mujoco_task_with_wandb_offline(tmp_path):
     run_dir, proc = train(
         tmp_path, "env.name=Hopper-v5", "algo=ddpg", "logger=wandb", "logger.mode=offline"
@@ -167,6 +173,7 @@ def test_ddpg_on_a_gymnasium_mujoco_task_with_wandb_offline(tmp_path):
         ("collector.total_frames=0", "collector.total_frames"),
     ],
 )
+@pytest.mark.slow
 def test_bad_config_values_fail_fast_naming_the_key(tmp_path, override, key):
     run_dir, proc = train(tmp_path, override)
     assert proc.returncode == 2
@@ -174,6 +181,7 @@ def test_bad_config_values_fail_fast_naming_the_key(tmp_path, override, key):
     assert not (run_dir / "metrics.csv").exists()
 
 
+@pytest.mark.slow
 def test_unknown_keys_fail_at_composition(tmp_path):
     _, proc = train(tmp_path, "algo.etaa=1")
     assert proc.returncode != 0 and "etaa" in proc.stderr
@@ -193,6 +201,7 @@ def test_checkpoints_refuse_pickled_objects(tmp_path):
     assert not list(tmp_path.glob(".good.pt.tmp*"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["td3", "sac", "cdpp_b"])
 def test_baselines_train_with_diagnostics(tmp_path, algo):
     run_dir, proc = train(tmp_path, "env=Pendulum-v1", f"algo={algo}")
@@ -204,12 +213,14 @@ def test_baselines_train_with_diagnostics(tmp_path, algo):
     assert df[df["key"] == "diag/policy_shift"]["value"].ge(0).all()
 
 
+@pytest.mark.slow
 def test_compile_true_compiles_update_and_policy_and_trains(tmp_path):
     run_dir, proc = train(tmp_path, "env=Pendulum-v1", "compile=true", "algo.num_samples=4")
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert metrics(run_dir)[lambda d: d["key"] == "train/loss_value"]["value"].notna().all()
 
 
+@pytest.mark.slow
 def test_cudagraphs_without_a_gpu_is_refused(tmp_path):
     _, proc = train(tmp_path, "cudagraphs=true")
     assert proc.returncode == 2 and "cudagraphs" in proc.stderr
