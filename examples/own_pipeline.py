@@ -27,7 +27,7 @@ critic = ValueOperator(
     in_keys=["observation", "action"],
 )
 
-loss = CDPPLoss(actor, critic, action_spec=env.action_spec)  # swap 1: was DDPGLoss(actor, critic)
+loss = CDPPLoss(actor, critic)  # swap 1: was DDPGLoss(actor, critic); bounds from the TanhModule
 loss.make_value_estimator(gamma=0.99)
 updater = SoftUpdate(loss, tau=5e-3)
 policy = BoltzmannSamplingActor.from_loss(
