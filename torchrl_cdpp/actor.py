@@ -188,16 +188,17 @@ class BoltzmannSamplingActor(TensorDictSequential):
         critic: the critic Psi.
 
     Keyword Args:
-        action_spec: bounded action spec (or a Composite holding ``action_key``). If omitted,
-            found on the actor as :class:`~torchrl_cdpp.CDPPLoss` does: its ``spec``, else the
-            ``TanhModule`` writing ``action_key`` (see
-            :func:`~torchrl_cdpp.sampling.resolve_action_spec`).
+        action_spec: bounded action spec (or a Composite holding ``action_key``).
         num_samples, noise_std, beta, action_key, value_key, noise_std_end,
             annealing_num_steps: see :class:`BoltzmannSamplingModule`. Paper: m = 50,
             noise 0.1, beta = 1.
         actor_params, critic_params: parameters to run the networks with (by reference, so
             in-place updates such as :class:`~torchrl.objectives.SoftUpdate` are seen);
             ``None`` uses the networks' own. :meth:`from_loss` fills them from a loss.
+
+    Without ``action_spec``, the bounds are found on the actor as :class:`~torchrl_cdpp.CDPPLoss`
+    finds them: its ``spec``, else the ``TanhModule`` writing ``action_key`` (see
+    :func:`~torchrl_cdpp.sampling.resolve_action_spec`).
 
     Example:
         >>> import torch

@@ -14,12 +14,7 @@ from torchrl.objectives.utils import _cache_values, dispatch_value_estimator, di
 from torchrl.objectives.value import ValueEstimatorBase
 
 from torchrl_cdpp.operators import check_eta
-from torchrl_cdpp.sampling import (
-    action_bounds,
-    check_non_negative,
-    check_num_samples,
-    resolve_action_spec,
-)
+from torchrl_cdpp.sampling import action_bounds, check_non_negative, check_num_samples
 from torchrl_cdpp.value import check_operator
 
 __all__ = ["CDPPLoss"]
@@ -48,10 +43,11 @@ class CDPPLoss(LossModule):
             ``state_action_value``.
 
     Keyword Args:
-        action_spec: the bounded action spec (or a Composite holding ``action``). If omitted,
-            the bounds come from the actor's ``spec``, else from the ``TanhModule`` writing
-            ``action`` inside a ``TensorDictSequential`` actor (TorchRL's DDPG actor); see
-            :func:`~torchrl_cdpp.sampling.resolve_action_spec`. An unbounded spec is an error.
+        action_spec: the bounded action spec (or a Composite holding ``action``). If omitted
+            and the actor has no ``spec`` (TorchRL's DDPG actor, ``TensorDictSequential(MLP
+            actor, TanhModule)``), the bounds are those of the ``TanhModule`` writing ``action``
+            (see :func:`~torchrl_cdpp.sampling.resolve_action_spec`); otherwise
+            it is taken from the actor's ``spec``; an unbounded spec is an error.
         eta: inverse temperature of the KL regularisation (> 0). Paper: 0.05.
         num_samples: Monte Carlo samples ``m`` per set for the critic target (>= 1). Paper: 30.
         noise_std: standard deviation of the target's sampling noise (>= 0). Paper: 0.1.
@@ -180,7 +176,7 @@ class CDPPLoss(LossModule):
             raise ValueError(
                 f"use_prioritized_weights must be True, False or 'auto', got {use_prioritized_weights!r}."
             )
-        low, high = action_bounds(resolve_action_spec(actor_network, action_spec))
+        low, high = action_bounds(action_spec, actor=actor_network)
 
         self._in_keys = None
         super().__init__()

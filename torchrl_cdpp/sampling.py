@@ -53,7 +53,10 @@ def check_non_negative(value: float, name: str) -> float:
 
 
 def action_bounds(
-    action_spec: TensorSpec | None, action_key: NestedKey = "action"
+    action_spec: TensorSpec | None,
+    action_key: NestedKey = "action",
+    *,
+    actor: torch.nn.Module | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Returns ``(low, high)`` of a bounded action spec.
 
@@ -61,6 +64,8 @@ def action_bounds(
         action_spec: a :class:`~torchrl.data.Bounded` spec, or a
             :class:`~torchrl.data.Composite` holding one under ``action_key``.
         action_key: where the action lives in a composite spec.
+        actor: with an actor, a missing ``action_spec`` is looked up on it
+            (:func:`resolve_action_spec`: its ``spec``, else its ``TanhModule``).
 
     Raises:
         ValueError: the spec is missing, has no entry ``action_key`` or is not bounded.
@@ -73,6 +78,8 @@ def action_bounds(
         >>> low, high
         (tensor([-1., -1.]), tensor([1., 1.]))
     """
+    if actor is not None:
+        action_spec = resolve_action_spec(actor, action_spec, action_key)
     if action_spec is None:
         raise ValueError(
             "action_spec is required: pass a Bounded spec (or a Composite holding the action), "
