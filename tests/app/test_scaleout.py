@@ -127,6 +127,8 @@ def test_new_weights_reach_the_collecting_policy_before_the_next_batch(kind):
 
 
 def test_ray_needs_a_cpu_learner():
+    # Without Ray, the config is refused for that first (an install with only the app extras).
+    pytest.importorskip("ray", reason="Ray is not installed (pip install -e '.[ray]')")
     with pytest.raises(ConfigError, match="device='cuda' is invalid"):
         validate_config(_compose("collector.kind=ray", "device=cuda"))
 
