@@ -28,6 +28,7 @@ from torchrl_cdpp.sampling import (
     check_num_samples,
     critic_on_candidates,
     monte_carlo_actions,
+    resolve_action_spec,
 )
 from torchrl_cdpp.temperature import (
     AUTO,
@@ -256,6 +257,10 @@ class BoltzmannSamplingActor(TensorDictSequential):
             in-place updates such as :class:`~torchrl.objectives.SoftUpdate` are seen);
             ``None`` uses the networks' own. :meth:`from_loss` fills them from a loss.
 
+    Without ``action_spec``, the bounds are found on the actor as :class:`~torchrl_cdpp.CDPPLoss`
+    finds them: its ``spec``, else the ``TanhModule`` writing ``action_key`` (see
+    :func:`~torchrl_cdpp.sampling.resolve_action_spec`).
+
     Example:
         >>> import torch
         >>> from tensordict import TensorDict
@@ -280,7 +285,7 @@ class BoltzmannSamplingActor(TensorDictSequential):
         actor: TensorDictModuleBase,
         critic: TensorDictModuleBase,
         *,
-        action_spec: TensorSpec,
+        action_spec: TensorSpec | None = None,
         num_samples: int = 50,
         noise_std: float = 0.1,
         beta: float | str = PAPER_BETA,
@@ -295,7 +300,7 @@ class BoltzmannSamplingActor(TensorDictSequential):
     ) -> None:
         sampler = BoltzmannSamplingModule(
             critic,
-            action_spec=action_spec,
+            action_spec=resolve_action_spec(actor, action_spec, action_key),
             num_samples=num_samples,
             noise_std=noise_std,
             beta=beta,
