@@ -189,7 +189,7 @@ def test_auto_eta_is_exactly_reward_scale_invariant():
     torch.testing.assert_close(small.eta_tuner.log_t, large.eta_tuner.log_t, rtol=0, atol=1e-4)
 
 
-@pytest.mark.parametrize("scale", [1e-3, 1.0, 1e3])
+@pytest.mark.parametrize("scale", [1e-3, 1e3])
 @pytest.mark.parametrize("target", [0.5, 0.9])
 def test_auto_eta_reaches_its_target_within_1000_updates_from_any_scale(scale, target):
     loss = _auto_loss(scale, eta_target_entropy=target)

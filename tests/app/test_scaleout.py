@@ -95,7 +95,14 @@ def _compose(*overrides: str):
         return compose("config", overrides=list(overrides))
 
 
-@pytest.mark.parametrize("kind", ["sync", "multi_sync", "ray"])
+@pytest.mark.parametrize(
+    "kind",
+    [
+        "sync",
+        pytest.param("multi_sync", marks=pytest.mark.slow),
+        pytest.param("ray", marks=pytest.mark.slow),
+    ],
+)
 def test_new_weights_reach_the_collecting_policy_before_the_next_batch(kind):
     if kind == "ray":
         pytest.importorskip("ray", reason="Ray is not installed (pip install -e '.[ray]')")
