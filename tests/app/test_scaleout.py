@@ -95,6 +95,33 @@ def _compose(*overrides: str):
         return compose("config", overrides=list(overrides))
 
 
+def _batches_around_a_weight_update(kind: str, policy, change) -> tuple:
+    """Two batches of a ``kind`` collector: before and after ``change()`` + a weight update."""
+    if kind == "ray":
+        pytest.importorskip("ray", reason="Ray is not installed (pip install -e '.[ray]')")
+    cfg = _compose(
+        "env=Pendulum-v1",
+        f"collector.kind={kind}",
+        "collector.num_workers=2",
+        "collector.frames_per_batch=20",
+    )
+    collector = make_collector(
+        cfg, policy, seed=0, total_frames=60, init_random_frames=0, policy_device="cpu"
+    )
+    try:
+        batches = iter(collector)
+        before = next(batches)
+        change()
+        collector.update_policy_weights_()
+        return before, next(batches)
+    finally:
+        collector.shutdown()
+        if kind == "ray":  # the local instance started in this process: free its CPUs
+            import ray
+
+            ray.shutdown()
+
+
 @pytest.mark.parametrize(
     "kind",
     [
@@ -104,56 +131,29 @@ def _compose(*overrides: str):
     ],
 )
 def test_new_weights_reach_the_collecting_policy_before_the_next_batch(kind):
-    if kind == "ray":
-        pytest.importorskip("ray", reason="Ray is not installed (pip install -e '.[ray]')")
-    cfg = _compose(
-        "env=Pendulum-v1",
-        f"collector.kind={kind}",
-        "collector.num_workers=2",
-        "collector.frames_per_batch=20",
-    )
     # A constant policy: every action of a batch shows which weights collected it.
     linear = torch.nn.Linear(3, 1)
     with torch.no_grad():
         linear.weight.zero_()
         linear.bias.fill_(0.5)
     policy = TensorDictModule(linear, in_keys=["observation"], out_keys=["action"])
-    collector = make_collector(
-        cfg, policy, seed=0, total_frames=60, init_random_frames=0, policy_device="cpu"
+    before, after = _batches_around_a_weight_update(
+        kind, policy, lambda: linear.bias.data.fill_(-1.0)
     )
-    try:
-        batches = iter(collector)
-        assert torch.allclose(next(batches)["action"], torch.tensor(0.5))
-        with torch.no_grad():
-            linear.bias.fill_(-1.0)
-        collector.update_policy_weights_()
-        assert torch.allclose(next(batches)["action"], torch.tensor(-1.0))
-    finally:
-        collector.shutdown()
-        if kind == "ray":  # the local instance started in this process: free its CPUs
-            import ray
-
-            ray.shutdown()
+    assert torch.allclose(before["action"], torch.tensor(0.5))
+    assert torch.allclose(after["action"], torch.tensor(-1.0))
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", ["multi_sync", "ray"])
 def test_the_adapted_beta_reaches_the_workers_with_the_weights(kind):
     # beta="auto" adapts on the learner; its state (buffers) must reach the collecting workers.
-    if kind == "ray":
-        pytest.importorskip("ray", reason="Ray is not installed (pip install -e '.[ray]')")
     from tensordict import TensorDict
     from torchrl.envs import GymEnv
 
     from torchrl_cdpp import BoltzmannSamplingActor
     from torchrl_cdpp.app.agents import make_actor, make_critic
 
-    cfg = _compose(
-        "env=Pendulum-v1",
-        f"collector.kind={kind}",
-        "collector.num_workers=2",
-        "collector.frames_per_batch=20",
-    )
     spec = GymEnv("Pendulum-v1").action_spec
     policy = BoltzmannSamplingActor(
         make_actor(3, spec, [16]), make_critic(3, 1, [16]), action_spec=spec, beta="auto"
@@ -161,21 +161,12 @@ def test_the_adapted_beta_reaches_the_workers_with_the_weights(kind):
     tuner = policy[1].beta_tuner
     policy.adapt_temperature(TensorDict({"observation": torch.randn(64, 3)}, [64]))
     tuner.log_t.fill_(-tuner.log_bound)  # beta 100x below 1 / spread: uniform sampling
-    collector = make_collector(
-        cfg, policy, seed=0, total_frames=60, init_random_frames=0, policy_device="cpu"
+    # In place, as the adaptation does: then near greedy.
+    before, after = _batches_around_a_weight_update(
+        kind, policy, lambda: tuner.log_t.fill_(tuner.log_bound)
     )
-    try:
-        batches = iter(collector)
-        assert next(batches)["sampling_entropy"].min() > 0.99
-        tuner.log_t.fill_(tuner.log_bound)  # in place, as the adaptation does: near greedy
-        collector.update_policy_weights_()
-        assert next(batches)["sampling_entropy"].mean() < 0.6
-    finally:
-        collector.shutdown()
-        if kind == "ray":
-            import ray
-
-            ray.shutdown()
+    assert before["sampling_entropy"].min() > 0.99
+    assert after["sampling_entropy"].mean() < 0.6
 
 
 def test_ray_needs_a_cpu_learner():
