@@ -62,6 +62,7 @@ def test_configure_warns_when_too_late(monkeypatch: pytest.MonkeyPatch) -> None:
         assert configure_gl_backend() is None
 
 
+@pytest.mark.slow  # renders in subprocesses, several seconds each
 @pytest.mark.parametrize("name", list(_PIXEL_SHAPES))
 def test_pixel_env_renders_frames(gl_backend: str, name: str, tmp_path: Path) -> None:
     script = (
@@ -157,6 +158,7 @@ print(json.dumps({x: agent_share(env, x) for x in (0.0, 5.0, 20.0)}))
 """
 
 
+@pytest.mark.slow  # renders in subprocesses, several seconds each
 @pytest.mark.parametrize("name", ["HalfCheetah-v5", "cheetah-run"])
 def test_videos_follow_the_agent_far_along_x(gl_backend: str, name: str, tmp_path: Path) -> None:
     share = _run(_FOLLOW_SCRIPT, gl_backend, tmp_path, name, "app")
@@ -170,6 +172,7 @@ def test_videos_follow_the_agent_far_along_x(gl_backend: str, name: str, tmp_pat
         assert default["0.0"] > 0.01 and default["20.0"] == 0.0, default
 
 
+@pytest.mark.slow  # renders in subprocesses, several seconds each
 def test_a_mujoco_model_without_a_tracking_camera_keeps_the_default_view(
     gl_backend: str, tmp_path: Path
 ) -> None:
