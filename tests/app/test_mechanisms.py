@@ -74,8 +74,9 @@ def test_reward_scale_leaves_returns_in_task_units(tmp_path):
     }
     assert first[1.0] == first[100.0] and first[1.0]
     evals = {s: df[df["key"] == "eval/return"]["value"] for s, df in runs.items()}
-    # Pendulum returns are about -1000 per 100-step episode x 10, never -100000.
-    assert evals[100.0].abs().max() < 2000
+    # A 100-step Pendulum episode returns at least 100 x -16.3 (its worst reward) in task
+    # units; scaled by 100 it would be in the tens of thousands.
+    assert evals[100.0].min() >= -1630 and evals[1.0].min() >= -1630
     preds = {s: df[df["key"] == "train/pred_value"]["value"] for s, df in runs.items()}
     assert preds[100.0].abs().max() < 10 * max(preds[1.0].abs().max(), 1.0)
 
