@@ -50,7 +50,10 @@ class CDPPLoss(LossModule):
             ``state_action_value``.
 
     Keyword Args:
-        action_spec: the bounded action spec (or a Composite holding ``action``). If omitted,
+        action_spec: the bounded action spec (or a Composite holding ``action``). If omitted
+            and the actor has no ``spec`` (TorchRL's DDPG actor, ``TensorDictSequential(MLP
+            actor, TanhModule)``), the bounds are those of the ``TanhModule`` writing ``action``
+            (see :func:`~torchrl_cdpp.sampling.resolve_action_spec`); otherwise
             it is taken from the actor's ``spec``; an unbounded spec is an error.
         eta: inverse temperature of the KL regularisation: a number > 0 (paper: 0.05), or
             ``"auto"``, adapted in every forward call in training mode so that the normalised
@@ -192,14 +195,7 @@ class CDPPLoss(LossModule):
             raise ValueError(
                 f"use_prioritized_weights must be True, False or 'auto', got {use_prioritized_weights!r}."
             )
-        if action_spec is None:
-            action_spec = getattr(actor_network, "spec", None)
-            if action_spec is None:
-                raise ValueError(
-                    "action_spec is required: the actor carries no spec. Pass "
-                    "action_spec=env.action_spec (a bounded spec)."
-                )
-        low, high = action_bounds(action_spec)
+        low, high = action_bounds(action_spec, actor=actor_network)
 
         self._in_keys = None
         super().__init__()
