@@ -5,7 +5,7 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.data import Bounded, Composite, Unbounded
-from torchrl.modules import MLP, Actor, TanhModule
+from torchrl.modules import MLP, Actor, TanhModule, ValueOperator
 
 from torchrl_cdpp.sampling import (
     action_bounds,
@@ -174,3 +174,33 @@ def test_an_unbounded_spec_on_the_actor_is_an_error_not_skipped():
     actor = Actor(ddpg_style_actor(), in_keys=["observation"], spec=Unbounded((2,)))
     with pytest.raises(ValueError, match="must be bounded"):
         bounds_of(actor)
+
+
+@pytest.mark.parametrize("activation", [torch.nn.ReLU, torch.nn.Tanh, torch.nn.ELU])
+def test_fast_path_gradients_equal_the_generic_path(activation):
+    # With autograd on, the fast path runs out of place; its gradients are the plain call's.
+    net = MLP(in_features=5, out_features=1, num_cells=[16, 16], activation_class=activation)
+    critic = ValueOperator(net, in_keys=["observation", "action"])
+    generic = TensorDictSequential(critic)
+    states = {"observation": torch.randn(3, 4, 3)}
+    cands = torch.rand(3, 4, 7, 2)
+    grads = []
+    for module in (critic, generic):
+        net.zero_grad()
+        psi = critic_on_candidates(module, TensorDict(states, [3, 4]), cands)
+        (psi**2).sum().backward()
+        grads.append([p.grad.clone() for p in net.parameters()])
+    for fast, slow in zip(*grads, strict=True):
+        torch.testing.assert_close(fast, slow)
+
+
+@pytest.mark.parametrize("activation", [torch.nn.ReLU, torch.nn.Tanh, torch.nn.ELU])
+def test_in_place_fast_path_without_grad_equals_the_plain_call(activation):
+    net = MLP(in_features=5, out_features=1, num_cells=[16, 16], activation_class=activation)
+    critic = ValueOperator(net, in_keys=["observation", "action"])
+    states = {"observation": torch.randn(4, 3)}
+    cands = torch.rand(4, 9, 2)
+    with torch.no_grad():
+        fast = critic_on_candidates(critic, states, cands)
+        plain = net(states["observation"][:, None].expand(4, 9, 3), cands).squeeze(-1)
+    torch.testing.assert_close(fast, plain)

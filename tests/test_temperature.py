@@ -332,11 +332,11 @@ def test_bad_temperatures_are_value_errors_naming_the_parameter(make, match):
         make()
 
 
-def test_auto_temperatures_under_torch_compile_match_eager(monkeypatch):
+def test_auto_temperatures_under_torch_compile_match_eager():
     # Inductor draws its own random numbers unless told to use eager's: same noise, same result.
+    # (config.patch, not monkeypatch.setattr: undoing the latter deletes the option, and every
+    # later compilation in the session then fails.)
     import torch._inductor.config as inductor_config
-
-    monkeypatch.setattr(inductor_config, "fallback_random", True)
 
     def build():
         torch.manual_seed(0)
@@ -356,11 +356,12 @@ def test_auto_temperatures_under_torch_compile_match_eager(monkeypatch):
     eager_loss, eager_policy = build()
     compiled_loss, compiled_policy = build()
     compiled = torch.compile(update)
-    for step in range(6):
-        torch.manual_seed(step)
-        e_eager = update(eager_loss, eager_policy, data)
-        torch.manual_seed(step)
-        e_compiled = compiled(compiled_loss, compiled_policy, data)
+    with inductor_config.patch(fallback_random=True):
+        for step in range(6):
+            torch.manual_seed(step)
+            e_eager = update(eager_loss, eager_policy, data)
+            torch.manual_seed(step)
+            e_compiled = compiled(compiled_loss, compiled_policy, data)
     assert compiled_loss.eta_tuner.num_steps.item() == 6
     assert compiled_policy[1].beta_tuner.num_steps.item() == 6
     torch.testing.assert_close(e_compiled, e_eager, atol=1e-5, rtol=1e-5)

@@ -13,7 +13,12 @@ from torchrl.objectives.common import LossModule
 from torchrl.objectives.utils import _cache_values, dispatch_value_estimator, distance_loss
 from torchrl.objectives.value import ValueEstimatorBase
 
-from torchrl_cdpp.sampling import action_bounds, check_non_negative, check_num_samples
+from torchrl_cdpp.sampling import (
+    action_bounds,
+    check_mc_dtype,
+    check_non_negative,
+    check_num_samples,
+)
 from torchrl_cdpp.temperature import AUTO, ETA_TARGET_ENTROPY, AutoTemperature, check_temperature
 from torchrl_cdpp.value import check_operator
 
@@ -65,6 +70,13 @@ class CDPPLoss(LossModule):
         noise_std: standard deviation of the target's sampling noise (>= 0). Paper: 0.1.
         alpha: coefficient of the relative-entropy term (>= 0; 0 removes it). Paper: 1.
         operator: ``"mellowmax"`` (CDPP) or ``"boltzmann"`` (CDPP-B).
+        mc_dtype: ``None`` (default: the critic's dtype, float32 for the usual networks),
+            ``torch.float32``, ``torch.bfloat16`` or ``torch.float16``: the dtype of the
+            hidden-to-hidden matmuls of the target critic on the Monte Carlo sets (the
+            target's cost), computed about each set's centre so that the error is relative to
+            the spread of Psi within the set. Everything else (the first and output layers,
+            Mellowmax, the target, the diagnostics, both losses and the exploration policy)
+            stays in the critic's dtype. See :class:`~torchrl_cdpp.MellowmaxEstimator`.
         delay_actor, delay_value: keep target copies of the actor / critic (the paper uses both).
         loss_function: ``"l2"`` (paper), ``"l1"`` or ``"smooth_l1"``.
         reduction: ``"mean"``, ``"sum"`` or ``"none"`` (per-sample losses).
@@ -172,6 +184,7 @@ class CDPPLoss(LossModule):
         noise_std: float = 0.1,
         alpha: float = 1.0,
         operator: str = "mellowmax",
+        mc_dtype: torch.dtype | None = None,
         delay_actor: bool = True,
         delay_value: bool = True,
         loss_function: str = "l2",
@@ -185,6 +198,7 @@ class CDPPLoss(LossModule):
         self.noise_std = check_non_negative(noise_std, "noise_std")
         self.alpha = check_non_negative(alpha, "alpha")
         self.operator = check_operator(operator)
+        self.mc_dtype = check_mc_dtype(mc_dtype)
         if loss_function not in _LOSS_FUNCTIONS:
             raise ValueError(
                 f"loss_function must be one of {_LOSS_FUNCTIONS}, got {loss_function!r}."
@@ -228,7 +242,8 @@ class CDPPLoss(LossModule):
             value_type: ``"mellowmax"`` or ``"boltzmann"`` (registered in TorchRL's value-estimator
                 registry), an estimator instance or class; defaults to this loss's ``operator``.
             **hyperparams: ``gamma`` and any of the estimator's keyword arguments (``eta``,
-                ``num_samples``, ``noise_std``, ``alpha``); the others keep the loss's values.
+                ``num_samples``, ``noise_std``, ``alpha``, ``mc_dtype``); the others keep the
+                loss's values.
         """
         if value_type is None:
             value_type = self.operator
@@ -242,7 +257,7 @@ class CDPPLoss(LossModule):
             )
         estimator = self._value_estimator
         # The estimator is the single source of truth for the target's hyperparameters.
-        for name in ("gamma", "eta", "num_samples", "noise_std", "alpha", "operator"):
+        for name in ("gamma", "eta", "num_samples", "noise_std", "alpha", "operator", "mc_dtype"):
             if hasattr(estimator, name):
                 setattr(self, name, getattr(estimator, name))
         self._forward_value_estimator_keys()

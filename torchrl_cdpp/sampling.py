@@ -8,6 +8,10 @@ critic Psi on ``m + 1`` actions around a centre action ``c``::
 every candidate clamped to the action bounds. Candidate 0 is the centre itself. This module
 builds that set by broadcasting (no Python loop over samples) and evaluates a critic on it with
 one call.
+
+The critic on the candidate sets can run its hidden-to-hidden matmuls in a reduced precision
+(``mc_dtype``, see :func:`critic_on_candidates`), and it avoids the elementwise passes a plain
+call would make over the ``[*B, n, hidden]`` activations (see :func:`_mlp_on_candidates`).
 """
 
 from __future__ import annotations
@@ -16,18 +20,22 @@ import math
 from collections.abc import Mapping
 
 import torch
+import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from tensordict.utils import NestedKey, unravel_key
 from torchrl.data import Bounded, Composite, TensorSpec
 
 __all__ = [
+    "MC_DTYPES",
     "action_bounds",
+    "check_mc_dtype",
     "check_non_negative",
     "check_num_samples",
     "critic_on_candidates",
     "monte_carlo_actions",
     "resolve_action_spec",
+    "takes_mlp_fast_path",
 ]
 
 
@@ -50,6 +58,29 @@ def check_non_negative(value: float, name: str) -> float:
     ):
         raise ValueError(f"{name} must be a finite number >= 0, got {value!r}.")
     return float(value)
+
+
+#: The dtypes ``mc_dtype`` accepts, besides ``None`` (the critic parameters' own dtype).
+MC_DTYPES = (torch.float32, torch.bfloat16, torch.float16)
+
+
+def check_mc_dtype(mc_dtype: torch.dtype | None, name: str = "mc_dtype") -> torch.dtype | None:
+    """Validates ``mc_dtype``: ``None`` or one of :data:`MC_DTYPES`.
+
+    Example:
+        >>> check_mc_dtype(torch.bfloat16)
+        torch.bfloat16
+        >>> check_mc_dtype("bfloat16")
+        Traceback (most recent call last):
+        ...
+        ValueError: mc_dtype must be None (the critic's own dtype), torch.float32, torch.bfloat16 or torch.float16, got 'bfloat16'.
+    """
+    if mc_dtype is None or (isinstance(mc_dtype, torch.dtype) and mc_dtype in MC_DTYPES):
+        return mc_dtype
+    raise ValueError(
+        f"{name} must be None (the critic's own dtype), torch.float32, torch.bfloat16 or "
+        f"torch.float16, got {mc_dtype!r}."
+    )
 
 
 def action_bounds(
@@ -246,14 +277,103 @@ def _is_mlp_on_concat(module: torch.nn.Module) -> bool:
     )
 
 
-def _mlp_on_candidates(mlp, inputs, in_keys, action_key, n) -> torch.Tensor:
-    """Runs an MLP on ``cat(state, a_j)`` for the ``n`` candidates without repeating the state.
+def takes_mlp_fast_path(critic: TensorDictModuleBase, action_key: NestedKey = "action") -> bool:
+    """Whether :func:`critic_on_candidates` runs ``critic`` through its MLP fast path.
+
+    True for a plain :class:`~tensordict.nn.TensorDictModule` (``ValueOperator`` included)
+    around TorchRL's :class:`~torchrl.modules.MLP`; only that path honours ``mc_dtype``.
+    """
+    action_key = unravel_key(action_key)
+    return _is_plain_module(critic, action_key) and _is_mlp_on_concat(critic.module)
+
+
+def _linear_2d(
+    x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None = None
+) -> torch.Tensor:
+    # One GEMM on a 2-D view, the bias fused into it (addmm); F.linear on an N-D input can take
+    # slower paths (measured for bfloat16 on CPU: about +40% for the 3968 x 256 x 256 layer).
+    out = F.linear(x.reshape(-1, x.shape[-1]), weight, bias)
+    return out.view(*x.shape[:-1], weight.shape[0])
+
+
+def _activation(layer: torch.nn.Module, x: torch.Tensor, inplace: bool) -> torch.Tensor:
+    # The activations of the app's critics, in place on a tensor only this function owns: no
+    # new [*B, n, hidden] buffer (each fresh one costs a pass of page faults on CPU).
+    if inplace:
+        kind = type(layer)
+        if kind is torch.nn.ReLU:
+            return x.relu_()
+        if kind is torch.nn.Tanh:
+            return x.tanh_()
+        if kind is torch.nn.ELU:
+            return F.elu(x, layer.alpha, inplace=True)
+    return layer(x)
+
+
+def _linear_about_centre(
+    hidden: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, dtype: torch.dtype
+) -> torch.Tensor:
+    """``hidden @ weight.T + bias`` with the large matmul in ``dtype``, accurate to the spread.
+
+    ``hidden`` is ``[*B, n, H]``: ``n`` candidates per set, row 0 of each set its reference
+    (for a Monte Carlo set, the centre action). With ``h_j = h_0 + d_j``::
+
+        z_j = (W h_0 + b) + W d_j
+
+    The centre term is computed in the parameters' dtype on ``[*B, 1, H]`` rows (1 / n of the
+    work), the deviation term as a ``dtype`` matmul on ``[*B, n, H]`` and added back in the
+    parameters' dtype. Rounding to ``dtype`` then costs a relative error of about 2^-9 (bfloat16)
+    of the *deviations* ``d_j`` and ``W d_j``, which are what the mechanisms act on (Psi minus its
+    set mean, its spread, the soft maximum's weights), instead of 2^-9 of the activations
+    themselves: for a critic with values in the hundreds and candidate spreads of 0.02-0.2 a
+    plain bfloat16 layer errs by as much as the spread (tests/test_precision.py). Row 0's
+    deviation is exactly 0, so ``z_0`` is the parameters'-dtype value.
+
+    ``hidden`` is consumed: the deviations are taken in place and the result is written back
+    into its buffer when the shapes allow. On CPU a mixed-dtype elementwise op first copies its
+    ``dtype`` input into a new buffer, and every new ``[*B, n, H]`` buffer is paid in page faults
+    on first touch, so this order (in-place subtraction, one cast, copy into the old buffer, then
+    the centre term added in place) makes four passes over memory already mapped instead of the
+    two new float32 buffers and copies of ``sub(out=)`` / ``add`` with mixed dtypes: measured
+    about 1 ms against about 4 ms saved by the bfloat16 GEMM at 3968 x 256 x 256 on the
+    AVX512-BF16 CPU of docs/PERFORMANCE.md. Under torch.compile the passes fuse.
+    """
+    if torch.is_grad_enabled():
+        raise RuntimeError(
+            f"mc_dtype={dtype} runs the critic on the Monte Carlo sets under torch.no_grad() "
+            "only (the critic target is not differentiated); use mc_dtype=None for a "
+            "differentiable evaluation."
+        )
+    centre = hidden[..., :1, :].clone()
+    centre_term = _linear_2d(centre, weight, bias)
+    deviation = hidden.sub_(centre).to(dtype)
+    term = _linear_2d(deviation, weight.to(dtype))
+    out = hidden if term.shape == hidden.shape else torch.empty_like(centre_term.expand(term.shape))
+    return out.copy_(term).add_(centre_term)
+
+
+def _mlp_on_candidates(
+    mlp, inputs, in_keys, action_key, mc_dtype: torch.dtype | None = None
+) -> torch.Tensor:
+    """Runs an MLP on ``cat(state, a_j)`` for the candidates without repeating the state.
 
     The first layer is linear: ``W [s; a_j] + b = (W_s s + b) + W_a a_j``. The state part is
     computed once per state and broadcast over the candidates, instead of concatenating ``n``
     copies of the state; the remaining layers run on all candidates. Same arithmetic as the
     plain call up to float rounding.
+
+    Elementwise passes over the ``[*B, n, hidden]`` activations are kept to what the
+    arithmetic needs: every matmul runs on a 2-D view with its bias fused (addmm), the state
+    part is added into the action part's buffer, and without autograd (the critic target, the
+    exploration policy) the activations of the app's critics run in place; no state or
+    candidate copy is materialised.
+
+    With ``mc_dtype`` other than the parameters' dtype, the hidden-to-hidden Linear layers (all
+    but the first and the last) run their matmul in ``mc_dtype`` about each set's row 0
+    (:func:`_linear_about_centre`); the first layer, the output layer, the activations and the
+    returned values keep the parameters' dtype. That needs ``torch.no_grad()``.
     """
+    inplace = not torch.is_grad_enabled()
     first = mlp[0]
     weight, bias = first.weight, first.bias
     sizes = [x.shape[-1] for x in inputs]
@@ -261,17 +381,30 @@ def _mlp_on_candidates(mlp, inputs, in_keys, action_key, n) -> torch.Tensor:
     pre_action = None
     for x, key, w in zip(inputs, in_keys, weight.split(sizes, dim=-1), strict=True):
         if unravel_key(key) == action_key:
-            pre_action = torch.matmul(x, w.T)
+            pre_action = _linear_2d(x, w)
         else:
-            part = torch.matmul(x, w.T)
+            # The bias rides on the first state part's GEMM (addmm), on [*B, hidden] rows.
+            part = _linear_2d(x, w, bias if pre_state is None else None)
             pre_state = part if pre_state is None else pre_state + part
-    if bias is not None:
-        pre_state = bias if pre_state is None else pre_state + bias
-    hidden = pre_action if pre_state is None else pre_action + pre_state.unsqueeze(-2)
+    if pre_state is None:
+        pre_state = bias
+    if pre_state is None:
+        hidden = pre_action
+    elif inplace:
+        hidden = pre_action.add_(pre_state.unsqueeze(-2))
+    else:
+        hidden = pre_action + pre_state.unsqueeze(-2)
+    linears = [index for index, layer in enumerate(mlp) if type(layer) is torch.nn.Linear]
     # Not mlp[1:]: slicing a Sequential rebuilds it through MLP.__init__.
     for index, layer in enumerate(mlp):
-        if index:
-            hidden = layer(hidden)
+        if not index:
+            continue
+        if type(layer) is not torch.nn.Linear:
+            hidden = _activation(layer, hidden, inplace)
+        elif index != linears[-1] and mc_dtype is not None and mc_dtype != layer.weight.dtype:
+            hidden = _linear_about_centre(hidden, layer.weight, layer.bias, mc_dtype)
+        else:
+            hidden = _linear_2d(hidden, layer.weight, layer.bias)
     return hidden
 
 
@@ -282,6 +415,7 @@ def critic_on_candidates(
     *,
     action_key: NestedKey = "action",
     value_key: NestedKey = "state_action_value",
+    mc_dtype: torch.dtype | None = None,
 ) -> torch.Tensor:
     """Evaluates ``Psi(s, a_j)`` for every state and each of its candidate actions, in one call.
 
@@ -291,6 +425,14 @@ def critic_on_candidates(
         states: the critic's non-action inputs, each of shape ``[*B, *feature]``.
         candidates: shape ``[*B, n, action_dim]``.
         action_key, value_key: the critic's action input and value output.
+        mc_dtype: ``None`` (default: the parameters' dtype throughout) or a dtype of
+            :data:`MC_DTYPES` for the hidden-to-hidden matmuls of an MLP critic
+            (:func:`takes_mlp_fast_path`), computed about candidate 0 of each set so that the
+            error is relative to the spread within the set, not to the values (see
+            :func:`_linear_about_centre`). The first and output layers, the activations and
+            Psi keep the parameters' dtype. Needs ``torch.no_grad()`` when it differs from the
+            parameters' dtype (a ``RuntimeError`` otherwise). Any other critic ignores it and
+            runs in its own dtype.
 
     Returns:
         Psi, shape ``[*B, n]``.
@@ -304,6 +446,7 @@ def critic_on_candidates(
         torch.Size([5, 7])
     """
     action_key = unravel_key(action_key)
+    mc_dtype = check_mc_dtype(mc_dtype)
     n = candidates.shape[-2]
 
     def expand(x: torch.Tensor) -> torch.Tensor:
@@ -316,7 +459,7 @@ def critic_on_candidates(
             candidates if unravel_key(key) == action_key else states[key] for key in critic.in_keys
         ]
         if _is_mlp_on_concat(critic.module) and all(x.ndim >= 1 for x in inputs):
-            value = _mlp_on_candidates(critic.module, inputs, critic.in_keys, action_key, n)
+            value = _mlp_on_candidates(critic.module, inputs, critic.in_keys, action_key, mc_dtype)
         else:
             args = [x if x is candidates else expand(x) for x in inputs]
             value = critic.module(*args)

@@ -14,6 +14,7 @@ Truncation is not termination: only ``terminated`` stops the bootstrap.
 
 from __future__ import annotations
 
+import warnings
 from contextlib import nullcontext
 from dataclasses import dataclass
 
@@ -28,10 +29,12 @@ from torchrl.objectives.value import ValueEstimatorBase
 from torchrl_cdpp.operators import OPERATORS
 from torchrl_cdpp.sampling import (
     action_bounds,
+    check_mc_dtype,
     check_non_negative,
     check_num_samples,
     critic_on_candidates,
     monte_carlo_actions,
+    takes_mlp_fast_path,
 )
 from torchrl_cdpp.temperature import (
     AUTO,
@@ -84,6 +87,14 @@ class MellowmaxEstimator(ValueEstimatorBase):
         alpha: coefficient of the relative-entropy term ``Psi(s,a) - M(s)``; 0 removes it.
         operator: ``"mellowmax"`` (CDPP) or ``"boltzmann"`` (the CDPP-B ablation).
         differentiable: if ``False`` (default) the target is computed under ``torch.no_grad``.
+        mc_dtype: ``None`` (default: the critic's dtype) or ``torch.float32``,
+            ``torch.bfloat16`` or ``torch.float16``: the dtype of the hidden-to-hidden matmuls
+            of the critic on the Monte Carlo sets (an MLP critic; see
+            :func:`~torchrl_cdpp.sampling.critic_on_candidates`). The deviation of each
+            candidate from its set's centre is computed in ``mc_dtype``, the centre row, the
+            first and output layers, Mellowmax, the target and the diagnostics stay in the
+            critic's dtype. A reduced ``mc_dtype`` needs ``differentiable=False``; a critic
+            other than TorchRL's ``MLP`` runs in its own dtype (with a warning).
 
     Target parameters are passed to :meth:`value_estimate` as a TensorDict with optional
     entries ``"actor"`` and ``"value"`` (parameters of the actor and the critic); missing
@@ -148,6 +159,7 @@ class MellowmaxEstimator(ValueEstimatorBase):
         alpha: float = 1.0,
         operator: str = "mellowmax",
         differentiable: bool = False,
+        mc_dtype: torch.dtype | None = None,
         device: torch.device | None = None,
         **kwargs,
     ) -> None:
@@ -162,6 +174,8 @@ class MellowmaxEstimator(ValueEstimatorBase):
         self.noise_std = check_non_negative(noise_std, "noise_std")
         self.alpha = check_non_negative(alpha, "alpha")
         self.operator = check_operator(operator)
+        self.mc_dtype = check_mc_dtype(mc_dtype)
+        _check_reduced_precision(self.mc_dtype, value_network, differentiable)
         if low is None or high is None:
             low, high = action_bounds(action_spec)
         super().__init__(
@@ -182,7 +196,7 @@ class MellowmaxEstimator(ValueEstimatorBase):
     @classmethod
     def for_loss(cls, loss_module, **hyperparams):
         """Builds the estimator for a :class:`~torchrl_cdpp.CDPPLoss` (registry hook)."""
-        for name in ("num_samples", "noise_std", "alpha"):
+        for name in ("num_samples", "noise_std", "alpha", "mc_dtype"):
             hyperparams.setdefault(name, getattr(loss_module, name))
         tuner = getattr(loss_module, "eta_tuner", None)
         hyperparams.setdefault("eta", tuner if tuner is not None else loss_module.eta)
@@ -288,7 +302,12 @@ class MellowmaxEstimator(ValueEstimatorBase):
         )
         with _params(critic, value_params):
             psi = critic_on_candidates(
-                critic, states, candidates, action_key=keys.action, value_key=keys.value
+                critic,
+                states,
+                candidates,
+                action_key=keys.action,
+                value_key=keys.value,
+                mc_dtype=self.mc_dtype,
             )
         tuner = self.eta_tuner
         psi_next = psi[1].detach()
@@ -359,6 +378,28 @@ class BoltzmannEstimator(MellowmaxEstimator):
     @staticmethod
     def _default_operator(loss_module) -> str:
         return "boltzmann"
+
+
+def _check_reduced_precision(mc_dtype, critic, differentiable: bool) -> None:
+    """Errors and warnings of a reduced ``mc_dtype``, at construction rather than per call."""
+    if mc_dtype is None:
+        return
+    own = next((p.dtype for p in critic.parameters()), None)
+    if own is None or own == mc_dtype:
+        return
+    if differentiable:
+        raise ValueError(
+            f"mc_dtype={mc_dtype} needs differentiable=False: the reduced-precision critic on "
+            "the Monte Carlo sets runs under torch.no_grad() only."
+        )
+    if not takes_mlp_fast_path(critic):
+        warnings.warn(
+            f"mc_dtype={mc_dtype} applies to TorchRL MLP critics in a plain TensorDictModule "
+            f"(ValueOperator); this critic ({type(critic).__name__}) runs the Monte Carlo sets "
+            f"in its own dtype ({own}).",
+            UserWarning,
+            stacklevel=3,
+        )
 
 
 def _params(module, params):
