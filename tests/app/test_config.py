@@ -163,6 +163,11 @@ def test_sweep_dir_is_under_multirun() -> None:
         (["algo.noise_std=-0.1"], "algo.noise_std=-0.1 is invalid: must be >= 0"),
         (["algo.alpha=-1"], "algo.alpha=-1.0 is invalid: must be >= 0"),
         (["algo.operator=softmax"], "algo.operator='softmax' is invalid: must be one of"),
+        (
+            ["algo.mc_dtype=float16"],
+            "algo.mc_dtype='float16' is invalid: must be one of 'float32', 'bfloat16', 'auto'",
+        ),
+        (["algo.mc_dtype=bf16"], "algo.mc_dtype='bf16' is invalid: must be one of"),
         (["algo.policy_num_samples=0"], "algo.policy_num_samples=0 is invalid"),
         (["algo.policy_noise_std=-1"], "algo.policy_noise_std=-1.0 is invalid: must be >= 0"),
         (["algo.beta=-2"], "algo.beta=-2 is invalid: must be a number >= 0 or 'auto'"),
@@ -223,7 +228,14 @@ def test_config_error_is_a_one_line_value_error() -> None:
 
 
 @pytest.mark.parametrize(
-    "overrides", [["optim.max_grad_norm=1.0", "env.max_episode_steps=100"], ["device=cuda:1"]]
+    "overrides",
+    [
+        ["optim.max_grad_norm=1.0", "env.max_episode_steps=100"],
+        ["device=cuda:1"],
+        ["algo.mc_dtype=bfloat16"],
+        ["algo.mc_dtype=auto"],
+        ["algo=cdpp_b", "algo.mc_dtype=float32"],
+    ],
 )
 def test_validate_accepts_optional_values(overrides: list[str]) -> None:
     validate_config(compose_cfg(*overrides))

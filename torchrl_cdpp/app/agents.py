@@ -32,6 +32,7 @@ from torchrl.modules import (
 from torchrl.objectives import DDPGLoss, LossModule, SACLoss, SoftUpdate, TD3Loss
 
 from torchrl_cdpp import BoltzmannSamplingActor, CDPPLoss
+from torchrl_cdpp.app.devices import resolve_mc_dtype
 from torchrl_cdpp.temperature import AutoTemperature
 
 __all__ = [
@@ -78,6 +79,10 @@ def make_critic(
 
 
 def _cdpp_loss(algo, actor, critic, action_spec) -> LossModule:
+    # The target's critic runs on the learner's device, where the critic's parameters are; the
+    # exploration policy (BoltzmannSamplingActor.from_loss) stays in float32 whatever this is.
+    device = next(critic.parameters()).device
+    mc_dtype = resolve_mc_dtype(algo.mc_dtype, device, log=True)
     loss = CDPPLoss(
         actor,
         critic,
@@ -88,6 +93,7 @@ def _cdpp_loss(algo, actor, critic, action_spec) -> LossModule:
         noise_std=algo.noise_std,
         alpha=algo.alpha,
         operator=algo.operator,
+        mc_dtype=mc_dtype,
     )
     loss.make_value_estimator(gamma=algo.gamma)
     return loss

@@ -54,6 +54,7 @@ MISSING: Any = "???"
 ENV_BACKENDS = ("auto", "dm_control", "gym")
 CDPP_NAMES = ("cdpp", "cdpp_b")
 OPERATORS = ("mellowmax", "boltzmann")
+MC_DTYPES = ("float32", "bfloat16", "auto")  # algo.mc_dtype; auto: torchrl_cdpp.app.devices
 COLLECTOR_KINDS = ("sync", "multi_sync", "multi_async", "ray")
 ACTIVATIONS = ("relu", "tanh", "elu")
 LOGGER_BACKENDS = ("csv", "wandb", "tensorboard", "none")
@@ -101,6 +102,10 @@ class CDPPConfig(AlgoConfig):
     noise_std: float = 0.1  # sampling noise of the critic-target actions
     alpha: float = 1.0  # KL term coefficient
     operator: str = "mellowmax"
+    # Dtype of the target critic's hidden-to-hidden matmuls on the Monte Carlo sets (CDPPLoss's
+    # mc_dtype): float32, bfloat16, or auto (bfloat16 where the device has bfloat16 matrix
+    # units). float32 until learning-equivalence runs show bfloat16 learns the same.
+    mc_dtype: str = "float32"
     policy_num_samples: int = 50
     policy_noise_std: float = 0.1
     beta: Any = 1.0  # inverse temperature of the Boltzmann policy: a number or "auto"
@@ -426,6 +431,7 @@ def _check_algo(algo: Any) -> None:
     _non_negative("algo.noise_std", _get(algo, "algo", "noise_std"))
     _non_negative("algo.alpha", _get(algo, "algo", "alpha"))
     _choice("algo.operator", _get(algo, "algo", "operator"), OPERATORS)
+    _choice("algo.mc_dtype", _get(algo, "algo", "mc_dtype"), MC_DTYPES)
     _int("algo.policy_num_samples", _get(algo, "algo", "policy_num_samples"), 1)
     _non_negative("algo.policy_noise_std", _get(algo, "algo", "policy_noise_std"))
     _temperature("algo.beta", _get(algo, "algo", "beta"), allow_zero=True)

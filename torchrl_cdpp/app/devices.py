@@ -1,0 +1,86 @@
+"""What the learner's device can do: the choice behind ``algo.mc_dtype=auto``.
+
+``algo.mc_dtype`` sets the dtype of the hidden-to-hidden matmuls of CDPP's Monte Carlo critic
+target (:class:`~torchrl_cdpp.CDPPLoss`'s ``mc_dtype``). ``auto`` picks bfloat16 where the
+hardware multiplies bfloat16 matrices natively and float32 elsewhere, where bfloat16 would be
+emulated and slower than float32.
+
+Example:
+    >>> import torch
+    >>> resolve_mc_dtype("auto", torch.device("cpu"), flags="fpu sse2 avx2 avx512f avx512_bf16")
+    torch.bfloat16
+    >>> resolve_mc_dtype("auto", torch.device("cpu"), flags="fpu sse2 avx2 avx512f")
+    torch.float32
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+__all__ = ["BF16_CPU_FLAGS", "MC_DTYPE_NAMES", "bf16_matmul_units", "cpu_flags", "resolve_mc_dtype"]
+
+#: CPU flags (as /proc/cpuinfo names them) of bfloat16 matrix instructions: Intel AMX, and the
+#: AVX512-BF16 dot products of Cooper Lake, Sapphire Rapids and AMD Zen 4 and later.
+BF16_CPU_FLAGS = ("amx_bf16", "avx512_bf16")
+
+#: The values of ``algo.mc_dtype`` and the dtypes they name (``auto``: see resolve_mc_dtype).
+MC_DTYPE_NAMES = {"float32": torch.float32, "bfloat16": torch.bfloat16}
+
+
+def cpu_flags(cpuinfo: str | None = None) -> set[str]:
+    """The flags of the first CPU in ``/proc/cpuinfo`` (or in the text given); empty if none."""
+    if cpuinfo is None:
+        try:
+            cpuinfo = Path("/proc/cpuinfo").read_text()
+        except OSError:  # not Linux: no flags known, so nothing is assumed
+            return set()
+    for line in cpuinfo.splitlines():
+        key, sep, value = line.partition(":")
+        if sep and key.strip() in ("flags", "Features"):
+            return set(value.split())
+    return set()
+
+
+def bf16_matmul_units(device: torch.device, flags: str | None = None) -> str | None:
+    """Why ``device`` multiplies bfloat16 matrices natively (a short reason), else ``None``.
+
+    CPU: one of :data:`BF16_CPU_FLAGS` in ``/proc/cpuinfo`` (or in ``flags``: a flags string
+    such as lscpu prints, or a cpuinfo text). CUDA: ``torch.cuda.is_bf16_supported()``.
+    """
+    device = torch.device(device)
+    if device.type == "cuda":
+        if torch.cuda.is_available() and torch.cuda.is_bf16_supported():
+            return f"{torch.cuda.get_device_name(device)} supports bfloat16"
+        return None
+    if device.type != "cpu":
+        return None
+    if flags is not None and ":" not in flags:
+        present = set(flags.split())  # a bare flags string
+    else:
+        present = cpu_flags(flags)
+    found = [flag for flag in BF16_CPU_FLAGS if flag in present]
+    return f"CPU flags {', '.join(found)}" if found else None
+
+
+def resolve_mc_dtype(
+    name: str, device: torch.device, *, flags: str | None = None, log: bool = False
+) -> torch.dtype:
+    """The dtype ``algo.mc_dtype=name`` means on ``device``.
+
+    ``float32`` and ``bfloat16`` are taken as they are; ``auto`` is bfloat16 where
+    :func:`bf16_matmul_units` finds bfloat16 matrix units (``flags``: CPU flags to use instead of
+    ``/proc/cpuinfo``'s) and float32 elsewhere. With ``log``,
+    the choice of ``auto`` and its reason are printed (one line).
+    """
+    if name in MC_DTYPE_NAMES:
+        return MC_DTYPE_NAMES[name]
+    if name != "auto":
+        raise ValueError(f"mc_dtype name must be one of {[*MC_DTYPE_NAMES, 'auto']}, got {name!r}.")
+    reason = bf16_matmul_units(device, flags)
+    dtype = torch.bfloat16 if reason else torch.float32
+    if log:
+        why = reason if reason else f"no bfloat16 matrix units found on {torch.device(device)}"
+        print(f"algo.mc_dtype=auto: {str(dtype).removeprefix('torch.')} ({why})", flush=True)
+    return dtype
