@@ -103,3 +103,13 @@ def test_auto_in_the_agent_follows_this_machine(capsys):
     expected = torch.bfloat16 if bf16_matmul_units(CPU) else torch.float32
     assert loss.mc_dtype is expected
     assert capsys.readouterr().out.count("algo.mc_dtype=auto: ") == 1
+
+
+def test_compile_on_cpu_uses_eagers_random_numbers():
+    # Inductor's own CPU normals cost ~2 ms per CDPP update; the eager generator 0.09 ms.
+    import torch._inductor.config as inductor_config
+
+    with inductor_config.patch(fallback_random=False):
+        learner = agent("float32")
+        learner.compile()  # lazy: nothing is compiled until the first update
+        assert inductor_config.fallback_random is True

@@ -246,7 +246,18 @@ class Agent:
         )
 
     def compile(self, *, cudagraphs: bool = False) -> None:
-        """Compiles the whole update (loss, backward, Adam steps, target update), as LeanRL."""
+        """Compiles the whole update (loss, backward, Adam steps, target update), as LeanRL.
+
+        On a CPU learner this also sets Inductor's ``fallback_random`` (process-wide): compiled
+        code then draws its random numbers with eager's generator. Inductor's own CPU normals
+        cost about 2 ms per CDPP update at batch 64 (the 2 x 64 x 30 x 6 Monte Carlo noise;
+        eager's ``torch.randn``: 0.09 ms, docs/PERFORMANCE.md), and the compiled update then
+        draws the same noise as the eager one.
+        """
+        if next(self.loss.parameters()).device.type == "cpu":
+            import torch._inductor.config as inductor_config
+
+            inductor_config.fallback_random = True
         update = torch.compile(self._update_eager)
         if cudagraphs:
             from tensordict.nn import CudaGraphModule
