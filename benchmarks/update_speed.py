@@ -2,12 +2,17 @@
 
 One process, interleaved rounds, the same synthetic HalfCheetah-shaped batches for every
 contender (observation 17, action 6, 256x256 ReLU MLPs). An update is: loss, backward, one Adam
-step on actor and critic, one soft target update. Prints updates/s (median over rounds), the
-CDPP/DDPG ratios, the CDPP update's achieved GFLOP/s against a float32 matmul peak measured in
-the same run, and the BoltzmannSamplingActor's latency per environment step.
+step on actor and critic, one soft target update. CDPP runs once per ``--mc-dtypes`` entry (the
+dtype of the target critic's hidden matmuls, CDPPLoss's ``mc_dtype``). Prints the CPU model and
+its bfloat16-relevant flags, updates/s (median over rounds), the CDPP/DDPG ratios (every CDPP row
+against DDPGLoss eager, compiled CDPP against compiled DDPG), the achieved GFLOP/s against the
+float32 matmul peak measured in the same run, and the BoltzmannSamplingActor's latency per
+environment step. Compiled contenders run with Inductor's ``fallback_random``, as the app's
+``compile=true`` on a CPU (torchrl_cdpp.app.agents.Agent.compile).
 
     python benchmarks/update_speed.py                      # batch 64 and 256, m = 30
     python benchmarks/update_speed.py --threads 1 --rounds 7
+    python benchmarks/update_speed.py --mc-dtypes float32  # no bfloat16 rows
     python benchmarks/update_speed.py --end-to-end --frames 3000   # examples/cdpp.py steps/s
 
 The markdown table it prints is what docs/PERFORMANCE.md records.
@@ -37,9 +42,13 @@ from torchrl.objectives import DDPGLoss, SoftUpdate, TD3Loss
 
 from torchrl_cdpp import BoltzmannSamplingActor, CDPPLoss
 from torchrl_cdpp.app.agents import make_actor, make_critic
+from torchrl_cdpp.app.devices import bf16_matmul_units, cpu_flags
 
 ROOT = Path(__file__).resolve().parents[1]
 N_OBS, N_ACT, HIDDEN = 17, 6, [256, 256]
+MC_DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
+#: The CPU flags that decide what a bfloat16 (or float32) matmul costs.
+FLAGS = ("avx512f", "avx512_bf16", "amx_bf16", "amx_tile")
 
 
 def make_batch(batch_size: int, seed: int) -> TensorDict:
@@ -58,12 +67,16 @@ def make_batch(batch_size: int, seed: int) -> TensorDict:
 
 
 def make_update(
-    kind: str, num_samples: int, compile_: bool, fused_adam: bool = True
+    kind: str,
+    num_samples: int,
+    compile_: bool,
+    fused_adam: bool = True,
+    mc_dtype: torch.dtype | None = None,
 ) -> tuple[Callable, object]:
     spec = Bounded(-torch.ones(N_ACT), torch.ones(N_ACT), (N_ACT,))
     actor, critic = make_actor(N_OBS, spec, HIDDEN), make_critic(N_OBS, N_ACT, HIDDEN)
     if kind == "cdpp":
-        loss = CDPPLoss(actor, critic, action_spec=spec, num_samples=num_samples)
+        loss = CDPPLoss(actor, critic, action_spec=spec, num_samples=num_samples, mc_dtype=mc_dtype)
     elif kind == "ddpg":
         loss = DDPGLoss(actor, critic, delay_actor=True)
     elif kind == "td3":
@@ -98,8 +111,8 @@ def rate(fn: Callable, batches: list, seconds: float) -> float:
     return n / (time.perf_counter() - start)
 
 
-def matmul_peak(seconds: float = 1.0) -> float:
-    a, b = torch.randn(2048, 2048), torch.randn(2048, 2048)
+def matmul_peak(seconds: float = 1.0, dtype: torch.dtype = torch.float32) -> float:
+    a, b = torch.randn(2048, 2048).to(dtype), torch.randn(2048, 2048).to(dtype)
     a @ b
     n, start = 0, time.perf_counter()
     while time.perf_counter() - start < seconds:
@@ -161,30 +174,57 @@ def header(threads: int) -> str:
         commit = "unknown"
     cpu = platform.processor() or platform.machine()
     try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+        out = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
+        cpu = next(
+            line.split(":", 1)[1].strip()
+            for line in out.splitlines()
+            if line.startswith("Model name")
+        )
+    except (OSError, StopIteration):
+        try:
+            for line in Path("/proc/cpuinfo").read_text().splitlines():
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+        except OSError:
+            pass
+    present = cpu_flags()
+    flags = ", ".join(f"{flag} {'yes' if flag in present else 'no'}" for flag in FLAGS)
+    units = bf16_matmul_units(torch.device("cpu"))
+    bf16 = (
+        f"bfloat16 matrix units: yes ({units})"
+        if units
+        else "bfloat16 matrix units: NO (bfloat16 matmuls are emulated on this CPU)"
+    )
     return (
         f"machine: {cpu}, {os.cpu_count()} cores; torch {torch.__version__}; threads {threads}; "
-        f"date {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC; commit {commit}"
+        f"date {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC; commit {commit}\n"
+        f"CPU flags: {flags}; {bf16}"
     )
 
 
-def bench_updates(args) -> None:
-    contenders = [
-        ("CDPPLoss eager", "cdpp", False),
-        ("CDPPLoss compiled", "cdpp", True),
-        ("DDPGLoss eager", "ddpg", False),
-        ("DDPGLoss compiled", "ddpg", True),
-        ("TD3Loss eager", "td3", False),
+def contenders(mc_dtypes: list[str], no_compile: bool) -> list[tuple[str, str, bool, object]]:
+    """(name, loss, compiled, mc_dtype) of every contender, in the order they are timed."""
+    rows = []
+    for name in mc_dtypes:
+        for comp in (False, True):
+            mode = "compiled" if comp else "eager"
+            rows.append((f"CDPPLoss {mode} ({name})", "cdpp", comp, MC_DTYPES[name]))
+    rows += [
+        ("DDPGLoss eager", "ddpg", False, None),
+        ("DDPGLoss compiled", "ddpg", True, None),
+        ("TD3Loss eager", "td3", False, None),
     ]
-    if args.no_compile:
-        contenders = [c for c in contenders if not c[2]]
+    return [row for row in rows if not (no_compile and row[2])]
+
+
+def bench_updates(args) -> None:
+    rows = contenders(args.mc_dtypes, args.no_compile)
     peak = matmul_peak()
-    print(f"float32 matmul peak (2048^3): {peak:.1f} GFLOP/s")
+    print(f"float32 matmul peak (2048^3): {peak:.1f} GFLOP/s", end="")
+    if "bfloat16" in args.mc_dtypes:
+        print(f"; bfloat16: {matmul_peak(dtype=torch.bfloat16):.1f} GFLOP/s", end="")
+    print(" (% of peak below: of the float32 one)")
     print()
     print(
         "| batch | contender | updates/s (median) | min | max | GFLOP/update | GFLOP/s | % of peak |"
@@ -193,7 +233,8 @@ def bench_updates(args) -> None:
     for batch_size in args.batch_sizes:
         batches = [make_batch(batch_size, seed) for seed in range(8)]
         updates = {
-            name: make_update(kind, args.num_samples, comp)[0] for name, kind, comp in contenders
+            name: make_update(kind, args.num_samples, comp, mc_dtype=dtype)[0]
+            for name, kind, comp, dtype in rows
         }
         flops = {}
         for name, fn in updates.items():
@@ -201,7 +242,7 @@ def bench_updates(args) -> None:
             # to a batch, and a compiled update must not meet that change while being timed.
             for batch in batches * 2:
                 fn(batch)
-            if name.endswith("eager"):
+            if " eager" in name:
                 flops[name] = update_flops(fn, batches[0].clone())
         results = {name: [] for name in updates}
         for _ in range(args.rounds):  # interleaved: machine noise hits every contender alike
@@ -216,13 +257,18 @@ def bench_updates(args) -> None:
                 f"| {batch_size} | {name} | {medians[name]:.1f} | {min(r):.1f} | {max(r):.1f} | "
                 f"{gflop:.3f} | {achieved:.1f} | {100 * achieved / peak:.0f}% |"
             )
-        ddpg = medians["DDPGLoss eager"]
-        ratios = ", ".join(
-            f"{name} / DDPGLoss eager = {medians[name] / ddpg:.2f}x"
+        ratios = [
+            f"{name} / DDPGLoss eager = {medians[name] / medians['DDPGLoss eager']:.2f}x"
             for name in updates
             if name.startswith("CDPP")
-        )
-        print(f"| {batch_size} | ratios | {ratios} | | | | | |")
+        ]
+        if "DDPGLoss compiled" in medians:
+            ratios += [
+                f"{name} / DDPGLoss compiled = {medians[name] / medians['DDPGLoss compiled']:.2f}x"
+                for name in updates
+                if name.startswith("CDPPLoss compiled")
+            ]
+        print(f"| {batch_size} | ratios | {', '.join(ratios)} | | | | | |")
     print()
     print(
         f"BoltzmannSamplingActor (m = 50) latency per environment step: {actor_latency_ms():.3f} ms"
@@ -281,6 +327,13 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--seconds", type=float, default=2.0, help="per contender and round")
     parser.add_argument("--no-compile", action="store_true")
+    parser.add_argument(
+        "--mc-dtypes",
+        nargs="+",
+        default=["float32", "bfloat16"],
+        choices=sorted(MC_DTYPES),
+        help="CDPPLoss mc_dtype of the CDPP rows (the target critic's hidden matmuls)",
+    )
     parser.add_argument("--end-to-end", action="store_true")
     parser.add_argument("--env", default="cheetah-run")
     parser.add_argument("--algos", nargs="+", default=["cdpp", "ddpg"])
@@ -290,6 +343,10 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
+    # As the app's compile=true on a CPU: Inductor's own CPU normals are ~25x slower than eager's.
+    import torch._inductor.config as inductor_config
+
+    inductor_config.fallback_random = True
     print(header(args.threads))
     if args.end_to_end:
         bench_end_to_end(args)
