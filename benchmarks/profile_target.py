@@ -9,6 +9,7 @@ markdown table.
     python benchmarks/profile_target.py                          # batch 64, m = 30, 2 threads
     python benchmarks/profile_target.py --threads 1 --mc-dtype bfloat16
     python benchmarks/profile_target.py --compile --activation tanh
+    python benchmarks/profile_target.py --layer    # the hidden layer alone, three ways
 """
 
 from __future__ import annotations
@@ -45,6 +46,52 @@ def make_target(args):
     return torch.compile(target) if args.compile else target
 
 
+def bench_layer(args) -> None:
+    """The 256x256 hidden layer (+ ReLU) on 2 x B x (m + 1) rows: float32, plain bfloat16 (the
+    activations cast, error relative to the values) and about the centre (mc_dtype's way)."""
+    import statistics
+
+    import torch.nn.functional as F
+
+    from torchrl_cdpp.sampling import _linear_about_centre
+
+    rows, width = 2 * args.batch_size, args.num_samples + 1
+    g = torch.Generator().manual_seed(0)
+    source = torch.randn(rows, width, 256, generator=g).relu_()
+    weight, bias = torch.randn(256, 256, generator=g) / 16, torch.randn(256, generator=g)
+
+    def float32(h):
+        return F.linear(h.view(-1, 256), weight, bias).relu_()
+
+    def plain_bf16(h):
+        out = F.linear(h.view(-1, 256).bfloat16(), weight.bfloat16(), bias.bfloat16())
+        return out.float().relu_()
+
+    def about_centre(h):
+        return _linear_about_centre(h, weight, bias, torch.bfloat16).relu_()
+
+    variants = {
+        "float32": float32,
+        "bfloat16, plain": plain_bf16,
+        "bfloat16, about centre": about_centre,
+    }
+    times = {name: [] for name in variants}
+    with torch.no_grad():
+        for _ in range(args.iters // 5):  # interleaved rounds of 5 calls each
+            for name, fn in variants.items():
+                inputs = [source.clone() for _ in range(5)]  # about_centre consumes its input
+                start = time.perf_counter()
+                for h in inputs:
+                    fn(h)
+                times[name].append((time.perf_counter() - start) / 5 * 1e3)
+    print(f"hidden layer {rows * width} x 256 x 256 + ReLU, {args.threads} threads:")
+    print()
+    print("| variant | ms (median) | min |")
+    print("| --- | --- | --- |")
+    for name, t in times.items():
+        print(f"| {name} | {statistics.median(t):.2f} | {min(t):.2f} |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -57,10 +104,18 @@ def main() -> None:
     parser.add_argument("--compile", action="store_true")
     parser.add_argument("--iters", type=int, default=50)
     parser.add_argument("--rows", type=int, default=12, help="operators listed")
+    parser.add_argument("--layer", action="store_true", help="time the hidden layer alone")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
+    # As the app's compile=true on a CPU (torchrl_cdpp.app.agents.Agent.compile).
+    import torch._inductor.config as inductor_config
+
+    inductor_config.fallback_random = True
     print(header(args.threads))
+    if args.layer:
+        bench_layer(args)
+        return
     target = make_target(args)
     batches = [make_batch(args.batch_size, seed) for seed in range(4)]
     with torch.no_grad():

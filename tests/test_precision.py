@@ -290,12 +290,18 @@ def test_exploration_policy_stays_float32_whatever_the_loss_mc_dtype():
     assert not torch.equal(psi, psi16)  # which would show on these sets
 
 
-def test_compiled_bfloat16_target_matches_eager():
+@pytest.mark.parametrize("blocks", [1, 3])
+def test_compiled_bfloat16_target_matches_eager(monkeypatch, blocks):
+    import torchrl_cdpp.sampling as sampling
+
     critic = hundreds_critic(num_cells=(64, 64))
     data = transitions()
     noise = torch.randn(2, BATCH, M, N_ACT)
+    # CPU blocks of whole sets (2 x BATCH sets of M + 1 rows, 64 wide): one, or three.
+    monkeypatch.setattr(sampling, "CPU_BLOCK_BYTES", (2 * BATCH // blocks) * (M + 1) * 64 * 4)
     est = estimator(critic, torch.bfloat16, eta=20.0)
     eager, eager_diag = est.target_and_diagnostics(data, noise=noise)
+    torch._dynamo.reset()  # the block size is read when tracing
     compiled, compiled_diag = torch.compile(est.target_and_diagnostics)(data, noise=noise)
     torch.testing.assert_close(compiled, eager, rtol=1e-4, atol=0)
     # Inductor rounds the fused subtract-and-cast the same way: the centred values agree

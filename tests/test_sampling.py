@@ -204,3 +204,26 @@ def test_in_place_fast_path_without_grad_equals_the_plain_call(activation):
         fast = critic_on_candidates(critic, states, cands)
         plain = net(states["observation"][:, None].expand(4, 9, 3), cands).squeeze(-1)
     torch.testing.assert_close(fast, plain)
+
+
+@pytest.mark.parametrize("mc_dtype", [None, torch.bfloat16])
+def test_cpu_blocks_of_whole_sets_equal_one_call(monkeypatch, mc_dtype):
+    import torchrl_cdpp.sampling as sampling
+
+    net = MLP(in_features=5, out_features=1, num_cells=[32, 32])
+    critic = ValueOperator(net, in_keys=["observation", "action"])
+    states = {"observation": torch.randn(3, 5, 3)}
+    cands = torch.rand(3, 5, 7, 2)
+    with torch.no_grad():
+        whole = critic_on_candidates(critic, states, cands, mc_dtype=mc_dtype)
+        # 7 x 32 x 4 bytes per set: blocks of 2 sets, the last one with 1 (15 sets).
+        monkeypatch.setattr(sampling, "CPU_BLOCK_BYTES", 2 * 7 * 32 * 4)
+        blocked = critic_on_candidates(critic, states, cands, mc_dtype=mc_dtype)
+        # States broadcast over a batch dimension are expanded per block.
+        shared = critic_on_candidates(critic, {"observation": states["observation"][:1]}, cands)
+    assert blocked.shape == whole.shape == (3, 5, 7)
+    torch.testing.assert_close(blocked, whole, rtol=1e-6, atol=1e-6)
+    ref = critic_on_candidates(
+        critic, {"observation": states["observation"][:1].expand(3, 5, 3)}, cands
+    )
+    torch.testing.assert_close(shared, ref.detach())

@@ -408,6 +408,49 @@ def _mlp_on_candidates(
     return hidden
 
 
+#: On a CPU, the MLP fast path runs the candidate sets in blocks whose widest float32
+#: activation is about this large (2 MiB: 2048 rows of a 256-wide layer), so that each block's
+#: activations stay in cache between the passes over them (matmul, bias, activation) instead of
+#: streaming ``2 x B x (m + 1) x hidden`` floats through memory several times. Measured on the
+#: AVX512 CPU of docs/PERFORMANCE.md (1 thread, 256x256 critic): batch 64, 9-10 ms -> ~6 ms in
+#: float32, bfloat16 unchanged (its buffers are half the size); batch 256, 43 -> 25 ms (float32)
+#: and 26-43 -> 16 ms (bfloat16). A GPU runs the whole set in one call (one kernel per layer).
+CPU_BLOCK_BYTES = 2 * 2**20
+
+
+def _mlp_on_candidates_blocked(mlp, inputs, in_keys, action_key, mc_dtype) -> torch.Tensor:
+    """:func:`_mlp_on_candidates`, on a CPU in blocks of whole sets (:data:`CPU_BLOCK_BYTES`).
+
+    Whole sets per block: each keeps its row 0, the reference of ``mc_dtype``'s deviations.
+    The blocks' values are the unblocked ones up to float rounding of the GEMMs.
+    """
+    candidates = next(
+        x for x, k in zip(inputs, in_keys, strict=True) if unravel_key(k) == action_key
+    )
+    batch, n = candidates.shape[:-2], candidates.shape[-2]
+    num_sets = math.prod(batch)
+    width = max(layer.out_features for layer in mlp if type(layer) is torch.nn.Linear)
+    itemsize = mlp[0].weight.element_size()
+    per_block = max(1, CPU_BLOCK_BYTES // (n * width * itemsize))
+    if candidates.device.type != "cpu" or num_sets <= per_block:
+        return _mlp_on_candidates(mlp, inputs, in_keys, action_key, mc_dtype)
+    # [S, ...] views: the states (broadcast to the sets' batch shape) and the candidates.
+    flat = [
+        x.reshape(num_sets, n, x.shape[-1])
+        if x is candidates
+        else x.expand(*batch, x.shape[-1]).reshape(num_sets, x.shape[-1])
+        for x in inputs
+    ]
+    blocks = [
+        _mlp_on_candidates(
+            mlp, [x[start : start + per_block] for x in flat], in_keys, action_key, mc_dtype
+        )
+        for start in range(0, num_sets, per_block)
+    ]
+    value = torch.cat(blocks)
+    return value.view(*batch, *value.shape[1:])
+
+
 def critic_on_candidates(
     critic: TensorDictModuleBase,
     states: Mapping[NestedKey, torch.Tensor] | TensorDictBase,
@@ -459,7 +502,9 @@ def critic_on_candidates(
             candidates if unravel_key(key) == action_key else states[key] for key in critic.in_keys
         ]
         if _is_mlp_on_concat(critic.module) and all(x.ndim >= 1 for x in inputs):
-            value = _mlp_on_candidates(critic.module, inputs, critic.in_keys, action_key, mc_dtype)
+            value = _mlp_on_candidates_blocked(
+                critic.module, inputs, critic.in_keys, action_key, mc_dtype
+            )
         else:
             args = [x if x is candidates else expand(x) for x in inputs]
             value = critic.module(*args)
