@@ -316,7 +316,8 @@ def test_compiled_bfloat16_target_matches_eager(monkeypatch, blocks):
     data = transitions()
     noise = torch.randn(2, BATCH, M, N_ACT)
     # CPU blocks of whole sets (2 x BATCH sets of M + 1 rows, 64 wide): one, or three.
-    monkeypatch.setattr(sampling, "CPU_BLOCK_BYTES", (2 * BATCH // blocks) * (M + 1) * 64 * 4)
+    block = (2 * BATCH // blocks) * (M + 1) * 64 * 4 // torch.get_num_threads()
+    monkeypatch.setattr(sampling, "CPU_BLOCK_BYTES", block)
     est = estimator(critic, torch.bfloat16, eta=20.0)
     eager, eager_diag = est.target_and_diagnostics(data, noise=noise)
     torch._dynamo.reset()  # the block size is read when tracing

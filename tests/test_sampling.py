@@ -217,7 +217,8 @@ def test_cpu_blocks_of_whole_sets_equal_one_call(monkeypatch, mc_dtype):
     with torch.no_grad():
         whole = critic_on_candidates(critic, states, cands, mc_dtype=mc_dtype)
         # 7 x 32 x 4 bytes per set: blocks of 2 sets, the last one with 1 (15 sets).
-        monkeypatch.setattr(sampling, "CPU_BLOCK_BYTES", 2 * 7 * 32 * 4)
+        threads = torch.get_num_threads()  # the block size is per intra-op thread
+        monkeypatch.setattr(sampling, "CPU_BLOCK_BYTES", 2 * 7 * 32 * 4 // threads)
         blocked = critic_on_candidates(critic, states, cands, mc_dtype=mc_dtype)
         # States broadcast over a batch dimension are expanded per block.
         shared = critic_on_candidates(critic, {"observation": states["observation"][:1]}, cands)

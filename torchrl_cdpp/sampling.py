@@ -408,13 +408,16 @@ def _mlp_on_candidates(
     return hidden
 
 
-#: On a CPU, the MLP fast path runs the candidate sets in blocks whose widest float32
-#: activation is about this large (2 MiB: 2048 rows of a 256-wide layer), so that each block's
-#: activations stay in cache between the passes over them (matmul, bias, activation) instead of
-#: streaming ``2 x B x (m + 1) x hidden`` floats through memory several times. Measured on the
-#: AVX512 CPU of docs/PERFORMANCE.md (1 thread, 256x256 critic): batch 64, 9-10 ms -> ~6 ms in
-#: float32, bfloat16 unchanged (its buffers are half the size); batch 256, 43 -> 25 ms (float32)
-#: and 26-43 -> 16 ms (bfloat16). A GPU runs the whole set in one call (one kernel per layer).
+#: On a CPU, the MLP fast path runs the candidate sets in blocks whose widest activation is
+#: about this large per intra-op thread (2 MiB: 2048 rows of a 256-wide float32 layer), so that
+#: each block's activations are reused from cache and from the allocator between the passes over
+#: them (matmul, bias, activation) instead of streaming ``2 x B x (m + 1) x hidden`` floats
+#: through freshly mapped memory several times. Measured on the AVX512-BF16 CPU of
+#: docs/PERFORMANCE.md, 1 thread, 256x256 critic, interleaved: batch 64, float32 18.3 -> 13.0 ms,
+#: bfloat16 unchanged; batch 256, float32 55 -> 30 ms, bfloat16 41 -> 20 ms (a busy machine).
+#: Per thread, so that each thread's share of a block stays the same (2 threads at batch 64: one
+#: call; not measured, the machine was too busy for 2-thread timings). A GPU runs the whole set in
+#: one call.
 CPU_BLOCK_BYTES = 2 * 2**20
 
 
@@ -431,7 +434,8 @@ def _mlp_on_candidates_blocked(mlp, inputs, in_keys, action_key, mc_dtype) -> to
     num_sets = math.prod(batch)
     width = max(layer.out_features for layer in mlp if type(layer) is torch.nn.Linear)
     itemsize = mlp[0].weight.element_size()
-    per_block = max(1, CPU_BLOCK_BYTES // (n * width * itemsize))
+    block_bytes = CPU_BLOCK_BYTES * max(1, torch.get_num_threads())
+    per_block = max(1, block_bytes // (n * width * itemsize))
     if candidates.device.type != "cpu" or num_sets <= per_block:
         return _mlp_on_candidates(mlp, inputs, in_keys, action_key, mc_dtype)
     # [S, ...] views: the states (broadcast to the sets' batch shape) and the candidates.
