@@ -76,7 +76,10 @@ def make_update(
     spec = Bounded(-torch.ones(N_ACT), torch.ones(N_ACT), (N_ACT,))
     actor, critic = make_actor(N_OBS, spec, HIDDEN), make_critic(N_OBS, N_ACT, HIDDEN)
     if kind == "cdpp":
-        loss = CDPPLoss(actor, critic, action_spec=spec, num_samples=num_samples, mc_dtype=mc_dtype)
+        # float32 is the parameters' dtype, i.e. the default path (identical results): passed
+        # only when it is not, so that the harness also runs on commits before mc_dtype.
+        extra = {} if mc_dtype in (None, torch.float32) else {"mc_dtype": mc_dtype}
+        loss = CDPPLoss(actor, critic, action_spec=spec, num_samples=num_samples, **extra)
     elif kind == "ddpg":
         loss = DDPGLoss(actor, critic, delay_actor=True)
     elif kind == "td3":
