@@ -76,7 +76,9 @@ class CDPPLoss(LossModule):
             target's cost), computed about each set's centre so that the error is relative to
             the spread of Psi within the set. Everything else (the first and output layers,
             Mellowmax, the target, the diagnostics, both losses and the exploration policy)
-            stays in the critic's dtype. See :class:`~torchrl_cdpp.MellowmaxEstimator`.
+            stays in the critic's dtype. bfloat16 errs by about 1% of the spread (3-4% at
+            worst) on Psi minus its set mean; docs/PERFORMANCE.md has the measured bounds.
+            See :class:`~torchrl_cdpp.MellowmaxEstimator`.
         delay_actor, delay_value: keep target copies of the actor / critic (the paper uses both).
         loss_function: ``"l2"`` (paper), ``"l1"`` or ``"smooth_l1"``.
         reduction: ``"mean"``, ``"sum"`` or ``"none"`` (per-sample losses).
