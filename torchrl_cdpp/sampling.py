@@ -291,7 +291,7 @@ def _linear_2d(
     x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None = None
 ) -> torch.Tensor:
     # One GEMM on a 2-D view, the bias fused into it (addmm); F.linear on an N-D input can take
-    # slower paths (measured for bfloat16 on CPU: about +40% for the 3968 x 256 x 256 layer).
+    # slower paths (measured for bfloat16 on CPU: 5-40% slower for the 3968 x 256 x 256 layer).
     out = F.linear(x.reshape(-1, x.shape[-1]), weight, bias)
     return out.view(*x.shape[:-1], weight.shape[0])
 
@@ -331,12 +331,13 @@ def _linear_about_centre(
 
     ``hidden`` is consumed: the deviations are taken in place and the result is written back
     into its buffer when the shapes allow. On CPU a mixed-dtype elementwise op first copies its
-    ``dtype`` input into a new buffer, and every new ``[*B, n, H]`` buffer is paid in page faults
-    on first touch, so this order (in-place subtraction, one cast, copy into the old buffer, then
-    the centre term added in place) makes four passes over memory already mapped instead of the
-    two new float32 buffers and copies of ``sub(out=)`` / ``add`` with mixed dtypes: measured
-    about 1 ms against about 4 ms saved by the bfloat16 GEMM at 3968 x 256 x 256 on the
-    AVX512-BF16 CPU of docs/PERFORMANCE.md. Under torch.compile the passes fuse.
+    ``dtype`` input into a new float32 buffer, and every new ``[*B, n, H]`` buffer is paid in
+    page faults on first touch, so this order (in-place subtraction, one cast, the GEMM, a copy
+    into the old buffer, the centre term added in place) allocates only the two half-size
+    ``dtype`` buffers, where ``sub(out=)`` / ``add`` with mixed dtypes would add two float32
+    temporaries. Measured (``benchmarks/profile_target.py --layer``, 1 thread, 3968 x 256 x 256 on
+    the AVX512-BF16 CPU of docs/PERFORMANCE.md): 0.5 ms more than a plain bfloat16 layer,
+    2.8 ms less than float32. Under torch.compile the passes fuse.
     """
     if torch.is_grad_enabled():
         raise RuntimeError(
