@@ -33,6 +33,7 @@ from torchrl.objectives import DDPGLoss, LossModule, SACLoss, SoftUpdate, TD3Los
 
 from torchrl_cdpp import BoltzmannSamplingActor, CDPPLoss
 from torchrl_cdpp.app.config import resolve_cdpp_temperatures
+from torchrl_cdpp.app.devices import resolve_mc_dtype
 from torchrl_cdpp.temperature import AutoTemperature
 
 __all__ = [
@@ -79,6 +80,10 @@ def make_critic(
 
 
 def _cdpp_loss(algo, actor, critic, action_spec) -> LossModule:
+    # The target's critic runs on the learner's device, where the critic's parameters are; the
+    # exploration policy (BoltzmannSamplingActor.from_loss) stays in float32 whatever this is.
+    device = next(critic.parameters()).device
+    mc_dtype = resolve_mc_dtype(algo.mc_dtype, device, log=True)
     loss = CDPPLoss(
         actor,
         critic,
@@ -89,6 +94,7 @@ def _cdpp_loss(algo, actor, critic, action_spec) -> LossModule:
         noise_std=algo.noise_std,
         alpha=algo.alpha,
         operator=algo.operator,
+        mc_dtype=mc_dtype,
     )
     loss.make_value_estimator(gamma=algo.gamma)
     return loss
@@ -241,7 +247,18 @@ class Agent:
         )
 
     def compile(self, *, cudagraphs: bool = False) -> None:
-        """Compiles the whole update (loss, backward, Adam steps, target update), as LeanRL."""
+        """Compiles the whole update (loss, backward, Adam steps, target update), as LeanRL.
+
+        On a CPU learner this also sets Inductor's ``fallback_random`` (process-wide): compiled
+        code then draws its random numbers with eager's generator. Inductor's own CPU normals
+        cost about 2 ms per CDPP update at batch 64 (the 2 x 64 x 30 x 6 Monte Carlo noise;
+        eager's ``torch.randn``: 0.09 ms, docs/PERFORMANCE.md), and the compiled update then
+        draws the same noise as the eager one.
+        """
+        if next(self.loss.parameters()).device.type == "cpu":
+            import torch._inductor.config as inductor_config
+
+            inductor_config.fallback_random = True
         update = torch.compile(self._update_eager)
         if cudagraphs:
             from tensordict.nn import CudaGraphModule
