@@ -327,3 +327,17 @@ def test_compiled_bfloat16_target_matches_eager(monkeypatch, blocks):
     # far inside the 0.05 x spread bound.
     spread = eager_diag["psi_spread"]
     assert ((compiled_diag["kl_term"] - eager_diag["kl_term"]).abs() <= 0.01 * spread).all()
+
+
+@pytest.mark.parametrize("mc_dtype", [None, torch.bfloat16])
+def test_the_blocked_target_traces_without_graph_breaks(monkeypatch, mc_dtype):
+    import torchrl_cdpp.sampling as sampling
+
+    # Three CPU blocks; the thread count that sizes them is read once per trace, not per call.
+    block = (2 * BATCH // 3) * (M + 1) * 64 * 4 // torch.get_num_threads()
+    monkeypatch.setattr(sampling, "CPU_BLOCK_BYTES", block)
+    est = estimator(hundreds_critic(num_cells=(64, 64)), mc_dtype, eta=20.0)
+    noise = torch.randn(2, BATCH, M, N_ACT)
+    torch._dynamo.reset()
+    explained = torch._dynamo.explain(est.target_and_diagnostics)(transitions(), noise=noise)
+    assert explained.graph_break_count == 0, explained.break_reasons

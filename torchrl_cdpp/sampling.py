@@ -422,6 +422,12 @@ def _mlp_on_candidates(
 CPU_BLOCK_BYTES = 2 * 2**20
 
 
+@torch.compiler.assume_constant_result
+def _intra_op_threads() -> int:
+    # torch.get_num_threads() is a graph break under torch.compile; read it once per trace.
+    return torch.get_num_threads()
+
+
 def _mlp_on_candidates_blocked(mlp, inputs, in_keys, action_key, mc_dtype) -> torch.Tensor:
     """:func:`_mlp_on_candidates`, on a CPU in blocks of whole sets (:data:`CPU_BLOCK_BYTES`).
 
@@ -435,7 +441,7 @@ def _mlp_on_candidates_blocked(mlp, inputs, in_keys, action_key, mc_dtype) -> to
     num_sets = math.prod(batch)
     width = max(layer.out_features for layer in mlp if type(layer) is torch.nn.Linear)
     itemsize = mlp[0].weight.element_size()
-    block_bytes = CPU_BLOCK_BYTES * max(1, torch.get_num_threads())
+    block_bytes = CPU_BLOCK_BYTES * max(1, _intra_op_threads())
     per_block = max(1, block_bytes // (n * width * itemsize))
     if candidates.device.type != "cpu" or num_sets <= per_block:
         return _mlp_on_candidates(mlp, inputs, in_keys, action_key, mc_dtype)
