@@ -4,8 +4,9 @@ The mechanisms act on differences within a Monte Carlo set (Psi minus its set me
 maximum's weights), which for a trained critic are 1e-3 to 1e-4 of the values. So the critic
 here has values in the hundreds and candidate spreads of about 0.02-0.2, and the bounds are
 relative to the spread: the target within 1e-3 relative of float32; the centred values and
-``kl_term`` within 0.05 x ``psi_spread``; the normalised entropies within 0.01. Both precisions
-see the same noise.
+``kl_term`` within 0.05 x ``psi_spread``; the normalised entropies within 0.01 where
+temperature x spread < 5 (beyond, for nearly greedy sets, bfloat16 measured up to 0.022: see
+``assert_entropy_bounds``). Both precisions see the same noise.
 """
 
 import pytest
