@@ -1,4 +1,4 @@
-"""Update throughput of CDPPLoss against TorchRL's DDPGLoss and TD3Loss (benchmarks.md, section 1).
+"""Update throughput of CDPPLoss against TorchRL's DDPGLoss and TD3Loss.
 
 One process, interleaved rounds, the same synthetic HalfCheetah-shaped batches for every
 contender (observation 17, action 6, 256x256 ReLU MLPs). An update is: loss, backward, one Adam
