@@ -228,3 +228,17 @@ def test_cpu_blocks_of_whole_sets_equal_one_call(monkeypatch, mc_dtype):
         critic, {"observation": states["observation"][:1].expand(3, 5, 3)}, cands
     )
     torch.testing.assert_close(shared, ref.detach())
+
+
+def test_states_with_a_larger_batch_than_the_candidates_broadcast_without_grad():
+    # Found by review: the in-place state-part addition needs the candidates' buffer to have
+    # the broadcast shape; a [1, n, A] candidate set against [4, S] states must still broadcast.
+    critic = ValueOperator(
+        MLP(in_features=5, out_features=1, num_cells=[16, 16]), in_keys=["observation", "action"]
+    )
+    states, cands = {"observation": torch.randn(4, 3)}, torch.randn(1, 7, 2)
+    with_grad = critic_on_candidates(critic, states, cands)
+    with torch.no_grad():
+        without = critic_on_candidates(critic, states, cands)
+    assert without.shape == (4, 7)
+    torch.testing.assert_close(without, with_grad.detach())

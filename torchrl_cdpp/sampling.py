@@ -391,7 +391,11 @@ def _mlp_on_candidates(
         pre_state = bias
     if pre_state is None:
         hidden = pre_action
-    elif inplace:
+    elif inplace and pre_action.shape == torch.broadcast_shapes(
+        pre_action.shape, pre_state.unsqueeze(-2).shape
+    ):
+        # In place only when the candidates' buffer already has the broadcast shape (states
+        # with a larger batch than the candidates broadcast out of place).
         hidden = pre_action.add_(pre_state.unsqueeze(-2))
     else:
         hidden = pre_action + pre_state.unsqueeze(-2)

@@ -47,11 +47,12 @@ def bf16_matmul_units(device: torch.device, flags: str | None = None) -> str | N
     """Why ``device`` multiplies bfloat16 matrices natively (a short reason), else ``None``.
 
     CPU: one of :data:`BF16_CPU_FLAGS` in ``/proc/cpuinfo`` (or in ``flags``: a flags string
-    such as lscpu prints, or a cpuinfo text). CUDA: ``torch.cuda.is_bf16_supported()``.
+    such as lscpu prints, or a cpuinfo text). CUDA: ``torch.cuda.is_bf16_supported(including_emulation=False)``.
     """
     device = torch.device(device)
     if device.type == "cuda":
-        if torch.cuda.is_available() and torch.cuda.is_bf16_supported():
+        # Native bfloat16 only: with emulation allowed, pre-Ampere GPUs (V100, T4) say True.
+        if torch.cuda.is_available() and torch.cuda.is_bf16_supported(including_emulation=False):
             return f"{torch.cuda.get_device_name(device)} supports bfloat16"
         return None
     if device.type != "cpu":
