@@ -25,6 +25,7 @@ from update_speed import HIDDEN, N_ACT, N_OBS, header, make_batch
 
 from torchrl_cdpp import CDPPLoss
 from torchrl_cdpp.app.agents import make_actor, make_critic
+from torchrl_cdpp.app.devices import compile_with_eager_random
 
 DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
 
@@ -108,10 +109,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
-    # As the app's compile=true on a CPU (torchrl_cdpp.app.agents.Agent.compile).
-    import torch._inductor.config as inductor_config
-
-    inductor_config.fallback_random = True
+    compile_with_eager_random()  # as the app's compile=true on a CPU
     print(header(args.threads))
     if args.layer:
         bench_layer(args)

@@ -42,7 +42,7 @@ from torchrl.objectives import DDPGLoss, SoftUpdate, TD3Loss
 
 from torchrl_cdpp import BoltzmannSamplingActor, CDPPLoss
 from torchrl_cdpp.app.agents import make_actor, make_critic
-from torchrl_cdpp.app.devices import bf16_matmul_units, cpu_flags
+from torchrl_cdpp.app.devices import bf16_matmul_units, compile_with_eager_random, cpu_flags
 
 ROOT = Path(__file__).resolve().parents[1]
 N_OBS, N_ACT, HIDDEN = 17, 6, [256, 256]
@@ -346,10 +346,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
-    # As the app's compile=true on a CPU: Inductor's own CPU normals are ~25x slower than eager's.
-    import torch._inductor.config as inductor_config
-
-    inductor_config.fallback_random = True
+    compile_with_eager_random()  # as the app's compile=true on a CPU
     print(header(args.threads))
     if args.end_to_end:
         bench_end_to_end(args)

@@ -33,7 +33,7 @@ from torchrl.objectives import DDPGLoss, LossModule, SACLoss, SoftUpdate, TD3Los
 
 from torchrl_cdpp import BoltzmannSamplingActor, CDPPLoss
 from torchrl_cdpp.app.config import resolve_cdpp_temperatures
-from torchrl_cdpp.app.devices import resolve_mc_dtype
+from torchrl_cdpp.app.devices import compile_with_eager_random, resolve_mc_dtype
 from torchrl_cdpp.temperature import AutoTemperature
 
 __all__ = [
@@ -256,9 +256,7 @@ class Agent:
         draws the same noise as the eager one.
         """
         if next(self.loss.parameters()).device.type == "cpu":
-            import torch._inductor.config as inductor_config
-
-            inductor_config.fallback_random = True
+            compile_with_eager_random()
         update = torch.compile(self._update_eager)
         if cudagraphs:
             from tensordict.nn import CudaGraphModule

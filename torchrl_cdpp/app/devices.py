@@ -19,7 +19,27 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["BF16_CPU_FLAGS", "MC_DTYPE_NAMES", "bf16_matmul_units", "cpu_flags", "resolve_mc_dtype"]
+__all__ = [
+    "BF16_CPU_FLAGS",
+    "MC_DTYPE_NAMES",
+    "bf16_matmul_units",
+    "compile_with_eager_random",
+    "cpu_flags",
+    "resolve_mc_dtype",
+]
+
+
+def compile_with_eager_random() -> None:
+    """Makes torch.compile'd code draw random numbers with eager's generator (process-wide).
+
+    Inductor's own CPU normals are far slower than eager's ``torch.randn`` (about 2 ms per CDPP
+    update at batch 64, docs/PERFORMANCE.md); the app's ``compile=true`` and the benchmarks
+    that mimic it set this once.
+    """
+    import torch._inductor.config as inductor_config
+
+    inductor_config.fallback_random = True
+
 
 #: CPU flags (as /proc/cpuinfo names them) of bfloat16 matrix instructions: Intel AMX, and the
 #: AVX512-BF16 dot products of Cooper Lake, Sapphire Rapids and AMD Zen 4 and later.
