@@ -8,6 +8,8 @@
 # Results: benchmarks/results/precision_<task>/<mc_dtype>/; read them with
 #   python benchmarks/precision_pairs.py benchmarks/results/precision_pendulum15k
 # Usage: bash benchmarks/precision_equivalence.sh [pendulum|halfcheetah] [seeds...]
+# The command resumes stopped runs (run_suite.py); set BUFFER_CACHE=<dir> to dump the replay
+# buffers with the checkpoints, so that a resumed run continues on the same data.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-.venv/bin/python}
@@ -18,8 +20,10 @@ shift || true
 run() {  # run <suite> <mc_dtype> <options...> -- <overrides...>
   local suite=$1 dtype=$2
   shift 2
+  local cache=()
+  [ -z "${BUFFER_CACHE:-}" ] || cache=(--buffer-cache "$BUFFER_CACHE/$suite/$dtype")
   "$PY" benchmarks/run_suite.py --suite "$suite/$dtype" --results "$RESULTS" --algos cdpp_auto \
-    --jobs 1 "$@" "algo.mc_dtype=$dtype"
+    --jobs 1 "${cache[@]}" "$@" "algo.mc_dtype=$dtype"
 }
 
 case "$task" in
