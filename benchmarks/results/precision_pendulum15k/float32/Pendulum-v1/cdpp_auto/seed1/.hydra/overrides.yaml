@@ -1,0 +1,7 @@
+- env=Pendulum-v1
+- algo=cdpp_auto
+- seed=1
+- collector.total_frames=15000
+- logger.eval_iter=1000
+- checkpoint.interval=5000
+- algo.mc_dtype=float32
