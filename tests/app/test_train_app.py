@@ -226,40 +226,6 @@ def test_cudagraphs_without_a_gpu_is_refused(tmp_path):
     assert proc.returncode == 2 and "cudagraphs" in proc.stderr
 
 
-def test_max_grad_norm_clips_both_networks():
-    from omegaconf import OmegaConf
-    from tensordict import TensorDict
-    from torchrl.data import Bounded
-
-    from torchrl_cdpp.app.agents import make_agent
-    from torchrl_cdpp.app.config import CDPPConfig, Config
-
-    cfg = OmegaConf.structured(Config(algo=CDPPConfig()))
-    cfg.optim.max_grad_norm = 1e-3
-    cfg.network.hidden_sizes = [16]
-    spec = Bounded(-torch.ones(2), torch.ones(2), (2,))
-    agent = make_agent(cfg, 3, spec, torch.device("cpu"))
-    batch = TensorDict(
-        {
-            "observation": torch.randn(8, 3),
-            "action": spec.rand((8,)),
-            ("next", "observation"): torch.randn(8, 3),
-            ("next", "reward"): 100 * torch.randn(8, 1),
-            ("next", "done"): torch.zeros(8, 1, dtype=torch.bool),
-            ("next", "terminated"): torch.zeros(8, 1, dtype=torch.bool),
-        },
-        [8],
-    )
-    before = agent.loss.value_network_params.clone()
-    out = agent.update(batch)
-    assert out["grad_norm_critic"] > 1e-3 and out["grad_norm_actor"] >= 0
-    # Adam's first step moves each weight by about lr whatever the gradient's size; check the
-    # clipped gradient was applied (parameters moved) without anything non-finite.
-    diff = agent.loss.value_network_params - before
-    moved = max(float(v.abs().max()) for v in diff.values(True, True))
-    assert math.isfinite(moved) and moved > 0
-
-
 def test_a_config_saved_by_an_older_version_resumes_with_new_defaults():
     from omegaconf import OmegaConf
 

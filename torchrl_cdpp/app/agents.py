@@ -186,6 +186,75 @@ def _own_policy(algo, loss, actor, action_spec) -> TensorDictModuleBase:
     return actor
 
 
+# -- loss terms of the split update ----------------------------------------------------------
+# Each pair replaces one ``loss(batch)`` call by its two halves, with the losses' own per-term
+# methods: the critic's terms (which write the batch's ``td_error``, as ``forward`` does) and
+# the actor's. They return plain dicts of tensors; the Agent detaches them.
+
+
+def _value_terms(loss, batch: TensorDictBase) -> dict[str, torch.Tensor]:
+    """DDPGLoss: ``loss_value`` and its diagnostics, as ``DDPGLoss.forward`` returns them."""
+    loss_value, metadata = loss.loss_value(batch)
+    return {"loss_value": loss_value, **metadata}
+
+
+def _cdpp_value_terms(loss, batch: TensorDictBase) -> dict[str, torch.Tensor]:
+    """CDPPLoss: as DDPG, after ``forward``'s check that the batch has every entry it reads."""
+    loss._check_in_keys(batch)
+    return _value_terms(loss, batch)
+
+
+def _actor_terms(loss, batch: TensorDictBase) -> dict[str, torch.Tensor]:
+    """DDPGLoss / CDPPLoss: ``-Psi(s, mu(s))`` with the critic detached."""
+    loss_actor, metadata = loss.loss_actor(batch)
+    return {"loss_actor": loss_actor, **metadata}
+
+
+def _td3_value_terms(loss, batch: TensorDictBase) -> dict[str, torch.Tensor]:
+    """TD3Loss.value_loss; the priority is the larger Q-network's squared error, as forward's."""
+    loss_qvalue, metadata = loss.value_loss(batch)
+    batch.set(loss.tensor_keys.priority, metadata.pop("td_error").detach().max(0)[0])
+    return {"loss_qvalue": loss_qvalue, **metadata}
+
+
+def _td3_actor_terms(loss, batch: TensorDictBase) -> dict[str, torch.Tensor]:
+    """TD3Loss.actor_loss: ``-Q_1(s, mu(s))`` with the Q-networks detached."""
+    loss_actor, metadata = loss.actor_loss(batch)
+    return {"loss_actor": loss_actor, **metadata}
+
+
+# What SACLoss.forward clears for torch.compile after its terms (TensorDict weak references).
+_SAC_PARAMS = (
+    "actor_network_params",
+    "qvalue_network_params",
+    "target_actor_network_params",
+    "target_qvalue_network_params",
+)
+
+
+def _sac_value_terms(loss, batch: TensorDictBase) -> dict[str, torch.Tensor]:
+    """SACLoss (version 2: no state-value network, the app's) Q-loss; forward's ``td_error``."""
+    loss_qvalue, metadata = loss.qvalue_v2_loss(batch)
+    batch.set(loss.tensor_keys.priority, metadata["td_error"])
+    loss._clear_weakrefs(batch, *_SAC_PARAMS)
+    return {"loss_qvalue": loss_qvalue}
+
+
+def _sac_actor_terms(loss, batch: TensorDictBase) -> dict[str, torch.Tensor]:
+    """SAC's actor and temperature losses, reduced and reported as ``SACLoss.forward`` does."""
+    loss_actor, metadata = loss.actor_loss(batch)
+    log_prob = metadata["log_prob"]
+    weights = loss._maybe_get_priority_weight(batch)
+    loss_alpha = loss._reduce_loss(loss.alpha_loss(log_prob), tensordict=batch, weights=weights)
+    loss._clear_weakrefs(batch, *_SAC_PARAMS)
+    return {
+        "loss_actor": loss_actor,
+        "loss_alpha": loss_alpha,
+        "alpha": loss._alpha,
+        "entropy": -log_prob.mean(),
+    }
+
+
 @dataclass(frozen=True)
 class AlgorithmSpec:
     """How an algorithm builds its networks, loss and exploration policy, and what it optimises."""
@@ -193,18 +262,24 @@ class AlgorithmSpec:
     make_loss: Callable  # (algo_cfg, actor, critic, action_spec) -> LossModule
     make_policy: Callable  # (algo_cfg, loss, actor, action_spec) -> exploration policy
     make_actor: Callable = make_actor  # (n_obs, action_spec, hidden_sizes, activation)
+    # The split update's halves, (loss, batch) -> {name: tensor}: the critic's terms (its loss
+    # under critic_loss_key, the diagnostics) and the actor's (loss_actor; SAC: loss_alpha).
+    critic_terms: Callable = _value_terms
+    actor_terms: Callable = _actor_terms
     critic_loss_key: str = "loss_value"
     critic_params: str = "value_network_params"  # the loss's attribute holding the critic
 
 
 #: The algorithms of the app, by ``algo.name``.
 ALGORITHMS: dict[str, AlgorithmSpec] = {
-    "cdpp": AlgorithmSpec(_cdpp_loss, _cdpp_policy),
-    "cdpp_b": AlgorithmSpec(_cdpp_loss, _cdpp_policy),
+    "cdpp": AlgorithmSpec(_cdpp_loss, _cdpp_policy, critic_terms=_cdpp_value_terms),
+    "cdpp_b": AlgorithmSpec(_cdpp_loss, _cdpp_policy, critic_terms=_cdpp_value_terms),
     "ddpg": AlgorithmSpec(_ddpg_loss, _ddpg_policy),
     "td3": AlgorithmSpec(
         _td3_loss,
         _ddpg_policy,
+        critic_terms=_td3_value_terms,
+        actor_terms=_td3_actor_terms,
         critic_loss_key="loss_qvalue",
         critic_params="qvalue_network_params",
     ),
@@ -212,6 +287,8 @@ ALGORITHMS: dict[str, AlgorithmSpec] = {
         _sac_loss,
         _own_policy,
         make_actor=make_stochastic_actor,
+        critic_terms=_sac_value_terms,
+        actor_terms=_sac_actor_terms,
         critic_loss_key="loss_qvalue",
         critic_params="qvalue_network_params",
     ),
@@ -223,8 +300,16 @@ class Agent:
     """Everything that learns: the loss (networks and targets), optimisers and target updater.
 
     ``optimizers`` maps ``"actor"``, ``"critic"`` and, for SAC, ``"alpha"`` to Adam optimisers;
-    ``loss_keys`` maps the same names to the loss terms they minimise. With ``policy_delay > 1``
-    (TD3) the actor and the targets move every ``policy_delay`` critic updates.
+    ``loss_keys`` maps the same names to the loss terms they minimise. ``critic_terms`` and
+    ``actor_terms`` compute the two halves of the loss (:class:`AlgorithmSpec`).
+
+    An update is two steps, in the paper's order (Algorithm 3: the critic, then the actor with
+    the gradient of the updated critic, then the targets), Fujimoto's TD3 and LeanRL's:
+    :meth:`critic_step` on every update, :meth:`actor_step` (actor, SAC's temperature, targets,
+    and ``beta="auto"``) on every ``policy_delay``-th one (TD3: 2; the others: 1). Each step
+    takes only the batch, so each can be compiled and captured as its own CUDA graph: a graph
+    replays the branch it was captured with, so one graph of an update with an ``update_actor``
+    flag would never move the actor again after a capture on a critic-only update.
     """
 
     loss: LossModule
@@ -234,11 +319,15 @@ class Agent:
     optimizers: dict[str, torch.optim.Optimizer]
     loss_keys: dict[str, str]
     critic_params: TensorDictBase
+    critic_terms: Callable[[LossModule, TensorDictBase], dict]
+    actor_terms: Callable[[LossModule, TensorDictBase], dict]
     policy_delay: int = 1
     max_grad_norm: float | None = None
 
     def __post_init__(self) -> None:
-        self._update = self._update_eager
+        self._critic_update = self.critic_step
+        self._actor_update = self.actor_step
+        self._cudagraphs = False
         self._num_updates = 0
         # beta="auto" adapts in the update, on replay states (BoltzmannSamplingActor).
         policy = self.exploration_policy
@@ -247,7 +336,10 @@ class Agent:
         )
 
     def compile(self, *, cudagraphs: bool = False) -> None:
-        """Compiles the whole update (loss, backward, Adam steps, target update), as LeanRL.
+        """Compiles each step of the update (loss term, backward, Adam, targets), as LeanRL.
+
+        With ``cudagraphs``, each compiled step is also captured as a CUDA graph
+        (tensordict's ``CudaGraphModule``, after 4 warm-up calls of that step).
 
         On a CPU learner this also sets Inductor's ``fallback_random`` (process-wide): compiled
         code then draws its random numbers with eager's generator. Inductor's own CPU normals
@@ -257,39 +349,69 @@ class Agent:
         """
         if next(self.loss.parameters()).device.type == "cpu":
             compile_with_eager_random()
-        update = torch.compile(self._update_eager)
-        if cudagraphs:
-            from tensordict.nn import CudaGraphModule
+        self._critic_update = _compiled(self.critic_step, cudagraphs)
+        self._actor_update = _compiled(self.actor_step, cudagraphs)
+        self._cudagraphs = cudagraphs
 
-            update = CudaGraphModule(update, in_keys=[], out_keys=[], warmup=5)
-        self._update = update
+    def critic_step(self, batch: TensorDictBase) -> TensorDict:
+        """One step of the critic on its own loss; the critic's terms and diagnostics, detached.
 
-    def _update_eager(self, batch: TensorDictBase, update_actor: bool = True) -> TensorDict:
-        out = self.loss(batch)
-        names = [n for n in self.optimizers if update_actor or n != "actor"]
-        # Each term reaches only its own parameters (the losses detach the others): one backward.
-        sum(out[self.loss_keys[n]] for n in names).backward()
-        if self.max_grad_norm is not None:
-            for name, params in (
-                ("actor", self.loss.actor_network_params),
-                ("critic", self.critic_params),
-            ):
-                norm = nn.utils.clip_grad_norm_(list(params.values(True, True)), self.max_grad_norm)
-                out[f"grad_norm_{name}"] = norm
-        for name in names:
-            self.optimizers[name].step()
-        for optim in self.optimizers.values():
-            optim.zero_grad(set_to_none=True)
-        if update_actor:
-            self.updater.step()
+        Also writes the batch's ``td_error`` (the losses' priority), as the losses' forward does.
+        """
+        out = self.critic_terms(self.loss, batch)
+        out[self.loss_keys["critic"]].backward()
+        self._clip_grads("critic", self.critic_params, out)
+        self._step(["critic"])
+        return TensorDict(out, []).detach()
+
+    def actor_step(self, batch: TensorDictBase) -> TensorDict:
+        """One step of the actor (and SAC's temperature), then the targets and ``beta="auto"``.
+
+        beta is adapted here, not in :meth:`critic_step`: it scores the exploring networks (the
+        targets by default), which move only in this step. Only CDPP adapts beta, and its
+        ``policy_delay`` is 1, so this is every update.
+        """
+        out = self.actor_terms(self.loss, batch)
+        names = [name for name in self.optimizers if name != "critic"]
+        # The actor's and the temperature's losses reach disjoint parameters: one backward.
+        sum(out[self.loss_keys[name]] for name in names).backward()
+        self._clip_grads("actor", self.loss.actor_network_params, out)
+        self._step(names)
+        self.updater.step()
         if self._adapts_beta:
             self.exploration_policy.adapt_temperature(batch)
-        return out.detach()
+        return TensorDict(out, []).detach()
+
+    def _clip_grads(self, name: str, params: TensorDictBase, out: dict) -> None:
+        # Reports the norm before clipping as grad_norm_<name> (clip_grad_norm_'s return value).
+        if self.max_grad_norm is not None:
+            grads = list(params.values(True, True))
+            out[f"grad_norm_{name}"] = nn.utils.clip_grad_norm_(grads, self.max_grad_norm)
+
+    def _step(self, names: list[str]) -> None:
+        for name in names:
+            self.optimizers[name].step()
+            self.optimizers[name].zero_grad(set_to_none=True)
 
     def update(self, batch: TensorDictBase) -> TensorDict:
-        """One gradient step (critic; actor and targets every ``policy_delay`` steps)."""
+        """One update: the critic step, then every ``policy_delay`` updates the actor step.
+
+        Returns the critic's outputs, and the actor's when its step ran (on TD3's critic-only
+        updates there is no ``loss_actor``; the trainer averages each term over the updates
+        that returned it).
+        """
         self._num_updates += 1
-        return self._update(batch, self._num_updates % self.policy_delay == 0)
+        out = self._run(self._critic_update, batch)
+        if self._num_updates % self.policy_delay == 0:
+            out.update(self._run(self._actor_update, batch))
+        return out
+
+    def _run(self, step: Callable, batch: TensorDictBase) -> TensorDict:
+        # Tells torch's CUDA-graph bookkeeping that a new iteration begins, before each call of
+        # a captured step, as TorchRL's sota scripts do before each captured update.
+        if self._cudagraphs:
+            torch.compiler.cudagraph_mark_step_begin()
+        return step(batch)
 
     @property
     def sampling_entropy_key(self):
@@ -343,6 +465,17 @@ class Agent:
                 module.load_state_dict(saved[name])
 
 
+def _compiled(step: Callable, cudagraphs: bool) -> Callable:
+    """``torch.compile(step)``, captured as a CUDA graph with ``cudagraphs``."""
+    step = torch.compile(step)
+    if cudagraphs:
+        from tensordict.nn import CudaGraphModule
+
+        # in_keys=[]: the step takes a whole TensorDict (the batch) and returns one.
+        step = CudaGraphModule(step, in_keys=[], out_keys=[], warmup=5)
+    return step
+
+
 def make_agent(cfg, n_obs: int, action_spec: Bounded, device: torch.device) -> Agent:
     """Builds the agent named by ``cfg.algo.name`` for a task's observation size and actions."""
     resolve_cdpp_temperatures(cfg)  # a no-op for a config from prepare_run or a checkpoint
@@ -376,6 +509,8 @@ def make_agent(cfg, n_obs: int, action_spec: Bounded, device: torch.device) -> A
         optimizers=optimizers,
         loss_keys=loss_keys,
         critic_params=critic_params,
+        critic_terms=spec.critic_terms,
+        actor_terms=spec.actor_terms,
         policy_delay=int(getattr(algo, "policy_delay", 1)),
         max_grad_norm=cfg.optim.max_grad_norm,
     )

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import RewardScaling
 from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -35,7 +35,14 @@ from torchrl_cdpp.app.faults import GracefulStop, NonFiniteError, first_non_fini
 from torchrl_cdpp.app.metrics import MetricsWriter, make_torchrl_logger
 from torchrl_cdpp.app.plots import plot_learning_curve
 
-__all__ = ["evaluate", "make_replay_buffer", "resolve_device", "seed_everything", "train"]
+__all__ = [
+    "evaluate",
+    "make_replay_buffer",
+    "mean_over_updates",
+    "resolve_device",
+    "seed_everything",
+    "train",
+]
 
 CHECKPOINT_VERSION = 1
 
@@ -87,6 +94,21 @@ def make_replay_buffer(cfg, device: torch.device) -> TensorDictReplayBuffer:
         if scale == 1.0
         else RewardScaling(loc=0.0, scale=scale, in_keys=[("next", "reward")]),
     )
+
+
+def mean_over_updates(outputs: list[TensorDictBase]) -> TensorDict:
+    """Each entry's mean over the updates that returned it (all its elements, stacked).
+
+    With a policy delay (TD3) the critic-only updates return no actor terms: ``torch.stack`` of
+    the outputs would fail on their different keys, and zeros in their place would bias the
+    actor's means. An entry that every update returned gets the mean of stacking them all.
+    """
+    keys = dict.fromkeys(key for out in outputs for key in out.keys(True, True))
+    means = {}
+    for key in keys:
+        values = [out.get(key) for out in outputs if key in out.keys(True, True)]
+        means[key] = torch.stack(values).mean()
+    return TensorDict(means, [])
 
 
 def _finished_episode_returns(data: TensorDictBase) -> torch.Tensor:
@@ -284,10 +306,11 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
                     if losses:
                         # Workers of the multi-process kinds get the new weights (a no-op in-process).
                         collector.update_policy_weights_()
-                        # Stack, then one host sync per batch rather than one per update.
-                        mean = torch.stack(losses).mean()
+                        # One host sync per batch rather than one per update.
+                        mean = mean_over_updates(losses)
                         train_log["train/loss_value"] = mean[agent.loss_keys["critic"]]
-                        train_log["train/loss_actor"] = mean["loss_actor"]
+                        if "loss_actor" in mean.keys():  # absent: TD3, only critic updates
+                            train_log["train/loss_actor"] = mean["loss_actor"]
                         # Values compare with returns in the task's units; the mechanism
                         # diagnostics stay in the critic's, where eta and beta act on them.
                         for key in ("pred_value", "target_value"):

@@ -1,0 +1,198 @@
+"""The split update of the app's Agent: a critic step, then an actor-and-targets step.
+
+Each step takes only the batch (no flag a CUDA graph would freeze at capture), the policy delay
+is a Python branch between them, and the trainer averages each term over the updates that
+returned it.
+"""
+
+from __future__ import annotations
+
+import inspect
+import warnings
+
+import pytest
+import torch
+from omegaconf import OmegaConf
+from tensordict import TensorDict
+from torchrl.data import Bounded
+
+from torchrl_cdpp.app.agents import ALGORITHMS, Agent, make_agent
+from torchrl_cdpp.app.launch import config_with_current_defaults
+from torchrl_cdpp.app.trainer import mean_over_updates
+
+SPEC = Bounded(-torch.ones(2), torch.ones(2), (2,))
+N_OBS, BATCH = 3, 8
+
+
+def make(name: str, **optim) -> Agent:
+    """A small agent for ``algo.name=name`` with the app's defaults (eta / beta auto for CDPP)."""
+    cfg = config_with_current_defaults(OmegaConf.create({"algo": {"name": name}}))
+    cfg.network.hidden_sizes = [16]
+    for key, value in optim.items():
+        cfg.optim[key] = value
+    return make_agent(cfg, N_OBS, SPEC, torch.device("cpu"))
+
+
+def make_batch(reward_scale: float = 1.0) -> TensorDict:
+    return TensorDict(
+        {
+            "observation": torch.randn(BATCH, N_OBS),
+            "action": SPEC.rand((BATCH,)),
+            ("next", "observation"): torch.randn(BATCH, N_OBS),
+            ("next", "reward"): reward_scale * torch.randn(BATCH, 1),
+            ("next", "done"): torch.zeros(BATCH, 1, dtype=torch.bool),
+            ("next", "terminated"): torch.zeros(BATCH, 1, dtype=torch.bool),
+        },
+        [BATCH],
+    )
+
+
+def _snapshot(agent: Agent) -> dict[str, TensorDict]:
+    loss = agent.loss
+    return {
+        "critic": agent.critic_params.clone(),
+        "actor": loss.actor_network_params.clone(),
+        "target_actor": loss.target_actor_network_params.clone(),
+        "target_critic": loss.target_qvalue_network_params.clone(),
+    }
+
+
+def _moved(before: TensorDict, after: TensorDict) -> bool:
+    return any(
+        not torch.equal(a, b)
+        for a, b in zip(before.values(True, True), after.values(True, True), strict=True)
+    )
+
+
+def assert_td3_cadence(agent: Agent, updates: int = 4) -> None:
+    """TD3 (policy_delay=2): the critic moves every update, the actor and targets every second."""
+    assert agent.policy_delay == 2
+    for n in range(1, updates + 1):
+        before = _snapshot(agent)
+        out = agent.update(make_batch())
+        moved = {name: _moved(value, _snapshot(agent)[name]) for name, value in before.items()}
+        actor_update = n % 2 == 0
+        assert moved == {
+            "critic": True,
+            "actor": actor_update,
+            "target_actor": actor_update,
+            "target_critic": actor_update,
+        }, n
+        assert ("loss_actor" in out.keys()) is actor_update
+        assert "loss_qvalue" in out.keys()
+
+
+def test_each_step_that_compile_wraps_takes_only_the_batch(monkeypatch):
+    seen = []
+    monkeypatch.setattr(torch, "compile", lambda fn, **kwargs: seen.append(fn) or fn)
+    agent = make("td3")
+    with warnings.catch_warnings():
+        # CudaGraphModule without CUDA warns and calls the function as it is.
+        warnings.filterwarnings("ignore", "This module is instantiated on a machine without CUDA")
+        agent.compile(cudagraphs=True)
+    assert seen == [agent.critic_step, agent.actor_step]
+    for step in seen:
+        parameters = list(inspect.signature(step).parameters.values())
+        assert [p.name for p in parameters] == ["batch"]
+        assert parameters[0].annotation != "bool" and parameters[0].default is inspect._empty
+    # Through the CudaGraphModule wrappers (pass-through on a CPU), with the mark-step calls.
+    assert_td3_cadence(agent)
+
+
+def test_td3_updates_actor_and_targets_every_second_update_eager():
+    assert_td3_cadence(make("td3"))
+
+
+def test_td3_updates_actor_and_targets_every_second_update_compiled():
+    torch._dynamo.reset()
+    agent = make("td3")
+    agent.compile()
+    assert_td3_cadence(agent)
+
+
+@pytest.mark.parametrize("name", sorted(ALGORITHMS))
+def test_every_update_moves_the_actor_where_there_is_no_policy_delay(name):
+    agent = make(name)
+    if agent.policy_delay != 1:
+        pytest.skip("policy_delay > 1: see the TD3 tests")
+    for _ in range(2):
+        actor = agent.loss.actor_network_params.clone()
+        out = agent.update(make_batch())
+        assert _moved(actor, agent.loss.actor_network_params)
+        assert {"loss_actor", agent.loss_keys["critic"]} <= set(out.keys())
+
+
+@pytest.mark.parametrize("name", sorted(ALGORITHMS))
+def test_the_same_seed_gives_the_same_parameters(name):
+    def run() -> dict:
+        torch.manual_seed(0)
+        agent = make(name)
+        for _ in range(3):
+            agent.update(make_batch())
+        return agent.state_dict()
+
+    first, second = run(), run()
+    for key, value in first["loss"].items():
+        assert torch.equal(value, second["loss"][key]), key
+
+
+def test_the_mean_of_td3_updates_averages_actor_terms_over_actor_updates():
+    torch.manual_seed(0)
+    agent = make("td3")
+    outs = [agent.update(make_batch()) for _ in range(3)]  # critic, both, critic
+    mean = mean_over_updates(outs)
+    assert torch.equal(mean["loss_actor"], outs[1]["loss_actor"])
+    assert torch.equal(
+        mean["loss_qvalue"], torch.stack([out["loss_qvalue"] for out in outs]).mean()
+    )
+    # A batch of critic-only updates has no actor terms, rather than a made-up value.
+    assert "loss_actor" not in mean_over_updates([outs[0], outs[2]]).keys()
+
+
+def test_the_mean_of_updates_with_the_same_terms_is_the_mean_of_their_stack():
+    torch.manual_seed(0)
+    agent = make("ddpg")
+    outs = [agent.update(make_batch()) for _ in range(3)]
+    mean, stacked = mean_over_updates(outs), torch.stack(outs).mean()
+    assert set(mean.keys()) == set(stacked.keys())
+    for key, value in stacked.items():
+        assert torch.equal(mean[key], value), key
+
+
+def _record_clipped_norms(agent: Agent) -> dict[str, list[float]]:
+    """The total gradient norm each optimiser sees when it steps (after any clipping)."""
+    norms: dict[str, list[float]] = {"actor": [], "critic": []}
+
+    def hook(name):
+        def record(optimizer, args, kwargs):
+            grads = [
+                p.grad for g in optimizer.param_groups for p in g["params"] if p.grad is not None
+            ]
+            norms[name].append(
+                float(torch.linalg.vector_norm(torch.stack([g.norm() for g in grads])))
+            )
+
+        return record
+
+    for name in norms:
+        agent.optimizers[name].register_step_pre_hook(hook(name))
+    return norms
+
+
+@pytest.mark.parametrize("name", sorted(ALGORITHMS))
+def test_max_grad_norm_clips_each_network_before_its_step(name):
+    max_norm = 1e-4
+    torch.manual_seed(0)
+    agent = make(name, max_grad_norm=max_norm)
+    norms = _record_clipped_norms(agent)
+    pre_clip = {"actor": [], "critic": []}
+    for _ in range(2 * agent.policy_delay):
+        out = agent.update(make_batch(reward_scale=100.0))  # large critic errors, large grads
+        for network in pre_clip:
+            if f"grad_norm_{network}" in out.keys():
+                pre_clip[network].append(float(out[f"grad_norm_{network}"]))
+    assert len(norms["critic"]) == 2 * agent.policy_delay and len(norms["actor"]) == 2
+    for network, clipped in norms.items():
+        assert len(pre_clip[network]) == len(clipped)
+        assert all(norm > max_norm for norm in pre_clip[network]), (network, pre_clip)
+        assert all(norm <= max_norm * (1 + 1e-4) for norm in clipped), (network, clipped)
