@@ -12,6 +12,7 @@ import pandas as pd
 import pytest
 import torch
 
+from torchrl_cdpp.app.agents import ALGORITHMS
 from torchrl_cdpp.app.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -44,10 +45,10 @@ def run(script: Path, *args: str, cwd: Path, timeout: int = 240) -> subprocess.C
 
 
 def train(
-    tmp_path: Path, *args: str, run_dir: Path | None = None
+    tmp_path: Path, *args: str, run_dir: Path | None = None, timeout: int = 240
 ) -> tuple[Path, subprocess.CompletedProcess]:
     run_dir = run_dir or tmp_path / "run"
-    proc = run(TRAIN, *SMALL, *args, f"hydra.run.dir={run_dir}", cwd=tmp_path)
+    proc = run(TRAIN, *SMALL, *args, f"hydra.run.dir={run_dir}", cwd=tmp_path, timeout=timeout)
     return run_dir, proc
 
 
@@ -213,11 +214,21 @@ def test_baselines_train_with_diagnostics(tmp_path, algo):
     assert df[df["key"] == "diag/policy_shift"]["value"].ge(0).all()
 
 
+# CDPP with both temperatures automatic: the compiled actor step also adapts beta.
+_COMPILED_RUN_ARGS = {"cdpp": ["algo.num_samples=4", "algo.eta=auto", "algo.beta=auto"]}
+
+
 @pytest.mark.slow
-def test_compile_true_compiles_update_and_policy_and_trains(tmp_path):
-    run_dir, proc = train(tmp_path, "env=Pendulum-v1", "compile=true", "algo.num_samples=4")
+@pytest.mark.parametrize("algo", sorted(ALGORITHMS))
+def test_compile_true_compiles_both_update_steps_and_trains(tmp_path, algo):
+    # 400 learning frames at 0.05 updates per frame: 20 updates, 5 per batch (TD3: 2 actor steps).
+    args = ["env=Pendulum-v1", f"algo={algo}", "compile=true", "optim.utd_ratio=0.05"]
+    run_dir, proc = train(tmp_path, *args, *_COMPILED_RUN_ARGS.get(algo, []), timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    assert metrics(run_dir)[lambda d: d["key"] == "train/loss_value"]["value"].notna().all()
+    df = metrics(run_dir)
+    for key in ("train/loss_value", "train/loss_actor"):
+        values = df[df["key"] == key]["value"]
+        assert len(values) == 4 and values.map(math.isfinite).all(), (key, values)
 
 
 @pytest.mark.slow
