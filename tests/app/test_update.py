@@ -111,15 +111,16 @@ def test_td3_updates_actor_and_targets_every_second_update_compiled():
 
 
 @pytest.mark.parametrize("name", sorted(ALGORITHMS))
-def test_every_update_moves_the_actor_where_there_is_no_policy_delay(name):
+def test_the_actor_moves_on_every_policy_delay_th_update(name):
     agent = make(name)
-    if agent.policy_delay != 1:
-        pytest.skip("policy_delay > 1: see the TD3 tests")
-    for _ in range(2):
-        actor = agent.loss.actor_network_params.clone()
+    for n in range(1, 2 * agent.policy_delay + 1):
+        actor, critic = agent.loss.actor_network_params.clone(), agent.critic_params.clone()
         out = agent.update(make_batch())
-        assert _moved(actor, agent.loss.actor_network_params)
-        assert {"loss_actor", agent.loss_keys["critic"]} <= set(out.keys())
+        actor_update = n % agent.policy_delay == 0
+        assert _moved(critic, agent.critic_params)
+        assert _moved(actor, agent.loss.actor_network_params) is actor_update, n
+        assert ("loss_actor" in out.keys()) is actor_update
+        assert agent.loss_keys["critic"] in out.keys()
 
 
 @pytest.mark.parametrize("name", sorted(ALGORITHMS))
