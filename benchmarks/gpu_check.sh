@@ -100,11 +100,13 @@ limit_for() {
 
 # run_stage NAME LIMIT CMD...: CMD under `timeout`, its output in $WORK/NAME.out and the log;
 # NAME.status gets ok, FAILED (exit N), TIMEOUT after N s or skipped (budget spent). Never fails.
+# STAGE_LABEL, if set, is what the log and the report show instead of CMD.
 run_stage() {
-  local name=$1 limit rc=0 t0 status
+  local name=$1 limit rc=0 t0 status label
   limit=$(limit_for "$2")
   shift 2
-  printf '%s\n' "$*" >"$WORK/$name.cmd"
+  label=${STAGE_LABEL:-$*}
+  printf '%s\n' "$label" >"$WORK/$name.cmd"
   if ((limit < 5)); then
     status="skipped (budget spent)"
     echo "$status" >"$WORK/$name.status"
@@ -112,7 +114,7 @@ run_stage() {
     say "=== $name: $status"
     return 0
   fi
-  say "=== $name (limit ${limit} s): $*"
+  say "=== $name (limit ${limit} s): $label"
   t0=$(date +%s)
   set +e
   timeout --kill-after=10 "$limit" "$@" 2>&1 | tee "$WORK/$name.out" >>"$LOG"
@@ -174,7 +176,8 @@ say "gpu_check.sh: mode $MODE, budget ${BUDGET} s, python $PY, commit $COMMIT, o
 
 if ((WITH_WHEELS)); then
   export ROOT PY PYTHONPATH
-  run_stage install "$T_INSTALL" bash -c "$(declare -f install_wheels); install_wheels '$SITE'"
+  STAGE_LABEL="install_wheels $SITE (benchmarks/gpu_wheels, --no-deps --target)" \
+    run_stage install "$T_INSTALL" bash -c "$(declare -f install_wheels); install_wheels '$SITE'"
   # Whatever the install did, the later stages run (and report what they find).
   [[ -d $SITE ]] && export PYTHONPATH="$SITE:$PYTHONPATH"
 else
@@ -183,9 +186,10 @@ fi
 
 INFO_PY="\"$PY\" benchmarks/gpu_check_table.py info --mode $MODE --commit \"$COMMIT\" --out \"$WORK/info.json\""
 if [[ $MODE == gpu ]]; then
-  run_stage info "$T_INFO" bash -c "nvidia-smi || true; $INFO_PY"
+  STAGE_LABEL="nvidia-smi; gpu_check_table.py info" run_stage info "$T_INFO" \
+    bash -c "nvidia-smi || true; $INFO_PY"
 else
-  run_stage info "$T_INFO" bash -c "$INFO_PY"
+  STAGE_LABEL="gpu_check_table.py info" run_stage info "$T_INFO" bash -c "$INFO_PY"
 fi
 
 run_stage td3 "$T_TD3" "$PY" benchmarks/td3_cudagraph_check.py "${TD3_ARGS[@]}"

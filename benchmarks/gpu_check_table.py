@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import statistics
 import sys
 from dataclasses import dataclass
@@ -161,9 +162,11 @@ def e2e_fps(metrics_csv: Path, after_step: int) -> E2E:
                 frames = max(frames, step)
                 if row.get("key") == "time/fps" and step > after_step:
                     try:
-                        values.append(float(row["value"]))
+                        value = float(row["value"])
                     except (TypeError, ValueError):
-                        pass
+                        continue
+                    if math.isfinite(value):
+                        values.append(value)
     return E2E(frames, statistics.median(values) if values else None, len(values))
 
 

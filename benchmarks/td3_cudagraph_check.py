@@ -161,7 +161,8 @@ def main() -> int:
             for i in range(args.updates):
                 before = snapshot(agent.loss)
                 start = time.perf_counter()
-                agent.update(batches[i % len(batches)])
+                # A fresh copy, as the replay buffer samples one: the loss writes into it.
+                agent.update(batches[i % len(batches)].clone())
                 if device.type == "cuda":
                     torch.cuda.synchronize(device)
                 seconds = time.perf_counter() - start

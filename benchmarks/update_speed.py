@@ -193,7 +193,10 @@ def make_mode_updates(
         fns["eager"] = make_update(kind, num_samples, False, mc_dtype=mc_dtype, device=device)[0]
     if not {"compiled", "compiled+cudagraphs"} & set(modes):
         return fns
-    update, _ = _make_loss_update(kind, num_samples, mc_dtype=mc_dtype, device=device)
+    update, loss = _make_loss_update(kind, num_samples, mc_dtype=mc_dtype, device=device)
+    # A loss sets its in_keys on first use, which would recompile the update at its second call
+    # (a guard on the unset value): set them before compiling, so that each loss compiles once.
+    loss.in_keys  # noqa: B018
 
     def tensor_update(*tensors: torch.Tensor) -> torch.Tensor:
         entries = {key: tensors[i] for i, key in enumerate(BATCH_KEYS)}
