@@ -11,9 +11,10 @@
 # own timeout and within one overall budget, a failed stage leaving the others to run:
 #   info      nvidia-smi, device, torch / CUDA and package versions
 #   td3       benchmarks/td3_cudagraph_check.py: TD3's policy delay under compile + CUDA graphs
+#   update    benchmarks/update_speed.py --device cuda --all-modes: 12 rows of updates/s
 #   e2e_cdpp  examples/cdpp.py algo=cdpp on HalfCheetah-v5, compile=true cudagraphs=true
 #   e2e_ddpg  the same with algo=ddpg: env steps/s of both, and their ratio
-#   update    benchmarks/update_speed.py --device cuda --all-modes: 12 rows of updates/s
+# (the end-to-end runs last: one stopped by its timeout still reports the steps/s it logged).
 # and writes $OUT/gpu_check.md (default benchmarks/results/gpu_check/), with gpu_check.log (every
 # stage's output) and the two runs' metrics CSVs beside it. Exits 1 if a stage did not pass.
 #
@@ -39,7 +40,7 @@ for arg in "$@"; do
       ;;
   esac
 done
-[[ $MODE == gpu ]] && WITH_WHEELS=1
+if [[ $MODE == gpu ]]; then WITH_WHEELS=1; fi
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
@@ -59,7 +60,7 @@ export PYTHONPATH="$ROOT${PYTHONPATH:+:$PYTHONPATH}"
 if [[ $MODE == gpu ]]; then
   BUDGET=${GPU_CHECK_BUDGET:-280}
   DEVICE=cuda
-  T_INSTALL=30 T_INFO=30 T_TD3=45 T_E2E_CDPP=75 T_E2E_DDPG=60 T_UPDATE=120
+  T_INSTALL=30 T_INFO=30 T_TD3=45 T_UPDATE=110 T_E2E_CDPP=70 T_E2E_DDPG=60
   E2E_FRAMES=${GPU_CHECK_E2E_FRAMES:-20000}
   E2E_INIT=1000
   E2E_SKIP=200 # the first two learning batches: compiling and the CUDA-graph capture
@@ -71,7 +72,7 @@ else
   BUDGET=${GPU_CHECK_BUDGET:-900}
   DEVICE=cpu
   export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
-  T_INSTALL=120 T_INFO=60 T_TD3=300 T_E2E_CDPP=180 T_E2E_DDPG=180 T_UPDATE=600
+  T_INSTALL=120 T_INFO=60 T_TD3=300 T_UPDATE=600 T_E2E_CDPP=180 T_E2E_DDPG=180
   E2E_FRAMES=${GPU_CHECK_E2E_FRAMES:-400}
   E2E_INIT=200
   E2E_SKIP=0
@@ -179,7 +180,7 @@ if ((WITH_WHEELS)); then
   STAGE_LABEL="install_wheels $SITE (benchmarks/gpu_wheels, --no-deps --target)" \
     run_stage install "$T_INSTALL" bash -c "$(declare -f install_wheels); install_wheels '$SITE'"
   # Whatever the install did, the later stages run (and report what they find).
-  [[ -d $SITE ]] && export PYTHONPATH="$SITE:$PYTHONPATH"
+  if [[ -d $SITE ]]; then export PYTHONPATH="$SITE:$PYTHONPATH"; fi
 else
   echo "skipped (dry run: the current environment)" >"$WORK/install.status"
 fi
@@ -194,6 +195,8 @@ fi
 
 run_stage td3 "$T_TD3" "$PY" benchmarks/td3_cudagraph_check.py "${TD3_ARGS[@]}"
 
+run_stage update "$T_UPDATE" "$PY" benchmarks/update_speed.py "${UPDATE_ARGS[@]}"
+
 E2E_COMMON=(env=HalfCheetah-v5 "${E2E_ARGS[@]}" logger=csv
   "collector.total_frames=$E2E_FRAMES" "collector.init_random_frames=$E2E_INIT"
   "replay_buffer.size=$E2E_FRAMES" "logger.eval_iter=$E2E_FRAMES" logger.eval_episodes=1
@@ -203,10 +206,10 @@ for algo in cdpp ddpg; do
   limit_var="T_E2E_${algo^^}"
   run_stage "e2e_$algo" "${!limit_var}" "$PY" examples/cdpp.py "algo=$algo" "${E2E_COMMON[@]}" \
     "hydra.run.dir=$WORK/e2e_$algo"
-  [[ -f $WORK/e2e_$algo/metrics.csv ]] && cp "$WORK/e2e_$algo/metrics.csv" "$OUT/e2e_${algo}_metrics.csv"
+  if [[ -f $WORK/e2e_$algo/metrics.csv ]]; then
+    cp "$WORK/e2e_$algo/metrics.csv" "$OUT/e2e_${algo}_metrics.csv"
+  fi
 done
-
-run_stage update "$T_UPDATE" "$PY" benchmarks/update_speed.py "${UPDATE_ARGS[@]}"
 
 TOTAL=$(($(date +%s) - START))
 "$PY" benchmarks/gpu_check_table.py report "$WORK" --out "$OUT/gpu_check.md" \
@@ -215,9 +218,9 @@ say "gpu_check.sh: report in $OUT/gpu_check.md after $TOTAL s"
 cat "$OUT/gpu_check.md"
 
 failed=0
-for name in install info td3 e2e_cdpp e2e_ddpg update; do
+for name in install info td3 update e2e_cdpp e2e_ddpg; do
   status=$(cat "$WORK/$name.status" 2>/dev/null || echo "not run")
   [[ $status == ok || $status == skipped\ \(dry* ]] || failed=1
 done
-[[ ${GPU_CHECK_KEEP:-0} == 1 ]] && echo "scratch kept: $WORK" || rm -rf "$WORK"
+if [[ ${GPU_CHECK_KEEP:-0} == 1 ]]; then echo "scratch kept: $WORK"; else rm -rf "$WORK"; fi
 exit $failed

@@ -27,9 +27,9 @@ STAGES = {
     "install": "install the carried wheels (GPU mode)",
     "info": "device and versions",
     "td3": "TD3 policy delay (benchmarks/td3_cudagraph_check.py)",
+    "update": "update throughput (benchmarks/update_speed.py --all-modes)",
     "e2e_cdpp": "end to end, algo=cdpp",
     "e2e_ddpg": "end to end, algo=ddpg",
-    "update": "update throughput (benchmarks/update_speed.py --all-modes)",
 }
 MODES = ("eager", "compiled", "compiled+cudagraphs")
 MC_DTYPES = ("float32", "bfloat16")
@@ -63,6 +63,10 @@ class UpdateRow:
 def parse_update_rows(text: str) -> list[UpdateRow]:
     """The contender rows of update_speed.py's markdown table (the ratios row left out).
 
+    Where the table is missing for a batch size (the run was stopped while timing), the
+    per-round ``rate | batch | round | contender | updates/s`` lines that ``--all-modes``
+    prints as it goes give the medians of the rounds it finished, marked partial.
+
     >>> rows = parse_update_rows(
     ...     "| 256 | DDPGLoss eager | 812.5 | 800.0 | 820.1 | 0.361 | 293.3 | 1% |\\n"
     ...     "| 256 | TD3Loss compiled+cudagraphs | skipped (CPU) | | | | | |\\n"
@@ -71,15 +75,26 @@ def parse_update_rows(text: str) -> list[UpdateRow]:
     >>> [(r.batch, r.label, r.updates_per_s, r.note) for r in rows]
     [(256, 'DDPGLoss eager', 812.5, ''), (256, 'TD3Loss compiled+cudagraphs', None, 'skipped (CPU)')]
     """
-    rows = []
+    rows, rates = [], {}
     for line in text.splitlines():
         cells = [cell.strip() for cell in line.strip().strip("|").split("|")]
+        if len(cells) == 5 and cells[0] == "rate" and cells[1].isdigit():
+            try:
+                rates.setdefault((int(cells[1]), cells[3]), []).append(float(cells[4]))
+            except ValueError:
+                pass
+            continue
         if len(cells) < 3 or not cells[0].isdigit() or cells[1] == "ratios":
             continue
         try:
             rows.append(UpdateRow(int(cells[0]), cells[1], float(cells[2])))
         except ValueError:
             rows.append(UpdateRow(int(cells[0]), cells[1], None, cells[2]))
+    tabled = {row.batch for row in rows}
+    for (batch, label), values in rates.items():
+        if batch not in tabled:
+            note = f"partial: {len(values)} round{'s' if len(values) > 1 else ''}"
+            rows.append(UpdateRow(batch, label, statistics.median(values), note))
     return rows
 
 
@@ -127,8 +142,9 @@ def update_section(rows: list[UpdateRow], status: str, labels: list[str]) -> lis
                 lines.append(f"| {batch} | {label} | {row.note} | | |")
             else:
                 value = row.updates_per_s
+                shown = f"{value:.1f}" + (f" ({row.note})" if row.note else "")
                 lines.append(
-                    f"| {batch} | {label} | {value:.1f} | {_ratio(value, ddpg.get('eager'))} | "
+                    f"| {batch} | {label} | {shown} | {_ratio(value, ddpg.get('eager'))} | "
                     f"{_ratio(value, ddpg.get(_mode(label)))} |"
                 )
     return lines

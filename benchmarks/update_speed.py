@@ -441,9 +441,15 @@ def bench_updates(args) -> None:
             if args.all_modes:
                 print(f"warm: {name} in {time.perf_counter() - start:.1f} s", file=sys.stderr)
         results = {name: [] for name in updates}
-        for _ in range(args.rounds):  # interleaved: machine noise hits every contender alike
+        for round_ in range(args.rounds):  # interleaved: machine noise hits every contender alike
             for name, fn in updates.items():
                 results[name].append(rate(fn, batches, args.seconds, device))
+                if args.all_modes:  # as it comes: a run stopped early still tells something
+                    print(
+                        f"rate | {batch_size} | {round_ + 1} | {name} | {results[name][-1]:.1f}",
+                        file=sys.stderr,
+                        flush=True,
+                    )
         medians = {name: statistics.median(r) for name, r in results.items()}
         for name, r in results.items():
             base = eager_name(name)

@@ -86,6 +86,25 @@ def test_parse_update_rows_reads_numbers_and_notes():
     ]
 
 
+def test_parse_update_rows_falls_back_on_the_per_round_rates():
+    text = "\n".join(
+        [
+            "rate | 64 | 1 | DDPGLoss eager | 100.0",  # batch 64 finished: its table wins
+            "| 64 | DDPGLoss eager | 101.0 | 99.0 | 102.0 | 0.090 | 9.1 | 11% |",
+            "rate | 256 | 1 | DDPGLoss eager | 80.0",  # batch 256 stopped after two rounds
+            "rate | 256 | 1 | CDPPLoss eager (float32) | 20.0",
+            "rate | 256 | 2 | DDPGLoss eager | 90.0",
+        ]
+    )
+    rows = {(r.batch, r.label): r for r in table.parse_update_rows(text)}
+    assert rows[64, "DDPGLoss eager"].updates_per_s == 101.0 and not rows[64, "DDPGLoss eager"].note
+    assert rows[256, "DDPGLoss eager"] == table.UpdateRow(
+        256, "DDPGLoss eager", 85.0, "partial: 2 rounds"
+    )
+    line = table.update_section(list(rows.values()), "TIMEOUT", ["CDPPLoss eager (float32)"])
+    assert "| 256 | CDPPLoss eager (float32) | 20.0 (partial: 1 round) | 0.24x | 0.24x |" in line
+
+
 def test_update_section_pairs_modes_and_fills_missing_rows():
     rows = [
         table.UpdateRow(256, "DDPGLoss eager", 200.0),
