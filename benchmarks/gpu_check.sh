@@ -14,9 +14,10 @@
 #   update    benchmarks/update_speed.py --device cuda --all-modes: 12 rows of updates/s
 #   e2e_cdpp  examples/cdpp.py algo=cdpp on HalfCheetah-v5, compile=true cudagraphs=true
 #   e2e_ddpg  the same with algo=ddpg: env steps/s of both, and their ratio
-# (the end-to-end runs last: one stopped by its timeout still reports the steps/s it logged).
 # and writes $OUT/gpu_check.md (default benchmarks/results/gpu_check/), with gpu_check.log (every
 # stage's output) and the two runs' metrics CSVs beside it. Exits 1 if a stage did not pass.
+# The end-to-end runs come last: one stopped by its timeout still reports the steps/s it logged
+# (and an update benchmark stopped while timing, the rounds it finished).
 #
 # Settings (environment): GPU_CHECK_BUDGET (seconds for the whole script; GPU 280, dry 900),
 # GPU_CHECK_COMMIT (the commit to report where the copy has no .git), PYTHON (GPU: python3),
@@ -59,18 +60,16 @@ export PYTHONPATH="$ROOT${PYTHONPATH:+:$PYTHONPATH}"
 
 if [[ $MODE == gpu ]]; then
   BUDGET=${GPU_CHECK_BUDGET:-280}
-  DEVICE=cuda
   T_INSTALL=30 T_INFO=30 T_TD3=45 T_UPDATE=110 T_E2E_CDPP=70 T_E2E_DDPG=60
   E2E_FRAMES=${GPU_CHECK_E2E_FRAMES:-20000}
   E2E_INIT=1000
   E2E_SKIP=200 # the first two learning batches: compiling and the CUDA-graph capture
   E2E_ARGS=(device=cuda compile=true cudagraphs=true)
   UPDATE_ARGS=(--device cuda --all-modes --batch-sizes ${GPU_CHECK_UPDATE_BATCHES:-256}
-    --rounds 3 --seconds 1)
+    --rounds 3 --seconds 0.5)
   TD3_ARGS=(--device cuda)
 else
   BUDGET=${GPU_CHECK_BUDGET:-900}
-  DEVICE=cpu
   export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
   T_INSTALL=120 T_INFO=60 T_TD3=300 T_UPDATE=600 T_E2E_CDPP=180 T_E2E_DDPG=180
   E2E_FRAMES=${GPU_CHECK_E2E_FRAMES:-400}
