@@ -22,24 +22,26 @@ from tensordict.utils import NestedKey, unravel_key
 from torchrl.data import TensorSpec
 from torchrl.envs.utils import ExplorationType, exploration_type
 
+from torchrl_cdpp._checks import (
+    AUTO,
+    check_count,
+    check_non_negative,
+    check_target_entropy,
+    check_temperature,
+)
 from torchrl_cdpp.sampling import (
     action_bounds,
-    check_non_negative,
-    check_num_samples,
     critic_on_candidates,
     monte_carlo_actions,
     resolve_action_spec,
+    with_params,
 )
 from torchrl_cdpp.temperature import (
-    AUTO,
     BETA_TARGET_ENTROPY,
     PAPER_BETA,
     AutoTemperature,
-    check_target_entropy,
-    check_temperature,
     normalized_entropy,
 )
-from torchrl_cdpp.value import _params
 
 __all__ = ["BoltzmannSamplingActor", "BoltzmannSamplingModule", "boltzmann_sample"]
 
@@ -98,7 +100,7 @@ class _WithParams(TensorDictModuleBase):
 
     def explore(self, tensordict: TensorDictBase) -> TensorDictBase:
         """The module with the exploration parameters, whatever the exploration type."""
-        with _params(self.module, self.params):
+        with with_params(self.module, self.params):
             return self.module(tensordict)
 
 
@@ -149,14 +151,14 @@ class BoltzmannSamplingModule(TensorDictModuleBase):
         annealing_num_steps: int = 1,
         entropy_key: NestedKey = "sampling_entropy",
     ) -> None:
-        self.num_samples = check_num_samples(num_samples)
+        self.num_samples = check_count(num_samples)
         self.noise_std_init = check_non_negative(noise_std, "noise_std")
         self.noise_std_end = (
             self.noise_std_init
             if noise_std_end is None
             else check_non_negative(noise_std_end, "noise_std_end")
         )
-        self.annealing_num_steps = check_num_samples(annealing_num_steps, "annealing_num_steps")
+        self.annealing_num_steps = check_count(annealing_num_steps, "annealing_num_steps")
         self.beta = check_temperature(beta, "beta", allow_zero=True)
         check_target_entropy(beta_target_entropy, "beta_target_entropy")
         tuner = (
@@ -196,7 +198,7 @@ class BoltzmannSamplingModule(TensorDictModuleBase):
             centre, self.num_samples, self.noise_std, self.low, self.high
         )
         states = {key: tensordict.get(key) for key in self.state_keys}
-        with _params(self.critic, self.critic_params):
+        with with_params(self.critic, self.critic_params):
             psi = critic_on_candidates(
                 self.critic,
                 states,

@@ -13,21 +13,18 @@ from torchrl.objectives.common import LossModule
 from torchrl.objectives.utils import _cache_values, dispatch_value_estimator, distance_loss
 from torchrl.objectives.value import ValueEstimatorBase
 
-from torchrl_cdpp.sampling import (
-    action_bounds,
+from torchrl_cdpp._checks import (
+    AUTO,
+    check_choice,
+    check_count,
     check_mc_dtype,
     check_non_negative,
-    check_num_samples,
-)
-from torchrl_cdpp.temperature import (
-    AUTO,
-    ETA_TARGET_ENTROPY,
-    PAPER_ETA,
-    AutoTemperature,
     check_target_entropy,
     check_temperature,
 )
-from torchrl_cdpp.value import check_operator
+from torchrl_cdpp.operators import check_operator
+from torchrl_cdpp.sampling import action_bounds
+from torchrl_cdpp.temperature import ETA_TARGET_ENTROPY, PAPER_ETA, AutoTemperature
 
 __all__ = ["CDPPLoss"]
 
@@ -204,21 +201,14 @@ class CDPPLoss(LossModule):
         self.eta = check_temperature(eta, "eta")
         check_target_entropy(eta_target_entropy, "eta_target_entropy")
         tuner = AutoTemperature(eta_target_entropy, "eta_target_entropy") if eta == AUTO else None
-        self.num_samples = check_num_samples(num_samples)
+        self.num_samples = check_count(num_samples)
         self.noise_std = check_non_negative(noise_std, "noise_std")
         self.alpha = check_non_negative(alpha, "alpha")
         self.operator = check_operator(operator)
         self.mc_dtype = check_mc_dtype(mc_dtype)
-        if loss_function not in _LOSS_FUNCTIONS:
-            raise ValueError(
-                f"loss_function must be one of {_LOSS_FUNCTIONS}, got {loss_function!r}."
-            )
-        if reduction not in _REDUCTIONS:
-            raise ValueError(f"reduction must be one of {_REDUCTIONS}, got {reduction!r}.")
-        if use_prioritized_weights not in (True, False, "auto"):
-            raise ValueError(
-                f"use_prioritized_weights must be True, False or 'auto', got {use_prioritized_weights!r}."
-            )
+        check_choice(loss_function, "loss_function", _LOSS_FUNCTIONS)
+        check_choice(reduction, "reduction", _REDUCTIONS)
+        check_choice(use_prioritized_weights, "use_prioritized_weights", (True, False, "auto"))
         low, high = action_bounds(action_spec, actor=actor_network)
 
         self._in_keys = None

@@ -17,28 +17,17 @@ routinely in the hundreds, and ``exp(eta * Psi)`` overflows float32 for eta clos
 
 from __future__ import annotations
 
-import math
-
 import torch
 
-__all__ = ["OPERATORS", "boltzmann_softmax", "check_eta", "mellowmax"]
+from torchrl_cdpp._checks import check_positive
 
-
-def check_eta(eta: float) -> float:
-    """Validates a fixed inverse temperature ``eta`` (strictly positive, finite)."""
-    if isinstance(eta, torch.Tensor):
-        if eta.numel() != 1:
-            raise ValueError(f"eta must be a scalar, got a tensor of shape {tuple(eta.shape)}.")
-        eta = float(eta)
-    if not (isinstance(eta, (int, float)) and math.isfinite(eta) and eta > 0):
-        raise ValueError(f"eta must be a finite number > 0, got {eta!r}.")
-    return float(eta)
+__all__ = ["OPERATORS", "boltzmann_softmax", "check_operator", "mellowmax"]
 
 
 def _eta(eta: float | torch.Tensor) -> float | torch.Tensor:
     # A tensor eta (an adaptive temperature, see torchrl_cdpp.temperature) is used as it is:
     # validating it would read it on the host, a sync per call and a graph break under compile.
-    return eta if isinstance(eta, torch.Tensor) else check_eta(eta)
+    return eta if isinstance(eta, torch.Tensor) else check_positive(eta, "eta")
 
 
 def mellowmax(x: torch.Tensor, eta: float | torch.Tensor, dim: int = -1) -> torch.Tensor:
@@ -98,3 +87,17 @@ def boltzmann_softmax(x: torch.Tensor, eta: float | torch.Tensor, dim: int = -1)
 
 #: The soft-maximum operators by the names the losses and configs use.
 OPERATORS = {"mellowmax": mellowmax, "boltzmann": boltzmann_softmax}
+
+
+def check_operator(operator: str) -> str:
+    """Validates the name of a soft-maximum operator: a key of :data:`OPERATORS`.
+
+    Example:
+        >>> check_operator("softmax")
+        Traceback (most recent call last):
+        ...
+        ValueError: operator must be one of ['boltzmann', 'mellowmax'], got 'softmax'.
+    """
+    if operator not in OPERATORS:
+        raise ValueError(f"operator must be one of {sorted(OPERATORS)}, got {operator!r}.")
+    return operator

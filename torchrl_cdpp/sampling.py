@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from contextlib import nullcontext
 
 import torch
 import torch.nn.functional as F
@@ -26,61 +27,39 @@ from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from tensordict.utils import NestedKey, unravel_key
 from torchrl.data import Bounded, Composite, TensorSpec
 
+from torchrl_cdpp._checks import MC_DTYPES, check_mc_dtype
+
 __all__ = [
     "MC_DTYPES",
     "action_bounds",
-    "check_mc_dtype",
-    "check_non_negative",
-    "check_num_samples",
     "critic_on_candidates",
     "monte_carlo_actions",
     "resolve_action_spec",
     "takes_mlp_fast_path",
+    "with_params",
 ]
 
 
-def check_num_samples(num_samples: int, name: str = "num_samples") -> int:
-    """Validates a Monte Carlo sample count ``m`` (an integer >= 1)."""
-    if isinstance(num_samples, bool) or not isinstance(num_samples, int) or num_samples < 1:
-        raise ValueError(f"{name} must be an integer >= 1, got {num_samples!r}.")
-    return num_samples
+def with_params(module: torch.nn.Module, params: TensorDictBase | None):
+    """A context in which ``module`` runs with ``params`` (its own parameters if ``None``).
 
-
-def check_non_negative(value: float, name: str) -> float:
-    """Validates a finite, non-negative float hyperparameter (noise_std, beta, alpha)."""
-    if isinstance(value, torch.Tensor):
-        value = float(value)
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, (int, float))
-        or not math.isfinite(value)
-        or value < 0
-    ):
-        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}.")
-    return float(value)
-
-
-#: The dtypes ``mc_dtype`` accepts, besides ``None`` (the critic parameters' own dtype).
-MC_DTYPES = (torch.float32, torch.bfloat16, torch.float16)
-
-
-def check_mc_dtype(mc_dtype: torch.dtype | None, name: str = "mc_dtype") -> torch.dtype | None:
-    """Validates ``mc_dtype``: ``None`` or one of :data:`MC_DTYPES`.
+    The parameters are swapped in by reference (:meth:`~tensordict.TensorDictBase.to_module`),
+    so in-place updates of ``params`` (a target network's :class:`~torchrl.objectives.SoftUpdate`)
+    are seen by every later call. The critic target (eq. 19) runs the loss's *target* networks
+    this way, and the exploration policy (Algorithm 2) the target actor and critic.
 
     Example:
-        >>> check_mc_dtype(torch.bfloat16)
-        torch.bfloat16
-        >>> check_mc_dtype("bfloat16")
-        Traceback (most recent call last):
-        ...
-        ValueError: mc_dtype must be None (the critic's own dtype), torch.float32, torch.bfloat16 or torch.float16, got 'bfloat16'.
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> layer = torch.nn.Linear(2, 1)
+        >>> zeros = TensorDict.from_module(layer).apply(torch.zeros_like)
+        >>> with with_params(layer, zeros):
+        ...     layer(torch.ones(1, 2))
+        tensor([[0.]])
     """
-    if mc_dtype is None or (isinstance(mc_dtype, torch.dtype) and mc_dtype in MC_DTYPES):
-        return mc_dtype
-    raise ValueError(
-        f"{name} must be None (the critic's own dtype), torch.float32, torch.bfloat16 or "
-        f"torch.float16, got {mc_dtype!r}."
-    )
+    if params is None:
+        return nullcontext()
+    return params.to_module(module, preserve_module_state=False)
 
 
 def action_bounds(

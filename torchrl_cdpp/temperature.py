@@ -19,6 +19,8 @@ import math
 import torch
 from torch import nn
 
+from torchrl_cdpp._checks import AUTO, check_positive, check_target_entropy, check_unit_interval
+
 __all__ = [
     "AUTO",
     "BETA_TARGET_ENTROPY",
@@ -26,14 +28,9 @@ __all__ = [
     "PAPER_BETA",
     "PAPER_ETA",
     "AutoTemperature",
-    "check_target_entropy",
-    "check_temperature",
     "normalized_entropy",
     "population_spread",
 ]
-
-#: The value of ``eta`` / ``beta`` that asks for an adaptive temperature.
-AUTO = "auto"
 
 #: The paper's fixed temperatures (Table III and eq. 22), the core's defaults.
 PAPER_ETA = 0.05
@@ -45,45 +42,6 @@ PAPER_BETA = 1.0
 #: chosen (a measured sweep) is in the project's docs (docs/MECHANISMS.md).
 ETA_TARGET_ENTROPY = 0.9
 BETA_TARGET_ENTROPY = 0.8
-
-
-def check_temperature(value, name: str, *, allow_zero: bool = False):
-    """Validates a temperature: a finite number (> 0, or >= 0 with ``allow_zero``) or ``"auto"``.
-
-    Example:
-        >>> check_temperature("auto", "eta")
-        'auto'
-        >>> check_temperature("fast", "eta")
-        Traceback (most recent call last):
-        ...
-        ValueError: eta must be a finite number > 0 or 'auto', got 'fast'.
-    """
-    if isinstance(value, str) and value == AUTO:
-        return AUTO
-    if isinstance(value, torch.Tensor) and value.numel() == 1:
-        value = float(value)
-    bound = ">= 0" if allow_zero else "> 0"
-    ok = (
-        isinstance(value, (int, float))
-        and not isinstance(value, bool)
-        and math.isfinite(value)
-        and (value >= 0 if allow_zero else value > 0)
-    )
-    if not ok:
-        raise ValueError(f"{name} must be a finite number {bound} or {AUTO!r}, got {value!r}.")
-    return float(value)
-
-
-def check_target_entropy(value, name: str) -> float:
-    """Validates a target normalised entropy: a number strictly between 0 and 1."""
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, (int, float))
-        or not math.isfinite(value)
-        or not 0 < value < 1
-    ):
-        raise ValueError(f"{name} must be a number in the open interval (0, 1), got {value!r}.")
-    return float(value)
 
 
 def normalized_entropy(logits: torch.Tensor, dim: int = -1) -> torch.Tensor:
@@ -166,17 +124,13 @@ class AutoTemperature(nn.Module):
     ) -> None:
         super().__init__()
         self.target_entropy = check_target_entropy(target_entropy, name)
-        if not (math.isfinite(lr) and lr > 0):
-            raise ValueError(f"lr must be a finite number > 0, got {lr!r}.")
-        if not 0 < spread_decay <= 1:
-            raise ValueError(f"spread_decay must be in (0, 1], got {spread_decay!r}.")
-        if not (math.isfinite(max_ratio) and max_ratio > 1):
+        self.lr = check_positive(lr, "lr")
+        self.spread_decay = check_unit_interval(spread_decay, "spread_decay")
+        if check_positive(max_ratio, "max_ratio") <= 1:
             raise ValueError(f"max_ratio must be a finite number > 1, got {max_ratio!r}.")
-        self.lr = float(lr)
         # The floor only matters for a flat critic (a spread below it), where it keeps the
         # temperature finite; above it the adaptation is exactly scale invariant.
         self.min_spread = 1e-8
-        self.spread_decay = float(spread_decay)
         self.log_bound = math.log(max_ratio)
         self.register_buffer("log_t", torch.zeros(()))
         self.register_buffer("spread", torch.zeros(()))

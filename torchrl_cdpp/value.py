@@ -15,7 +15,6 @@ Truncation is not termination: only ``terminated`` stops the bootstrap.
 from __future__ import annotations
 
 import warnings
-from contextlib import nullcontext
 from dataclasses import dataclass
 
 import torch
@@ -26,37 +25,34 @@ from torchrl.data import TensorSpec
 from torchrl.objectives.utils import register_value_estimator
 from torchrl.objectives.value import ValueEstimatorBase
 
-from torchrl_cdpp.operators import OPERATORS
-from torchrl_cdpp.sampling import (
-    action_bounds,
+from torchrl_cdpp._checks import (
+    AUTO,
+    check_count,
     check_mc_dtype,
     check_non_negative,
-    check_num_samples,
+    check_target_entropy,
+    check_temperature,
+    check_unit_interval,
+)
+from torchrl_cdpp.operators import OPERATORS, check_operator
+from torchrl_cdpp.sampling import (
+    action_bounds,
     critic_on_candidates,
     monte_carlo_actions,
     takes_mlp_fast_path,
+    with_params,
 )
 from torchrl_cdpp.temperature import (
-    AUTO,
     ETA_TARGET_ENTROPY,
     PAPER_ETA,
     AutoTemperature,
-    check_target_entropy,
-    check_temperature,
     normalized_entropy,
     population_spread,
 )
 
-__all__ = ["BoltzmannEstimator", "MellowmaxEstimator", "check_operator"]
+__all__ = ["BoltzmannEstimator", "MellowmaxEstimator"]
 
 _DEFAULTS = {"gamma": 0.99}
-
-
-def check_operator(operator: str) -> str:
-    """Validates the soft-maximum operator name."""
-    if operator not in OPERATORS:
-        raise ValueError(f"operator must be one of {sorted(OPERATORS)}, got {operator!r}.")
-    return operator
 
 
 @register_value_estimator("mellowmax", default_kwargs=_DEFAULTS)
@@ -165,15 +161,14 @@ class MellowmaxEstimator(ValueEstimatorBase):
         device: torch.device | None = None,
         **kwargs,
     ) -> None:
-        if not 0 < float(gamma) <= 1:
-            raise ValueError(f"gamma must be in (0, 1], got {gamma!r}.")
+        gamma = check_unit_interval(gamma, "gamma")
         shared_tuner = eta if isinstance(eta, AutoTemperature) else None
         self.eta = AUTO if shared_tuner is not None else check_temperature(eta, "eta")
         check_target_entropy(eta_target_entropy, "eta_target_entropy")
         own_tuner = None
         if self.eta == AUTO and shared_tuner is None:
             own_tuner = AutoTemperature(eta_target_entropy, "eta_target_entropy")
-        self.num_samples = check_num_samples(num_samples)
+        self.num_samples = check_count(num_samples)
         self.noise_std = check_non_negative(noise_std, "noise_std")
         self.alpha = check_non_negative(alpha, "alpha")
         self.operator = check_operator(operator)
@@ -184,7 +179,7 @@ class MellowmaxEstimator(ValueEstimatorBase):
         super().__init__(
             value_network=value_network, differentiable=differentiable, device=device, **kwargs
         )
-        self.gamma = float(gamma)
+        self.gamma = gamma
         # Stored outside the module tree: the loss owns (and checkpoints) the networks.
         self.__dict__["actor_network"] = actor_network
         # A shared tuner belongs to (and is checkpointed by) the loss; an own one is a submodule.
@@ -303,7 +298,7 @@ class MellowmaxEstimator(ValueEstimatorBase):
         candidates = monte_carlo_actions(
             centres, self.num_samples, self.noise_std, self.low, self.high, noise=noise
         )
-        with _params(critic, value_params):
+        with with_params(critic, value_params):
             psi = critic_on_candidates(
                 critic,
                 states,
@@ -353,7 +348,7 @@ class MellowmaxEstimator(ValueEstimatorBase):
         keys = self.tensor_keys
         target = self.value_estimate(tensordict, target_params=target_params)
         td = tensordict.select(*self.value_network.in_keys, strict=False)
-        with _params(self.value_network, params):
+        with with_params(self.value_network, params):
             psi = self.value_network(td).get(keys.value)
         tensordict.set(keys.value_target, target)
         tensordict.set(keys.advantage, target - psi.detach())
@@ -405,13 +400,6 @@ def _check_reduced_precision(mc_dtype, critic, differentiable: bool) -> None:
         )
 
 
-def _params(module, params):
-    """Context that runs ``module`` with ``params`` (or its own parameters if ``None``)."""
-    if params is None:
-        return nullcontext()
-    return params.to_module(module, preserve_module_state=False)
-
-
 def _call(module, params, td: TensorDictBase) -> TensorDictBase:
-    with _params(module, params):
+    with with_params(module, params):
         return module(td)
