@@ -55,6 +55,34 @@ def test_default_estimator_is_mellowmax_and_make_value_estimator_sets_gamma():
         loss.make_value_estimator("td0")
 
 
+def test_the_estimator_holds_the_targets_hyperparameters():
+    loss = CDPPLoss(make_actor(), make_critic(), eta=0.2, num_samples=7, noise_std=0.3, alpha=0.5)
+    est = loss.value_estimator
+    expected = {"eta": 0.2, "num_samples": 7, "noise_std": 0.3, "alpha": 0.5, "gamma": 0.99}
+    assert {k: getattr(loss, k) for k in expected} == expected
+    assert {k: est.hyperparameters()[k] for k in expected} == expected
+    # A new estimator keeps what it is not told to change: the discount, then the operator.
+    loss.make_value_estimator(gamma=0.9)
+    assert loss.value_estimator is not est and loss.gamma == 0.9
+    assert {k: getattr(loss.value_estimator, k) for k in expected} == {**expected, "gamma": 0.9}
+    loss.make_value_estimator("boltzmann", num_samples=3)
+    assert loss.operator == "boltzmann" and (loss.num_samples, loss.eta) == (3, 0.2)
+    loss.make_value_estimator(noise_std=0.0)
+    assert isinstance(loss.value_estimator, BoltzmannEstimator) and loss.num_samples == 3
+    # The loss keeps no copy that could drift from the estimator.
+    with pytest.raises(AttributeError, match=r"make_value_estimator\(noise_std=...\)"):
+        loss.noise_std = 0.5
+    assert not {"eta", "num_samples", "noise_std", "alpha", "gamma"} & set(vars(loss))
+
+
+def test_the_loss_operator_picks_the_estimator_class():
+    for operator, cls in (("mellowmax", MellowmaxEstimator), ("boltzmann", BoltzmannEstimator)):
+        loss = CDPPLoss(make_actor(), make_critic(), operator=operator)
+        assert type(loss.value_estimator) is cls and loss.operator == operator
+        loss.make_value_estimator(gamma=0.5)  # the operator stays
+        assert type(loss.value_estimator) is cls
+
+
 def test_zero_noise_target_equals_torchrl_ddpg_target(batch):
     actor, critic = make_actor(), make_critic()
     cdpp = CDPPLoss(actor, critic, noise_std=0.0)

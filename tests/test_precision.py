@@ -17,7 +17,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import MLP, ValueOperator
 from torchrl.objectives import SoftUpdate
 
-from torchrl_cdpp import BoltzmannSamplingActor, CDPPLoss, MellowmaxEstimator
+from torchrl_cdpp import BoltzmannEstimator, BoltzmannSamplingActor, CDPPLoss, MellowmaxEstimator
 from torchrl_cdpp.sampling import critic_on_candidates, monte_carlo_actions
 from torchrl_cdpp.temperature import normalized_entropy, population_spread
 
@@ -61,10 +61,10 @@ def transitions(seed: int = 1) -> TensorDict:
     )
 
 
-def estimator(critic, mc_dtype, **kwargs) -> MellowmaxEstimator:
+def estimator(critic, mc_dtype, cls=MellowmaxEstimator, **kwargs) -> MellowmaxEstimator:
     torch.manual_seed(2)
     actor = make_actor(make_spec(N_ACT), n_obs=N_OBS)
-    return MellowmaxEstimator(
+    return cls(
         gamma=0.99,
         actor_network=actor,
         value_network=critic,
@@ -133,15 +133,15 @@ def test_a_plain_bfloat16_critic_fails_the_same_bound():
     assert (error > population_spread(psi32)).float().mean() > 0.5
 
 
-@pytest.mark.parametrize("operator", ["mellowmax", "boltzmann"])
+@pytest.mark.parametrize("cls", [MellowmaxEstimator, BoltzmannEstimator])
 @pytest.mark.parametrize("eta", [5.0, 20.0, 60.0])
-def test_target_kl_term_and_entropy_within_bounds(operator, eta):
+def test_target_kl_term_and_entropy_within_bounds(cls, eta):
     critic = hundreds_critic()
     data = transitions()
     noise = torch.randn(2, BATCH, M, N_ACT, generator=torch.Generator().manual_seed(4))
     out = {}
     for dtype in (None, torch.bfloat16):
-        est = estimator(critic, dtype, eta=eta, operator=operator)
+        est = estimator(critic, dtype, cls, eta=eta)
         out[dtype] = est.target_and_diagnostics(data, noise=noise)
     (y32, d32), (y16, d16) = out[None], out[torch.bfloat16]
     assert y16.dtype == torch.float32 and all(v.dtype == torch.float32 for v in d16.values())

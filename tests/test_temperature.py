@@ -388,6 +388,41 @@ def test_make_value_estimator_replaces_or_drops_the_loss_tuner():
     assert "eta_tuner.log_t" in loss.state_dict()
 
 
+def test_the_state_dict_keys_of_a_loss_with_auto_eta_are_those_of_earlier_versions():
+    # Checkpoints of runs with eta="auto" hold exactly these keys, in this order (the tuner is
+    # the loss's; the estimator keeps no state of its own).
+    loss = CDPPLoss(make_actor(), make_critic(), eta="auto")
+    loss.make_value_estimator(gamma=0.99)
+    params = [f"module.0.{i}.{p}" for i in (0, 2) for p in ("weight", "bias")]
+    critic = [f"module.{i}.{p}" for i in (0, 2) for p in ("weight", "bias")]
+    assert list(loss.state_dict()) == [
+        "action_low",
+        "action_high",
+        "eta_tuner.log_t",
+        "eta_tuner.spread",
+        "eta_tuner.num_steps",
+        *[f"actor_network_params.{k}" for k in params],
+        *[f"target_actor_network_params.{k}" for k in params],
+        *[f"value_network_params.{k}" for k in critic],
+        *[f"target_value_network_params.{k}" for k in critic],
+    ]
+
+
+def test_an_estimator_instance_keeps_its_own_tuner():
+    loss = CDPPLoss(make_actor(), make_critic(), eta="auto")
+    own = MellowmaxEstimator(
+        gamma=0.9,
+        actor_network=loss.actor_network,
+        value_network=loss.value_network,
+        action_spec=make_spec(),
+        eta="auto",
+    )
+    loss.make_value_estimator(own)
+    assert loss.value_estimator is own and loss.eta_tuner is None and loss.eta == "auto"
+    keys = set(loss.state_dict())
+    assert "_value_estimator.eta_tuner.log_t" in keys and "eta_tuner.log_t" not in keys
+
+
 def test_target_entropies_are_validated_even_for_fixed_temperatures():
     with pytest.raises(ValueError, match="eta_target_entropy"):
         CDPPLoss(make_actor(), make_critic(), eta=0.05, eta_target_entropy=5)

@@ -36,23 +36,19 @@ def reference_target(actor, critic, data, noise, *, gamma, eta, noise_std, alpha
     return torch.stack(out).unsqueeze(-1)
 
 
-def make_estimator(actor, critic, **kwargs):
+def make_estimator(actor, critic, cls=MellowmaxEstimator, **kwargs):
     kwargs.setdefault("gamma", 0.99)
-    return MellowmaxEstimator(
-        actor_network=actor, value_network=critic, action_spec=make_spec(), **kwargs
-    )
+    return cls(actor_network=actor, value_network=critic, action_spec=make_spec(), **kwargs)
 
 
 @pytest.mark.parametrize(
-    "operator, op", [("mellowmax", mellowmax), ("boltzmann", boltzmann_softmax)]
+    "cls, op", [(MellowmaxEstimator, mellowmax), (BoltzmannEstimator, boltzmann_softmax)]
 )
-def test_matches_reference_in_float64_with_the_same_noise(operator, op):
+def test_matches_reference_in_float64_with_the_same_noise(cls, op):
     actor, critic = make_actor(dtype=torch.float64), make_critic(dtype=torch.float64)
     data = make_batch((6,), dtype=torch.float64)
     data["next", "terminated"][1] = True
-    est = make_estimator(
-        actor, critic, eta=0.3, num_samples=M, noise_std=0.2, alpha=0.7, operator=operator
-    )
+    est = make_estimator(actor, critic, cls, eta=0.3, num_samples=M, noise_std=0.2, alpha=0.7)
     noise = torch.randn(2, 6, M, 2, dtype=torch.float64)
     ours = est.value_estimate(data, noise=noise)
     ref = reference_target(
@@ -177,10 +173,28 @@ def test_is_a_torchrl_value_estimator_and_boltzmann_sibling():
         ({"num_samples": 0}, "num_samples"),
         ({"noise_std": -0.1}, "noise_std"),
         ({"alpha": -1.0}, "alpha"),
-        ({"operator": "max"}, "operator"),
         ({"gamma": 1.5}, "gamma"),
     ],
 )
 def test_invalid_hyperparameters(kwargs, name):
     with pytest.raises(ValueError, match=name):
         make_estimator(make_actor(), make_critic(), **kwargs)
+
+
+@pytest.mark.parametrize("cls", [MellowmaxEstimator, BoltzmannEstimator])
+@pytest.mark.parametrize("operator", ["boltzmann", "mellowmax", "max"])
+def test_the_operator_is_the_class_not_an_argument(cls, operator):
+    # One way to choose the operator: MellowmaxEstimator(operator="boltzmann") would be a
+    # Mellowmax estimator by name and a Boltzmann one by behaviour.
+    with pytest.raises(TypeError, match=r"takes no operator.*BoltzmannEstimator"):
+        make_estimator(make_actor(), make_critic(), cls, operator=operator)
+    assert make_estimator(make_actor(), make_critic(), cls).operator == cls.operator
+    assert (MellowmaxEstimator.operator, BoltzmannEstimator.operator) == ("mellowmax", "boltzmann")
+
+
+def test_hyperparameters_round_trip_through_the_constructor():
+    actor, critic = make_actor(), make_critic()
+    est = make_estimator(actor, critic, gamma=0.9, eta=0.2, num_samples=7, noise_std=0.3, alpha=0.5)
+    again = make_estimator(actor, critic, **est.hyperparameters())
+    assert again.hyperparameters() == est.hyperparameters()
+    assert est.hyperparameters()["num_samples"] == 7 and est.hyperparameters()["eta"] == 0.2

@@ -11,25 +11,38 @@ from tensordict.utils import NestedKey, unravel_key
 from torchrl.data import TensorSpec
 from torchrl.objectives.common import LossModule
 from torchrl.objectives.utils import _cache_values, dispatch_value_estimator, distance_loss
-from torchrl.objectives.value import ValueEstimatorBase
 
-from torchrl_cdpp._checks import (
-    AUTO,
-    check_choice,
-    check_count,
-    check_mc_dtype,
-    check_non_negative,
-    check_target_entropy,
-    check_temperature,
-)
+from torchrl_cdpp._checks import check_choice
 from torchrl_cdpp.operators import check_operator
 from torchrl_cdpp.sampling import action_bounds
-from torchrl_cdpp.temperature import ETA_TARGET_ENTROPY, PAPER_ETA, AutoTemperature
+from torchrl_cdpp.temperature import ETA_TARGET_ENTROPY, PAPER_ETA
 
 __all__ = ["CDPPLoss"]
 
 _LOSS_FUNCTIONS = ("l1", "l2", "smooth_l1")
 _REDUCTIONS = ("none", "mean", "sum")
+
+
+class _EstimatorAttribute:
+    """A loss attribute read from its value estimator, the one home of the target's settings."""
+
+    def __init__(self, name: str, doc: str) -> None:
+        self.name = name
+        self.__doc__ = f"{doc} (read from the value estimator)."
+
+    def __get__(self, loss, owner=None):
+        if loss is None:
+            return self
+        estimator = loss._value_estimator
+        if estimator is None:  # hasattr(loss, "gamma") is False until one is built
+            raise AttributeError(f"{self.name}: the loss has no value estimator yet")
+        return getattr(estimator, self.name)
+
+    def __set__(self, loss, value) -> None:
+        raise AttributeError(
+            f"{self.name} is a setting of the loss's value estimator: "
+            f"use loss.make_value_estimator({self.name}=...)"
+        )
 
 
 class CDPPLoss(LossModule):
@@ -73,7 +86,10 @@ class CDPPLoss(LossModule):
         num_samples: Monte Carlo samples ``m`` per set for the critic target (>= 1). Paper: 30.
         noise_std: standard deviation of the target's sampling noise (>= 0). Paper: 0.1.
         alpha: coefficient of the relative-entropy term (>= 0; 0 removes it). Paper: 1.
-        operator: ``"mellowmax"`` (CDPP) or ``"boltzmann"`` (CDPP-B).
+        operator: the soft maximum of eq. 19, by the name of its estimator: ``"mellowmax"``
+            (CDPP, :class:`~torchrl_cdpp.MellowmaxEstimator`) or ``"boltzmann"`` (CDPP-B,
+            :class:`~torchrl_cdpp.BoltzmannEstimator`). The estimator's class is the operator;
+            this is the only way to choose it.
         mc_dtype: ``None`` (default: the critic's dtype, float32 for the usual networks),
             ``torch.float32``, ``torch.bfloat16`` or ``torch.float16``: the dtype of the
             hidden-to-hidden matmuls of the target critic on the Monte Carlo sets (the
@@ -89,8 +105,11 @@ class CDPPLoss(LossModule):
         use_prioritized_weights: ``"auto"`` (use ``priority_weight`` when the batch has it),
             ``True`` or ``False``.
 
-    The discount factor belongs to the value estimator: ``loss.make_value_estimator(gamma=0.99)``
-    (0.99 by default); ``loss.make_value_estimator("boltzmann")`` switches the operator.
+    The critic target's hyperparameters (``eta``, ``eta_target_entropy``, ``num_samples``,
+    ``noise_std``, ``alpha``, ``mc_dtype``, and the discount ``gamma``, 0.99 by default) live on
+    the value estimator, built here; the loss's attributes of those names read them from it.
+    ``loss.make_value_estimator(gamma=0.9)`` builds a new estimator with that change and the
+    other values kept; ``loss.make_value_estimator("boltzmann")`` changes the operator.
 
     Examples:
         >>> import torch
@@ -197,15 +216,9 @@ class CDPPLoss(LossModule):
         reduction: str = "mean",
         use_prioritized_weights: str | bool = "auto",
     ) -> None:
-        # Validate everything before touching the networks: a bad value fails fast and clearly.
-        self.eta = check_temperature(eta, "eta")
-        check_target_entropy(eta_target_entropy, "eta_target_entropy")
-        tuner = AutoTemperature(eta_target_entropy, "eta_target_entropy") if eta == AUTO else None
-        self.num_samples = check_count(num_samples)
-        self.noise_std = check_non_negative(noise_std, "noise_std")
-        self.alpha = check_non_negative(alpha, "alpha")
-        self.operator = check_operator(operator)
-        self.mc_dtype = check_mc_dtype(mc_dtype)
+        # Validate the loss's own arguments before touching the networks; the target's
+        # hyperparameters are validated by the estimator, which keeps them.
+        check_operator(operator)
         check_choice(loss_function, "loss_function", _LOSS_FUNCTIONS)
         check_choice(reduction, "reduction", _REDUCTIONS)
         check_choice(use_prioritized_weights, "use_prioritized_weights", (True, False, "auto"))
@@ -213,6 +226,9 @@ class CDPPLoss(LossModule):
 
         self._in_keys = None
         super().__init__()
+        # The operator names the estimator class this loss builds by default (TorchRL's
+        # default_value_estimator): "mellowmax" (MellowmaxEstimator) or "boltzmann".
+        self.default_value_estimator = operator
         self.loss_function = loss_function
         self.reduction = reduction
         self.use_prioritized_weights = use_prioritized_weights
@@ -220,8 +236,9 @@ class CDPPLoss(LossModule):
         self.delay_value = delay_value
         self.register_buffer("action_low", low)
         self.register_buffer("action_high", high)
-        # Owned (and checkpointed) here; the value estimator reads it by reference.
-        self.eta_tuner = tuner
+        # eta="auto": the tuner shared with the estimator, owned (and checkpointed) here. The
+        # slot is registered now so that state_dict keeps its key order.
+        self.register_module("eta_tuner", None)
 
         self.convert_to_functional(actor_network, "actor_network", create_target_params=delay_actor)
         self.convert_to_functional(value_network, "value_network", create_target_params=delay_value)
@@ -229,58 +246,83 @@ class CDPPLoss(LossModule):
         self.value_exclusive_keys = set(self.value_network.in_keys) - (
             set(self.actor_in_keys) | set(self.actor_network.out_keys)
         )
+        self.make_value_estimator(
+            operator,
+            eta=eta,
+            eta_target_entropy=eta_target_entropy,
+            num_samples=num_samples,
+            noise_std=noise_std,
+            alpha=alpha,
+            mc_dtype=mc_dtype,
+            device=self._default_device,
+        )
 
     # -- value estimator ---------------------------------------------------------------------
 
-    def _default_value_estimator(self) -> None:
-        self.make_value_estimator(self.operator, device=self._default_device)
+    # The target's hyperparameters are the estimator's; the loss reads them from it.
+    gamma = _EstimatorAttribute("gamma", "the discount factor (0.99 unless given)")
+    eta = _EstimatorAttribute("eta", "the inverse temperature: a number or ``'auto'``")
+    eta_target_entropy = _EstimatorAttribute("eta_target_entropy", "the target of eta='auto'")
+    num_samples = _EstimatorAttribute("num_samples", "``m``, Monte Carlo samples per set")
+    noise_std = _EstimatorAttribute("noise_std", "the target's sampling noise")
+    alpha = _EstimatorAttribute("alpha", "the coefficient of the relative-entropy term")
+    operator = _EstimatorAttribute("operator", "``'mellowmax'`` or ``'boltzmann'``")
+    mc_dtype = _EstimatorAttribute("mc_dtype", "the dtype of the target's hidden matmuls")
 
     def make_value_estimator(self, value_type=None, **hyperparams) -> None:
-        """Builds the critic-target estimator.
+        """Builds the critic-target estimator, which keeps the target's hyperparameters.
+
+        TorchRL's plumbing does the work (:meth:`LossModule._prepare_value_estimator_kwargs`,
+        then the registry's ``MellowmaxEstimator.for_loss``): a hyperparameter not given keeps
+        its current value, so ``make_value_estimator(gamma=0.9)`` changes the discount only.
 
         Args:
-            value_type: ``"mellowmax"`` or ``"boltzmann"`` (registered in TorchRL's value-estimator
-                registry), an estimator instance or class; defaults to this loss's ``operator``.
-            **hyperparams: ``gamma`` and any of the estimator's keyword arguments (``eta``,
-                ``num_samples``, ``noise_std``, ``alpha``, ``mc_dtype``); the others keep the
-                loss's values.
+            value_type: ``"mellowmax"`` or ``"boltzmann"`` (the estimators registered in
+                TorchRL's value-estimator registry; the name is the operator), an estimator
+                class or instance (used as TorchRL's :class:`LossModule` does: an instance with
+                ``eta="auto"`` keeps its own tuner). Defaults to the current estimator's
+                operator (at construction: ``operator``).
+            **hyperparams: ``gamma`` and the estimator's keyword arguments (``eta``,
+                ``eta_target_entropy``, ``num_samples``, ``noise_std``, ``alpha``,
+                ``mc_dtype``, ``differentiable``).
         """
         if value_type is None:
-            value_type = self.operator
-        if "eta" in hyperparams:
-            # One tuner, owned (and checkpointed) by the loss: a new eta replaces or drops it.
-            eta = hyperparams["eta"]
-            if isinstance(eta, str) and eta == AUTO:
-                target = hyperparams.pop("eta_target_entropy", ETA_TARGET_ENTROPY)
-                if self.eta_tuner is None or self.eta_tuner.target_entropy != target:
-                    self.eta_tuner = AutoTemperature(target, "eta_target_entropy")
-                hyperparams["eta"] = self.eta_tuner
-            elif not isinstance(eta, AutoTemperature):
-                self.eta_tuner = None
-        if isinstance(value_type, ValueEstimatorBase) or (
-            isinstance(value_type, type) and issubclass(value_type, ValueEstimatorBase)
-        ):
-            LossModule.make_value_estimator(self, value_type, **hyperparams)
-        else:
+            current = self._value_estimator
+            value_type = getattr(current, "operator", None) or self.default_value_estimator
+        value_type, hp = self._prepare_value_estimator_kwargs(value_type, **hyperparams)
+        if value_type is not None:  # otherwise an estimator class or instance, now in place
             dispatch_value_estimator(
-                self, value_type, supported=self.SUPPORTED_VALUE_ESTIMATORS, **hyperparams
+                self, value_type, supported=self.SUPPORTED_VALUE_ESTIMATORS, **hp
             )
+        # The loss checkpoints the tuner it shares with its estimator (none for a fixed eta).
         estimator = self._value_estimator
-        # The estimator is the single source of truth for the target's hyperparameters.
-        for name in ("gamma", "eta", "num_samples", "noise_std", "alpha", "operator", "mc_dtype"):
-            if hasattr(estimator, name):
-                setattr(self, name, getattr(estimator, name))
+        tuner = getattr(estimator, "eta_tuner", None)
+        owned_by_estimator = any(module is tuner for module in estimator.children())
+        self.eta_tuner = None if owned_by_estimator else tuner
         self._forward_value_estimator_keys()
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
-        if self._value_estimator is not None:
-            self._value_estimator.set_keys(
-                value=self.tensor_keys.state_action_value,
-                action=self.tensor_keys.action,
-                reward=self.tensor_keys.reward,
-                done=self.tensor_keys.done,
-                terminated=self.tensor_keys.terminated,
-            )
+        estimator = self._value_estimator
+        if estimator is not None:
+            keys = self.tensor_keys
+            wanted = {
+                "value": keys.state_action_value,
+                "action": keys.action,
+                "reward": keys.reward,
+                "done": keys.done,
+                "terminated": keys.terminated,
+            }
+            # Only the renamed ones: the estimator checks a new value key against the critic's
+            # out_keys, and the loss's keys may be renamed one call at a time.
+            current = estimator.tensor_keys
+            changed = {
+                name: key
+                for name, key in wanted.items()
+                if unravel_key(getattr(current, name, key)) != unravel_key(key)
+                or not hasattr(current, name)
+            }
+            if changed:
+                estimator.set_keys(**changed)
         self._set_in_keys()
 
     def _set_in_keys(self) -> None:

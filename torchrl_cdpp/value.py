@@ -34,7 +34,7 @@ from torchrl_cdpp._checks import (
     check_temperature,
     check_unit_interval,
 )
-from torchrl_cdpp.operators import OPERATORS, check_operator
+from torchrl_cdpp.operators import OPERATORS
 from torchrl_cdpp.sampling import (
     action_bounds,
     critic_on_candidates,
@@ -66,8 +66,14 @@ class MellowmaxEstimator(ValueEstimatorBase):
     both Monte Carlo sets (``s`` and ``s'``), so the whole target costs one critic call and one
     actor call.
 
+    The soft maximum ``M_eta`` is Mellowmax (eq. 13); :class:`BoltzmannEstimator` is the same
+    target with the Boltzmann softmax operator. The class is the operator (its :attr:`operator`,
+    also its name in TorchRL's value-estimator registry), so there is no ``operator`` argument.
+    The estimator is the one home of the target's hyperparameters (:meth:`hyperparameters`);
+    :class:`~torchrl_cdpp.CDPPLoss` reads them from it.
+
     Keyword Args:
-        gamma: discount factor.
+        gamma: discount factor, in ``(0, 1]``.
         actor_network: the deterministic actor mu (centres the next-state set on mu^-(s')).
         value_network: the critic Psi, reading the state entries and ``action`` and writing
             ``state_action_value``.
@@ -83,7 +89,6 @@ class MellowmaxEstimator(ValueEstimatorBase):
         num_samples: ``m``, Monte Carlo samples per set (the set has ``m + 1`` actions). Paper: 30.
         noise_std: standard deviation of the sampling noise. Paper: 0.1.
         alpha: coefficient of the relative-entropy term ``Psi(s,a) - M(s)``; 0 removes it.
-        operator: ``"mellowmax"`` (CDPP) or ``"boltzmann"`` (the CDPP-B ablation).
         differentiable: if ``False`` (default) the target is computed under ``torch.no_grad``.
         mc_dtype: ``None`` (default: the critic's dtype) or ``torch.float32``,
             ``torch.bfloat16`` or ``torch.float16``: the dtype of the hidden-to-hidden matmuls
@@ -141,6 +146,11 @@ class MellowmaxEstimator(ValueEstimatorBase):
 
     default_keys = _AcceptedKeys
 
+    #: The soft maximum of eq. 19, a key of :data:`~torchrl_cdpp.operators.OPERATORS`; also
+    #: the name the class is registered under in TorchRL's value-estimator registry. The class
+    #: decides it: :class:`BoltzmannEstimator` is the Boltzmann one.
+    operator = "mellowmax"
+
     def __init__(
         self,
         *,
@@ -155,31 +165,45 @@ class MellowmaxEstimator(ValueEstimatorBase):
         num_samples: int = 30,
         noise_std: float = 0.1,
         alpha: float = 1.0,
-        operator: str = "mellowmax",
         differentiable: bool = False,
         mc_dtype: torch.dtype | None = None,
         device: torch.device | None = None,
         **kwargs,
     ) -> None:
+        if "operator" in kwargs:
+            raise TypeError(
+                f"{type(self).__name__} takes no operator (got operator={kwargs['operator']!r}): "
+                "the estimator's class is its operator, MellowmaxEstimator for Mellowmax and "
+                "BoltzmannEstimator for the Boltzmann softmax (CDPPLoss(operator=...) picks one)."
+            )
         gamma = check_unit_interval(gamma, "gamma")
         shared_tuner = eta if isinstance(eta, AutoTemperature) else None
-        self.eta = AUTO if shared_tuner is not None else check_temperature(eta, "eta")
-        check_target_entropy(eta_target_entropy, "eta_target_entropy")
+        eta = AUTO if shared_tuner is not None else check_temperature(eta, "eta")
+        eta_target_entropy = check_target_entropy(eta_target_entropy, "eta_target_entropy")
         own_tuner = None
-        if self.eta == AUTO and shared_tuner is None:
+        if eta == AUTO and shared_tuner is None:
             own_tuner = AutoTemperature(eta_target_entropy, "eta_target_entropy")
-        self.num_samples = check_count(num_samples)
-        self.noise_std = check_non_negative(noise_std, "noise_std")
-        self.alpha = check_non_negative(alpha, "alpha")
-        self.operator = check_operator(operator)
-        self.mc_dtype = check_mc_dtype(mc_dtype)
-        _check_reduced_precision(self.mc_dtype, value_network, differentiable)
+        num_samples = check_count(num_samples)
+        noise_std = check_non_negative(noise_std, "noise_std")
+        alpha = check_non_negative(alpha, "alpha")
+        mc_dtype = check_mc_dtype(mc_dtype)
+        _check_reduced_precision(mc_dtype, value_network, differentiable)
         if low is None or high is None:
             low, high = action_bounds(action_spec)
         super().__init__(
             value_network=value_network, differentiable=differentiable, device=device, **kwargs
         )
+        # The target's hyperparameters: this estimator is their one home (a CDPPLoss reads them
+        # from here, and make_value_estimator carries them over to the next estimator).
         self.gamma = gamma
+        self.eta = eta
+        self.eta_target_entropy = (
+            shared_tuner.target_entropy if shared_tuner is not None else eta_target_entropy
+        )
+        self.num_samples = num_samples
+        self.noise_std = noise_std
+        self.alpha = alpha
+        self.mc_dtype = mc_dtype
         # Stored outside the module tree: the loss owns (and checkpoints) the networks.
         self.__dict__["actor_network"] = actor_network
         # A shared tuner belongs to (and is checkpointed by) the loss; an own one is a submodule.
@@ -191,23 +215,67 @@ class MellowmaxEstimator(ValueEstimatorBase):
         self.register_buffer("low", torch.as_tensor(low, device=device), persistent=False)
         self.register_buffer("high", torch.as_tensor(high, device=device), persistent=False)
 
+    def hyperparameters(self) -> dict:
+        """The target's hyperparameters, as keyword arguments of the constructor.
+
+        With ``eta="auto"`` this says ``"auto"`` and the tuner's target entropy; the tuner
+        itself (its state) is not a hyperparameter.
+
+        Example:
+            >>> import torch
+            >>> from torchrl.data import Bounded
+            >>> from torchrl.modules import MLP, Actor, ValueOperator
+            >>> spec = Bounded(-torch.ones(2), torch.ones(2), (2,))
+            >>> actor = Actor(MLP(in_features=3, out_features=2, num_cells=[16]), spec=spec)
+            >>> critic = ValueOperator(MLP(in_features=5, out_features=1, num_cells=[16]), in_keys=["observation", "action"])
+            >>> est = MellowmaxEstimator(gamma=0.9, actor_network=actor, value_network=critic, action_spec=spec, eta="auto")
+            >>> est.hyperparameters()  # doctest: +NORMALIZE_WHITESPACE
+            {'gamma': 0.9, 'eta': 'auto', 'eta_target_entropy': 0.9, 'num_samples': 30,
+             'noise_std': 0.1, 'alpha': 1.0, 'mc_dtype': None, 'differentiable': False}
+        """
+        return {
+            "gamma": self.gamma,
+            "eta": self.eta,
+            "eta_target_entropy": self.eta_target_entropy,
+            "num_samples": self.num_samples,
+            "noise_std": self.noise_std,
+            "alpha": self.alpha,
+            "mc_dtype": self.mc_dtype,
+            "differentiable": self.differentiable,
+        }
+
     @classmethod
-    def for_loss(cls, loss_module, **hyperparams):
-        """Builds the estimator for a :class:`~torchrl_cdpp.CDPPLoss` (registry hook)."""
-        for name in ("num_samples", "noise_std", "alpha", "mc_dtype"):
-            hyperparams.setdefault(name, getattr(loss_module, name))
-        tuner = getattr(loss_module, "eta_tuner", None)
-        hyperparams.setdefault("eta", tuner if tuner is not None else loss_module.eta)
-        hyperparams.setdefault("operator", cls._default_operator(loss_module))
+    def for_loss(cls, loss_module, **hyperparams) -> MellowmaxEstimator:
+        """Builds the estimator of a :class:`~torchrl_cdpp.CDPPLoss` (TorchRL's registry hook).
+
+        ``loss.make_value_estimator(...)`` reaches this through TorchRL's
+        :func:`~torchrl.objectives.utils.build_value_estimator`. The networks and the action
+        bounds are the loss's. A hyperparameter not given keeps the value of the loss's current
+        estimator (if it has one), so ``make_value_estimator(gamma=0.9)`` changes ``gamma``
+        only, and ``make_value_estimator("boltzmann")`` changes the operator only.
+
+        With ``eta="auto"`` the estimator shares the loss's tuner (``loss.eta_tuner``, in the
+        loss's ``state_dict``): the same one while the target entropy is unchanged, a new one
+        otherwise.
+        """
+        current = getattr(loss_module, "_value_estimator", None)
+        if isinstance(current, MellowmaxEstimator):
+            for name, value in current.hyperparameters().items():
+                hyperparams.setdefault(name, value)
         hyperparams.setdefault("actor_network", loss_module.actor_network)
         hyperparams.setdefault("value_network", loss_module.value_network)
         hyperparams.setdefault("low", loss_module.action_low)
         hyperparams.setdefault("high", loss_module.action_high)
+        eta = hyperparams.get("eta", PAPER_ETA)
+        if isinstance(eta, str) and eta == AUTO:
+            target = check_target_entropy(
+                hyperparams.get("eta_target_entropy", ETA_TARGET_ENTROPY), "eta_target_entropy"
+            )
+            tuner = getattr(loss_module, "eta_tuner", None)
+            if tuner is None or tuner.target_entropy != target:
+                tuner = AutoTemperature(target, "eta_target_entropy")
+            hyperparams["eta"] = tuner
         return cls(**hyperparams)
-
-    @staticmethod
-    def _default_operator(loss_module) -> str:
-        return "mellowmax"
 
     @property
     def in_keys(self):
@@ -370,12 +438,7 @@ class BoltzmannEstimator(MellowmaxEstimator):
         'boltzmann'
     """
 
-    def __init__(self, *, operator: str = "boltzmann", **kwargs) -> None:
-        super().__init__(operator=operator, **kwargs)
-
-    @staticmethod
-    def _default_operator(loss_module) -> str:
-        return "boltzmann"
+    operator = "boltzmann"
 
 
 def _check_reduced_precision(mc_dtype, critic, differentiable: bool) -> None:
