@@ -177,6 +177,94 @@ def test_noise_std_annealing_schedule():
     assert module.noise_std == pytest.approx(0.1)
 
 
+def annealed_module(**kwargs) -> BoltzmannSamplingModule:
+    kwargs = {"noise_std": 0.4, "noise_std_end": 0.1, "annealing_num_steps": 700, **kwargs}
+    return BoltzmannSamplingModule(make_critic(), action_spec=make_spec(), **kwargs)
+
+
+def test_the_schedule_lives_in_buffers_updated_in_place():
+    module = annealed_module()
+    noise, frames = module.current_noise_std, module.annealed_frames
+    total = 0
+    for step in (1, 3, 100, 7, 250, 13, 500):
+        module.step(step)
+        total += step
+        exact = 0.4 + min(total / 700, 1.0) * (0.1 - 0.4)  # the Python float of earlier versions
+        assert module.noise_std == exact
+        # The copy the exploring calls use: that float in the critic's dtype, to the last bit.
+        assert module.current_noise_std.item() == torch.tensor(exact).item()
+    assert module.current_noise_std is noise and module.annealed_frames is frames  # in place
+    assert module.annealed_frames.item() == total
+    assert {"current_noise_std", "annealed_frames"} <= set(module.state_dict())
+
+
+def test_the_schedule_round_trips_and_older_state_dicts_load():
+    stepped = annealed_module()
+    stepped.step(350)
+    fresh = annealed_module()
+    fresh.load_state_dict(stepped.state_dict())
+    assert fresh.noise_std == stepped.noise_std == pytest.approx(0.25)
+    fresh.step(350)
+    assert fresh.noise_std == pytest.approx(0.1)
+    # Written before the schedule was in buffers: neither entry. It loads (strict), and the
+    # schedule keeps its state, as it did then; the other entries are loaded.
+    old = {
+        k: v
+        for k, v in stepped.state_dict().items()
+        if k not in {"current_noise_std", "annealed_frames"}
+    }
+    old["sampling_entropy"] = torch.tensor(0.5)
+    module = annealed_module()
+    module.step(70)
+    module.load_state_dict(old)
+    assert module.noise_std == pytest.approx(0.4 - 0.03) and module.sampling_entropy == 0.5
+    # Also nested in the policy, as checkpoints hold it.
+    policy = BoltzmannSamplingActor(make_actor(), make_critic(), action_spec=make_spec())
+    state = {k: v for k, v in policy.state_dict().items() if not k.startswith("1.current_noise")}
+    policy.load_state_dict({k: v for k, v in state.items() if k != "1.annealed_frames"})
+    with pytest.raises(RuntimeError, match="Unexpected key"):
+        policy.load_state_dict({**policy.state_dict(), "1.no_such_buffer": torch.zeros(())})
+
+
+def test_a_compiled_policy_sees_the_annealing():
+    from torch._dynamo.testing import CompileCounterWithBackend
+
+    torch._dynamo.reset()
+    policy = BoltzmannSamplingActor(
+        make_actor(),
+        make_critic(),
+        action_spec=make_spec(),
+        num_samples=8,
+        noise_std=1.0,
+        noise_std_end=0.0,
+        annealing_num_steps=10,
+    )
+    counter = CompileCounterWithBackend("aot_eager")  # counts the graphs dynamo compiles
+    compiled = torch.compile(policy, backend=counter, fullgraph=True)
+    td = obs(16)
+    centre = policy[0](td.clone())["action"]
+
+    def both(seed):
+        torch.manual_seed(seed)
+        eager = policy(td.clone())["action"]
+        torch.manual_seed(seed)
+        return compiled(td.clone())["action"], eager
+
+    start, eager_start = both(1)
+    graphs = counter.frame_count
+    assert graphs >= 1 and counter.op_count > 0  # dynamo compiled the policy
+    torch.testing.assert_close(start, eager_start, rtol=0, atol=0)
+    # Noise of std 1: the Boltzmann draw leaves the actor's action on almost every row.
+    assert (start != centre).any(-1).float().mean() > 0.8
+    policy[1].step(10)  # annealed to noise 0: every candidate is the actor's action
+    end, eager_end = both(2)
+    torch.testing.assert_close(end, eager_end, rtol=0, atol=0)
+    torch.testing.assert_close(end, centre, rtol=0, atol=0)
+    # The same graph saw the new value: no recompilation (a Python float would need one, and
+    # a CUDA graph captured with it would never see the change).
+    assert counter.frame_count == graphs
+
+
 @pytest.mark.parametrize(
     "kwargs, name",
     [

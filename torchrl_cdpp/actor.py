@@ -129,7 +129,10 @@ class BoltzmannSamplingModule(TensorDictModuleBase):
         critic_params: parameters to run the critic with (e.g. the loss's target critic);
             ``None`` uses the critic's own.
         noise_std_end, annealing_num_steps: optional linear annealing of ``noise_std`` to
-            ``noise_std_end`` over ``annealing_num_steps`` calls of :meth:`step` (frames).
+            ``noise_std_end`` over ``annealing_num_steps`` frames counted by :meth:`step`. The
+            schedule's state (the current standard deviation and the frames counted) is in
+            0-dim buffers updated in place: a compiled or CUDA-graph policy sees every step,
+            and ``state_dict`` saves it (as ``current_noise_std`` and ``annealed_frames``).
         entropy_key: where each exploring call writes the normalised entropy of every row's
             sampling distribution (``[*B, 1]``). Defaults to ``"sampling_entropy"``. The mean of
             the last call is also kept in the 0-dim buffer :attr:`sampling_entropy`.
@@ -179,14 +182,51 @@ class BoltzmannSamplingModule(TensorDictModuleBase):
         self.beta_tuner = tuner
         # 1 until the first exploring call: nothing has been sampled yet.
         self.register_buffer("sampling_entropy", torch.ones(()))
-        self.noise_std = self.noise_std_init
-        self._frames = 0
+        # The annealing schedule's state, in the critic's dtype (that of the candidates): the
+        # noise is scaled by the value a Python float would be rounded to.
+        dtype = next((p.dtype for p in critic.parameters()), torch.get_default_dtype())
+        self.register_buffer(
+            "current_noise_std",
+            torch.tensor(self.noise_std_init, dtype=dtype, device=low.device),
+        )
+        self.register_buffer(
+            "annealed_frames", torch.zeros((), dtype=torch.long, device=low.device)
+        )
 
+    @property
+    def noise_std(self) -> float:
+        """The schedule's standard deviation now, as a Python float (one host read).
+
+        Exploring calls use its copy in the buffer ``current_noise_std`` (in the critic's
+        dtype), which :meth:`step` keeps equal to this value rounded to that dtype.
+        """
+        progress = min(self.annealed_frames.item() / self.annealing_num_steps, 1.0)
+        return self.noise_std_init + progress * (self.noise_std_end - self.noise_std_init)
+
+    @torch.no_grad()
     def step(self, frames: int = 1) -> None:
-        """Advances the ``noise_std`` schedule by ``frames`` (a no-op without annealing)."""
-        self._frames += frames
-        progress = min(self._frames / self.annealing_num_steps, 1.0)
-        self.noise_std = self.noise_std_init + progress * (self.noise_std_end - self.noise_std_init)
+        """Advances the ``noise_std`` schedule by ``frames`` (a no-op without annealing).
+
+        ``noise_std`` moves linearly from ``noise_std`` (the constructor's) to
+        ``noise_std_end`` over ``annealing_num_steps`` frames, then stays there. In place and
+        without host synchronisation.
+        """
+        self.annealed_frames.add_(frames)
+        # In float64, the arithmetic of Python floats, then rounded to the buffer's dtype.
+        progress = (self.annealed_frames.double() / self.annealing_num_steps).clamp(max=1.0)
+        span = self.noise_std_end - self.noise_std_init
+        self.current_noise_std.copy_(self.noise_std_init + progress * span)
+
+    def _load_from_state_dict(
+        self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, errors
+    ) -> None:
+        # A state_dict written before the schedule lived in buffers has neither entry: the
+        # schedule keeps its current state, as it did then.
+        for name in ("current_noise_std", "annealed_frames"):
+            state_dict.setdefault(prefix + name, getattr(self, name))
+        super()._load_from_state_dict(
+            state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, errors
+        )
 
     def current_beta(self, psi: torch.Tensor | None = None) -> torch.Tensor | float:
         """The inverse temperature in use (a 0-dim tensor with ``beta="auto"``)."""
@@ -195,7 +235,7 @@ class BoltzmannSamplingModule(TensorDictModuleBase):
     def _scored_candidates(self, tensordict: TensorDictBase):
         centre = tensordict.get(self.action_key)
         candidates = monte_carlo_actions(
-            centre, self.num_samples, self.noise_std, self.low, self.high
+            centre, self.num_samples, self.current_noise_std, self.low, self.high
         )
         states = {key: tensordict.get(key) for key in self.state_keys}
         with with_params(self.critic, self.critic_params):

@@ -189,7 +189,7 @@ def resolve_action_spec(
 def monte_carlo_actions(
     centre: torch.Tensor,
     num_samples: int,
-    noise_std: float,
+    noise_std: float | torch.Tensor,
     low: torch.Tensor,
     high: torch.Tensor,
     *,
@@ -201,7 +201,8 @@ def monte_carlo_actions(
         centre: the centre actions ``c``, shape ``[*B, action_dim]``.
         num_samples: ``m``, the number of noisy candidates (the set has ``m + 1`` actions).
         noise_std: standard deviation of the Gaussian perturbation, independent per candidate
-            and per action dimension (the paper's "sampling noise 0.1" is a standard deviation).
+            and per action dimension (the paper's "sampling noise 0.1" is a standard deviation);
+            a float or a 0-dim tensor (an annealed value, read without a host sync).
         low, high: action bounds, broadcastable to ``centre``; every candidate is clamped.
         noise: optional standard-normal draws of shape ``[*B, m, action_dim]`` (for tests and
             for common random numbers); drawn with :func:`torch.randn` when omitted.
