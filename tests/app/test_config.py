@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
 import re
 from pathlib import Path
 
@@ -12,6 +14,7 @@ from hydra.errors import ConfigCompositionException
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_cdpp.app.config import (
+    ALGO_SCHEMAS,
     CDPPConfig,
     Config,
     ConfigError,
@@ -21,8 +24,10 @@ from torchrl_cdpp.app.config import (
     resolve_cdpp_temperatures,
     validate_config,
 )
+from torchrl_cdpp.temperature import PAPER_ETA
 
-CONF = Path(__file__).resolve().parents[2] / "conf"
+ROOT = Path(__file__).resolve().parents[2]
+CONF = ROOT / "conf"
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -39,10 +44,41 @@ def test_config_dir_is_the_repository_conf() -> None:
     assert config_dir() == CONF
 
 
+def _yaml(path: Path) -> dict:
+    """A YAML file of conf/ as OmegaConf reads it (5e-3 is a float), without its defaults list."""
+    values = OmegaConf.to_container(OmegaConf.load(path))
+    values.pop("defaults", None)
+    return values
+
+
 def test_defaults_resolve() -> None:
+    # The options conf/config.yaml's defaults list names are the ones composed, with their values.
+    defaults = OmegaConf.load(CONF / "config.yaml").defaults
+    chosen = {k: v for entry in defaults if not isinstance(entry, str) for k, v in entry.items()}
+    assert set(chosen) == {"env", "algo", "logger"}
     cfg = compose_cfg()
-    assert (cfg.env.name, cfg.optim.batch_size, cfg.env.reward_scale) == ("cheetah-run", 64, 1.0)
-    assert (cfg.algo.name, cfg.algo.operator, cfg.logger.backend) == ("cdpp", "mellowmax", "csv")
+    for group, option in chosen.items():
+        own = _yaml(CONF / group / f"{option}.yaml")
+        assert own and {key: cfg[group][key] for key in own} == own, (group, option)
+
+
+@pytest.mark.parametrize("preset", sorted(p.stem for p in (CONF / "algo").glob("*.yaml")))
+def test_algo_presets_are_their_schema_with_their_own_values(preset: str) -> None:
+    # Each preset builds on the schema registered for its algo.name, changes only the keys it
+    # lists, and composes to a config that validates.
+    from hydra.core.config_store import ConfigStore
+
+    path = CONF / "algo" / f"{preset}.yaml"
+    own = _yaml(path)
+    schema = ALGO_SCHEMAS[own["name"]]
+    (listed,) = [d for d in OmegaConf.load(path).defaults if d != "_self_"]
+    stored = ConfigStore.instance().repo["algo"][f"{listed}.yaml"].node
+    assert OmegaConf.get_type(stored) is schema
+    cfg = compose_cfg(f"algo={preset}", "env=HalfCheetah-v5")
+    assert OmegaConf.get_type(cfg.algo) is schema
+    assert OmegaConf.to_object(cfg.algo) == schema(**own)
+    assert set(cfg.algo) == {f.name for f in dataclasses.fields(schema)}  # no other keys
+    validate_config(cfg)
 
 
 @pytest.mark.parametrize(
@@ -99,16 +135,10 @@ def test_defaults_match_the_dataclasses() -> None:
     assert OmegaConf.to_object(compose_cfg()) == Config(algo=CDPPConfig())
 
 
-def test_ddpg_option() -> None:
-    cfg = compose_cfg("algo=ddpg")
-    assert (cfg.algo.name, cfg.algo.actor_lr, cfg.algo.tau) == ("ddpg", 1e-4, 1e-3)
-    assert OmegaConf.get_type(cfg.algo) is DDPGConfig and "eta" not in cfg.algo
-
-
-def test_cdpp_b_option() -> None:
+def test_cdpp_b_is_the_boltzmann_operator() -> None:
     cfg = compose_cfg("algo=cdpp_b", "env=HalfCheetah-v5")
     resolve_cdpp_temperatures(cfg)
-    assert (cfg.algo.name, cfg.algo.operator, cfg.algo.eta) == ("cdpp_b", "boltzmann", 0.05)
+    assert (cfg.algo.name, cfg.algo.operator, cfg.algo.eta) == ("cdpp_b", "boltzmann", PAPER_ETA)
 
 
 def test_any_task_by_name_alone() -> None:
@@ -273,20 +303,95 @@ def test_validate_rejects_wrong_python_types() -> None:
         validate_config(Config(algo=CDPPConfig(num_samples=2.5)))
 
 
-def test_sweep_spec_is_a_wandb_grid_over_eta_and_seed() -> None:
-    spec = yaml.safe_load((CONF / "sweep" / "eta.yaml").read_text())
-    assert (spec["program"], spec["method"]) == ("examples/cdpp.py", "grid")
-    assert spec["metric"] == {"name": "eval/return", "goal": "maximize"}
-    assert spec["parameters"]["algo.eta"]["values"] == [0.15, 0.05, 0.005, 0.0005]
-    assert spec["parameters"]["seed"]["values"] == [0, 1, 2]
+def _sweep() -> dict:
+    return yaml.safe_load((CONF / "sweep" / "eta.yaml").read_text())
+
+
+def _grid(parameters: dict) -> list[list[str]]:
+    """Every run of a W&B grid, as the Hydra overrides W&B passes (``key=value``)."""
+    axes = [
+        [f"{key}={value}" for value in spec["values"]]
+        if "values" in spec
+        else [f"{key}={spec['value']}"]
+        for key, spec in parameters.items()
+    ]
+    return [list(run) for run in itertools.product(*axes)]
+
+
+def test_the_sweep_runs_the_training_app_on_a_metric_it_logs() -> None:
+    spec = _sweep()
+    assert (ROOT / spec["program"]).is_file()
+    assert spec["method"] == "grid" and spec["metric"]["goal"] in ("maximize", "minimize")
+    # The metric is one the trainer logs, and W&B passes Hydra overrides without dashes.
+    assert f'"{spec["metric"]["name"]}"' in (ROOT / "torchrl_cdpp/app/trainer.py").read_text()
     assert spec["command"] == ["${env}", "python", "${program}", "${args_no_hyphens}"]
 
 
-def test_sweep_overrides_compose_and_validate() -> None:
-    spec = yaml.safe_load((CONF / "sweep" / "eta.yaml").read_text())
-    for eta in spec["parameters"]["algo.eta"]["values"]:
-        cfg = compose_cfg(
-            f"algo.eta={eta}", "seed=2", f"logger={spec['parameters']['logger']['value']}"
-        )
+def test_every_run_of_the_sweep_composes_with_its_values_and_validates() -> None:
+    runs = _grid(_sweep()["parameters"])
+    assert len(runs) > 1
+    for run in runs:
+        cfg = compose_cfg(*run)
+        resolve_cdpp_temperatures(cfg)
         validate_config(cfg)
-        assert (cfg.algo.eta, cfg.logger.backend) == (eta, "wandb")
+        for override in run:
+            key, value = override.split("=", 1)
+            if key == "logger":  # a config group: it sets the backend
+                assert cfg.logger.backend == value
+            else:
+                assert OmegaConf.select(cfg, key) == yaml.safe_load(value), override
+
+
+def test_the_readme_multirun_is_the_same_study_as_the_sweep() -> None:
+    # The README's Sweeps section gives the paper's eta study twice: as this W&B sweep and as a
+    # Hydra multirun.
+    section = (ROOT / "README.md").read_text().split("### Sweeps", 1)[1].split("\n## ", 1)[0]
+    (line,) = [line for line in section.splitlines() if "examples/cdpp.py -m" in line]
+    multirun = dict(arg.split("=", 1) for arg in line.split("-m", 1)[1].split())
+    expected = {
+        key: ",".join(str(v) for v in spec["values"]) if "values" in spec else str(spec["value"])
+        for key, spec in _sweep()["parameters"].items()
+        if key != "logger"  # the multirun logs to the default backend
+    }
+    assert multirun == expected
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"checkpoint": "no/such/last.pt"}, "checkpoint='no/such/last.pt' is invalid: must be the"),
+        ({"episodes": 0}, "episodes=0 is invalid: must be an integer >= 1"),
+        ({"seed": -1}, "seed=-1 is invalid: must be an integer in [0, 4294967295]"),
+        ({"device": "gpu"}, "device='gpu' is invalid: must be 'cpu', 'cuda', 'cuda:N' or 'auto'"),
+        ({"video": "yes"}, "video='yes' is invalid: must be true or false"),
+        ({"video_path": ""}, "video_path='' is invalid: must be null or a non-empty string"),
+    ],
+)
+def test_validate_evaluate_config_rejects(tmp_path, kwargs, message) -> None:
+    from torchrl_cdpp.app.config import EvaluateConfig, validate_evaluate_config
+
+    checkpoint = tmp_path / "last.pt"
+    checkpoint.write_bytes(b"")
+    validate_evaluate_config(EvaluateConfig(checkpoint=str(checkpoint)))
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        validate_evaluate_config(EvaluateConfig(**{"checkpoint": str(checkpoint), **kwargs}))
+
+
+def test_a_subclass_that_changes_a_default_keeps_the_base_rule() -> None:
+    # DDPGConfig writes `tau: float = 1e-3`; the range comes from AlgoConfig's setting().
+    from torchrl_cdpp.app.config import AlgoConfig
+
+    assert "rule" not in DDPGConfig.__dataclass_fields__["tau"].metadata
+    assert "rule" in AlgoConfig.__dataclass_fields__["tau"].metadata
+    with pytest.raises(ConfigError, match=re.escape("algo.tau=2.0 is invalid: must be in (0, 1]")):
+        validate_config(Config(algo=DDPGConfig(tau=2.0)))
+
+
+def test_a_field_without_a_rule_is_a_programming_error(monkeypatch) -> None:
+    @dataclasses.dataclass
+    class Loose(DDPGConfig):
+        extra: int = 3
+
+    monkeypatch.setitem(ALGO_SCHEMAS, "ddpg", Loose)  # the schema is looked up by algo.name
+    with pytest.raises(TypeError, match="Loose.extra declares no Rule"):
+        validate_config(Config(algo=Loose()))

@@ -3,8 +3,11 @@
 The dataclasses are Hydra structured-config schemas: :func:`register_configs` stores them in
 Hydra's ConfigStore (the only place Hydra is imported), and the YAML files under ``conf/``
 build on them, so Hydra itself rejects unknown keys and wrongly typed values. Hydra cannot
-check ranges, so :func:`validate_config` checks every value and raises :class:`ConfigError`
-with a one-line ``key=value is invalid: what is allowed`` message.
+check ranges: each field declares its own (:func:`setting`, a :class:`Rule` on the field, its
+type from the annotation), one generic walk over the dataclasses checks them, and the rules
+that relate several keys are the functions of :data:`CROSS_FIELD_RULES`. :func:`validate_config`
+runs both and raises :class:`ConfigError` with a one-line ``key=value is invalid: what is
+allowed`` message.
 
 Example:
     >>> cfg = Config(algo=CDPPConfig(eta=-1.0))
@@ -16,13 +19,18 @@ Example:
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
+import operator
 import re
-from collections.abc import Iterable
+import types
+import typing
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NoReturn
 
+from torchrl_cdpp.operators import OPERATORS as _OPERATOR_FUNCTIONS
 from torchrl_cdpp.temperature import (
     AUTO,
     BETA_TARGET_ENTROPY,
@@ -33,6 +41,7 @@ from torchrl_cdpp.temperature import (
 
 __all__ = [
     "ALGO_SCHEMAS",
+    "CROSS_FIELD_RULES",
     "AlgoConfig",
     "CDPPConfig",
     "CheckpointConfig",
@@ -48,9 +57,11 @@ __all__ = [
     "NetworkConfig",
     "OptimConfig",
     "ReplayBufferConfig",
+    "Rule",
     "config_dir",
     "register_configs",
     "resolve_cdpp_temperatures",
+    "setting",
     "validate_config",
     "validate_evaluate_config",
 ]
@@ -60,39 +71,150 @@ MISSING: Any = "???"
 
 ENV_BACKENDS = ("auto", "dm_control", "gym")
 CDPP_NAMES = ("cdpp", "cdpp_b")
-OPERATORS = ("mellowmax", "boltzmann")
+OPERATORS = tuple(_OPERATOR_FUNCTIONS)  # algo.operator: the core's soft maximums
 MC_DTYPES = ("float32", "bfloat16", "auto")  # algo.mc_dtype; auto: torchrl_cdpp.app.devices
 COLLECTOR_KINDS = ("sync", "multi_sync", "multi_async", "ray")
 ACTIVATIONS = ("relu", "tanh", "elu")
 LOGGER_BACKENDS = ("csv", "wandb", "tensorboard", "none")
 WANDB_MODES = ("online", "offline")
-_DEVICE = re.compile(r"cpu|cuda|cuda:\d+|auto")
+_DEVICE = r"cpu|cuda|cuda:\d+|auto"
+_DEVICE_RULE = "must be 'cpu', 'cuda', 'cuda:N' or 'auto'"
 _MAX_SEED = 2**32 - 1  # NumPy and DM Control reject larger seeds
 MIN_REWARD_SCALE = 1e-6
+
+
+@dataclass(frozen=True)
+class Rule:
+    """The values a config key allows, beyond the type its annotation gives.
+
+    The field's annotation says the type: ``int`` (not bool), ``float`` (an int or a float),
+    ``bool``, ``str`` (non-empty unless ``choices``), ``list[int]`` (non-empty), and
+    ``X | None`` for a key that may be null. A key typed ``Any`` says it with ``auto``.
+
+    Attributes:
+        ge, gt, le, lt: bounds of a number (of every element of a list).
+        choices: the allowed values (a callable returning them, for names defined later).
+        auto: a temperature: a number within the bounds, ``"auto"`` or null.
+        pattern: a regular expression the whole string must match.
+        message: what is allowed, when the generated wording would say less (e.g. a pattern).
+
+    Example:
+        >>> Rule(gt=0, le=1).describe(float, nullable=False)
+        'must be in (0, 1]'
+        >>> Rule(ge=1).admits(0, int, nullable=False)
+        False
+    """
+
+    ge: float | None = None
+    gt: float | None = None
+    le: float | None = None
+    lt: float | None = None
+    choices: tuple | Callable[[], tuple] | None = None
+    auto: bool = False
+    pattern: str | None = None
+    message: str | None = None
+
+    def _choices(self) -> tuple:
+        return self.choices() if callable(self.choices) else self.choices
+
+    def _within(self, value: Any) -> bool:
+        checks = ((self.ge, operator.ge), (self.gt, operator.gt), (self.le, operator.le))
+        checks += ((self.lt, operator.lt),)
+        return all(bound is None or compare(value, bound) for bound, compare in checks)
+
+    def _bounds(self) -> str:
+        """The bounds in words: ``> 0``, ``in (0, 1]``, ``in the open interval (0, 1)``."""
+        low = next(((op, b) for op, b in ((">=", self.ge), (">", self.gt)) if b is not None), None)
+        high = next(((op, b) for op, b in (("<=", self.le), ("<", self.lt)) if b is not None), None)
+        if low and high:
+            if low[0] == ">" and high[0] == "<":
+                return f"in the open interval ({low[1]!r}, {high[1]!r})"
+            left, right = "[("[low[0] == ">"], "])"[high[0] == "<"]
+            return f"in {left}{low[1]!r}, {high[1]!r}{right}"
+        op, bound = low or high
+        return f"{op} {bound!r}"
+
+    def admits(self, value: Any, kind: Any, nullable: bool) -> bool:
+        """Whether ``value`` is allowed for a field of type ``kind`` (``nullable``: may be null)."""
+        if value is None:
+            return nullable or self.auto  # a null temperature: resolve_cdpp_temperatures fills it
+        if self.choices is not None:
+            return value in self._choices()
+        if self.auto:
+            return value == AUTO or (_is_number(value) and self._within(value))
+        if kind is bool:
+            return isinstance(value, bool)
+        if kind is int:
+            return _is_int(value) and self._within(value)
+        if typing.get_origin(kind) is list:
+            values = list(value) if _is_list(value) else []
+            return bool(values) and all(_is_int(v) and self._within(v) for v in values)
+        if kind is str:
+            return (
+                isinstance(value, str)
+                and bool(value.strip())
+                and (self.pattern is None or re.fullmatch(self.pattern, value) is not None)
+            )
+        return _is_number(value) and self._within(value)
+
+    def describe(self, kind: Any, nullable: bool) -> str:
+        """What is allowed, in the words of the error messages."""
+        if self.message is not None:
+            return self.message
+        if self.choices is not None:
+            return "must be one of " + ", ".join(repr(c) for c in self._choices())
+        if self.auto:
+            return f"must be a number {self._bounds()}, '{AUTO}' or null"
+        if kind is bool:
+            return "must be true or false"
+        if kind is int:
+            return f"must be an integer {self._bounds()}"
+        if typing.get_origin(kind) is list:
+            return f"must be a non-empty list of integers {self._bounds()}"
+        if kind is str:
+            return (
+                "must be null or a non-empty string" if nullable else "must be a non-empty string"
+            )
+        return f"must be {self._bounds()}"
+
+
+def setting(default: Any = dataclasses.MISSING, *, factory: Callable | None = None, **rule) -> Any:
+    """A dataclass field with its :class:`Rule` (``setting(0.99, gt=0, le=1)``).
+
+    A subclass that only changes a default writes ``name: type = value``: the rule of the
+    nearest base class that declares one applies.
+    """
+    metadata = {"rule": Rule(**rule)}
+    if factory is not None:
+        return field(default_factory=factory, metadata=metadata)
+    return field(default=default, metadata=metadata)
 
 
 @dataclass
 class EnvConfig:
     """Which task to train on; the backend is inferred from the name by default."""
 
-    name: str = "cheetah-run"
-    backend: str = "auto"
-    frame_skip: int = 1
-    max_episode_steps: int | None = None
+    name: str = setting("cheetah-run")  # looked up in the registries: _env_name_is_known
+    backend: str = setting("auto", choices=ENV_BACKENDS)
+    frame_skip: int = setting(1, ge=1)
+    max_episode_steps: int | None = setting(None, ge=1)
     # Multiplies the rewards the loss sees (a replay-buffer transform, every algorithm); returns
-    # are logged in the task's own units and value diagnostics divided by it.
-    reward_scale: float = 1.0
+    # are logged in the task's own units and value diagnostics divided by it. TorchRL's
+    # RewardScaling clamps smaller scales to MIN_REWARD_SCALE.
+    reward_scale: float = setting(
+        1.0, ge=MIN_REWARD_SCALE, message=f"must be a number >= {MIN_REWARD_SCALE}"
+    )
 
 
 @dataclass
 class AlgoConfig:
     """Settings shared by every algorithm; subclasses fill in the defaults."""
 
-    name: str = MISSING
-    gamma: float = 0.99
-    tau: float = MISSING
-    actor_lr: float = MISSING
-    critic_lr: float = MISSING
+    name: str = setting(MISSING, choices=lambda: tuple(ALGO_SCHEMAS))
+    gamma: float = setting(0.99, gt=0, le=1)
+    tau: float = setting(MISSING, gt=0, le=1)
+    actor_lr: float = setting(MISSING, gt=0)
+    critic_lr: float = setting(MISSING, gt=0)
 
 
 @dataclass
@@ -105,21 +227,25 @@ class CDPPConfig(AlgoConfig):
     critic_lr: float = 5e-4
     # A number, "auto", or null: "auto" on DM Control tasks, the paper's 0.05 on Gymnasium ones
     # (resolve_cdpp_temperatures; typed Any: OmegaConf has no float-or-string type).
-    eta: Any = None
-    eta_target_entropy: float = ETA_TARGET_ENTROPY  # the target of eta=auto
-    num_samples: int = 30  # Monte Carlo samples for the critic target
-    noise_std: float = 0.1  # sampling noise of the critic-target actions
-    alpha: float = 1.0  # KL term coefficient
-    operator: str = "mellowmax"
+    eta: Any = setting(None, gt=0, auto=True)
+    # The target of eta=auto.
+    eta_target_entropy: float = setting(ETA_TARGET_ENTROPY, gt=0, lt=1)
+    num_samples: int = setting(30, ge=1)  # Monte Carlo samples for the critic target
+    noise_std: float = setting(0.1, ge=0)  # sampling noise of the critic-target actions
+    alpha: float = setting(1.0, ge=0)  # KL term coefficient
+    operator: str = setting("mellowmax", choices=OPERATORS)
     # Dtype of the target critic's hidden-to-hidden matmuls on the Monte Carlo sets (CDPPLoss's
     # mc_dtype): float32, bfloat16, or auto (bfloat16 where the device has bfloat16 matrix
     # units). float32 until learning-equivalence runs show bfloat16 learns the same.
-    mc_dtype: str = "float32"
-    policy_num_samples: int = 50
-    policy_noise_std: float = 0.1
-    beta: Any = None  # the Boltzmann policy's: a number, "auto", or null (as eta; paper: 1)
-    beta_target_entropy: float = BETA_TARGET_ENTROPY  # the target of beta=auto
-    policy_use_target: bool = True  # explore with the target networks, as in the paper
+    mc_dtype: str = setting("float32", choices=MC_DTYPES)
+    policy_num_samples: int = setting(50, ge=1)
+    policy_noise_std: float = setting(0.1, ge=0)
+    # The Boltzmann policy's: a number, "auto", or null (as eta; paper: 1).
+    beta: Any = setting(None, ge=0, auto=True)
+    # The target of beta=auto.
+    beta_target_entropy: float = setting(BETA_TARGET_ENTROPY, gt=0, lt=1)
+    # Explore with the target networks, as in the paper.
+    policy_use_target: bool = setting(True)
 
 
 @dataclass
@@ -130,7 +256,7 @@ class DDPGConfig(AlgoConfig):
     tau: float = 1e-3
     actor_lr: float = 1e-4
     critic_lr: float = 1e-3
-    exploration_noise_std: float = 0.1
+    exploration_noise_std: float = setting(0.1, ge=0)
 
 
 @dataclass
@@ -141,10 +267,10 @@ class TD3Config(AlgoConfig):
     tau: float = 5e-3
     actor_lr: float = 3e-4
     critic_lr: float = 3e-4
-    exploration_noise_std: float = 0.1
-    policy_noise: float = 0.2  # target policy smoothing noise
-    noise_clip: float = 0.5
-    policy_delay: int = 2  # critic updates per actor (and target) update
+    exploration_noise_std: float = setting(0.1, ge=0)
+    policy_noise: float = setting(0.2, ge=0)  # target policy smoothing noise
+    noise_clip: float = setting(0.5, ge=0)
+    policy_delay: int = setting(2, ge=1)  # critic updates per actor (and target) update
 
 
 @dataclass
@@ -155,61 +281,64 @@ class SACConfig(AlgoConfig):
     tau: float = 5e-3
     actor_lr: float = 3e-4
     critic_lr: float = 3e-4
-    alpha_lr: float = 3e-4
-    alpha_init: float = 1.0
+    alpha_lr: float = setting(3e-4, gt=0)
+    alpha_init: float = setting(1.0, gt=0)
 
 
 @dataclass
 class CollectorConfig:
     """Data collection; frame counts are environment steps seen by the agent."""
 
-    total_frames: int = 1_000_000
-    init_random_frames: int = 10_000
-    frames_per_batch: int = 100
-    env_per_collector: int = 1
-    kind: str = "sync"  # sync | multi_sync | multi_async | ray (torchrl_cdpp.app.collectors)
-    num_workers: int = 2  # collector processes (multi kinds) or Ray actors (ray)
+    total_frames: int = setting(1_000_000, ge=1)
+    init_random_frames: int = setting(10_000, ge=0)
+    frames_per_batch: int = setting(100, ge=1)
+    env_per_collector: int = setting(1, ge=1)
+    # sync | multi_sync | multi_async | ray (torchrl_cdpp.app.collectors)
+    kind: str = setting("sync", choices=COLLECTOR_KINDS)
+    num_workers: int = setting(2, ge=1)  # collector processes (multi kinds) or Ray actors (ray)
     # kind=ray: the cluster to join ("auto", "ray://head:10001"); null starts a local instance.
-    ray_address: str | None = None
+    ray_address: str | None = setting(
+        None, message="must be null (a local instance) or a Ray address"
+    )
 
 
 @dataclass
 class ReplayBufferConfig:
-    size: int = 1_000_000
+    size: int = setting(1_000_000, ge=1)
 
 
 @dataclass
 class OptimConfig:
-    batch_size: int = 64
-    utd_ratio: float = 1.0  # gradient updates per collected frame
-    max_grad_norm: float | None = None
+    batch_size: int = setting(64, ge=1)
+    utd_ratio: float = setting(1.0, gt=0)  # gradient updates per collected frame
+    max_grad_norm: float | None = setting(None, gt=0)
 
 
 @dataclass
 class NetworkConfig:
-    hidden_sizes: list[int] = field(default_factory=lambda: [256, 256])
-    activation: str = "relu"
+    hidden_sizes: list[int] = setting(factory=lambda: [256, 256], ge=1)
+    activation: str = setting("relu", choices=ACTIVATIONS)
 
 
 @dataclass
 class LoggerConfig:
-    backend: str = "csv"
-    project: str = "torchrl-cdpp"
-    exp_name: str | None = None
-    group: str | None = None
-    mode: str = "online"  # W&B mode
-    eval_iter: int = 5000  # frames between evaluations
-    eval_episodes: int = 5
-    video: bool = False
+    backend: str = setting("csv", choices=LOGGER_BACKENDS)
+    project: str = setting("torchrl-cdpp")
+    exp_name: str | None = setting(None)
+    group: str | None = setting(None)
+    mode: str = setting("online", choices=WANDB_MODES)  # W&B mode
+    eval_iter: int = setting(5000, ge=1)  # frames between evaluations
+    eval_episodes: int = setting(5, ge=1)
+    video: bool = setting(False)
 
 
 @dataclass
 class CheckpointConfig:
-    interval: int = 50_000  # frames
-    save_buffer: bool = False
+    interval: int = setting(50_000, ge=1)  # frames
+    save_buffer: bool = setting(False)
     # Where the buffer dump goes (null: <run dir>/checkpoints/buffer); a cache outside the run
     # keeps large dumps out of a committed results tree.
-    buffer_dir: str | None = None
+    buffer_dir: str | None = setting(None)
 
 
 @dataclass
@@ -221,14 +350,15 @@ class Config:
         0.0001
     """
 
-    seed: int = 0
-    device: str = "cpu"
-    resume: str | None = None  # a run directory to continue from
-    compile: bool = False
-    cudagraphs: bool = False
+    seed: int = setting(0, ge=0, le=_MAX_SEED)
+    device: str = setting("cpu", pattern=_DEVICE, message=_DEVICE_RULE)
+    resume: str | None = setting(None)  # a run directory to continue from
+    compile: bool = setting(False)
+    cudagraphs: bool = setting(False)
     env: EnvConfig = field(default_factory=EnvConfig)
-    # Typed Any so that the group option (CDPPConfig or DDPGConfig) sets the node's type.
-    algo: Any = MISSING
+    # Typed Any so that the group option (CDPPConfig or DDPGConfig) sets the node's type; the
+    # validation reads the node's schema from ALGO_SCHEMAS by algo.name.
+    algo: Any = field(default=MISSING, metadata={"schema": lambda algo: _algo_schema(algo)})
     collector: CollectorConfig = field(default_factory=CollectorConfig)
     replay_buffer: ReplayBufferConfig = field(default_factory=ReplayBufferConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
@@ -241,26 +371,13 @@ class Config:
 class EvaluateConfig:
     """``examples/evaluate.py``: score a checkpoint, optionally write an MP4 of one episode."""
 
-    checkpoint: str = MISSING  # path to a checkpoints/last.pt
-    episodes: int = 5
-    seed: int = 12345  # evaluation seed, distinct from training seeds
-    device: str = "cpu"
-    video: bool = False
-    video_path: str | None = None  # defaults to <run dir>/videos/evaluate.mp4
-
-
-def validate_evaluate_config(cfg: Any) -> None:
-    """Range checks of :class:`EvaluateConfig` (same one-line :class:`ConfigError` format)."""
-    episodes = _get(cfg, "", "episodes")
-    if not _is_int(episodes) or episodes < 1:
-        _fail("episodes", episodes, "must be an integer >= 1")
-    checkpoint = _get(cfg, "", "checkpoint")
-    if not Path(str(checkpoint)).expanduser().is_file():
-        _fail(
-            "checkpoint",
-            checkpoint,
-            "must be the path of an existing checkpoint file (e.g. <run dir>/checkpoints/last.pt)",
-        )
+    # Path to a checkpoints/last.pt (_checkpoint_exists).
+    checkpoint: str = setting(MISSING)
+    episodes: int = setting(5, ge=1)
+    seed: int = setting(12345, ge=0, le=_MAX_SEED)  # evaluation seed, distinct from training seeds
+    device: str = setting("cpu", pattern=_DEVICE, message=_DEVICE_RULE)
+    video: bool = setting(False)
+    video_path: str | None = setting(None)  # defaults to <run dir>/videos/evaluate.mp4
 
 
 #: The algorithm schemas by ``algo.name`` (CDPP-B is the CDPP schema with another operator).
@@ -328,6 +445,9 @@ def _get(node: Any, path: str, name: str) -> Any:
     return value
 
 
+# -- the generic check of the rules on the fields ---------------------------------------------
+
+
 def _is_int(value: Any) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
 
@@ -336,131 +456,87 @@ def _is_number(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
-def _int(key: str, value: Any, minimum: int) -> None:
-    if not _is_int(value) or value < minimum:
-        _fail(key, value, f"must be an integer >= {minimum}")
+def _is_list(value: Any) -> bool:
+    return isinstance(value, Iterable) and not isinstance(value, str)
 
 
-def _positive(key: str, value: Any) -> None:
-    if not _is_number(value) or not value > 0:
-        _fail(key, value, "must be > 0")
+def _algo_schema(algo: Any) -> type:
+    """The schema an ``algo`` node follows: by its name (the base schema for an unknown one)."""
+    try:
+        name = algo.name
+    except Exception:  # missing: the base schema's check of algo.name says so
+        return AlgoConfig
+    return ALGO_SCHEMAS.get(name, AlgoConfig) if isinstance(name, str) else AlgoConfig
 
 
-def _non_negative(key: str, value: Any) -> None:
-    if not _is_number(value) or not value >= 0:
-        _fail(key, value, "must be >= 0")
+def _type_of(annotation: Any) -> tuple[Any, bool]:
+    """``(type, nullable)`` of a field annotation (``int | None`` -> ``(int, True)``)."""
+    if isinstance(annotation, types.UnionType) or typing.get_origin(annotation) is typing.Union:
+        args = [a for a in typing.get_args(annotation) if a is not type(None)]
+        return (args[0] if len(args) == 1 else Any), True
+    return annotation, False
 
 
-def _temperature(key: str, value: Any, *, allow_zero: bool) -> None:
-    if value is None or value == AUTO:  # null: resolve_cdpp_temperatures fills it
-        return
-    if not _is_number(value) or not (value >= 0 if allow_zero else value > 0):
-        _fail(key, value, f"must be a number {'>= 0' if allow_zero else '> 0'}, '{AUTO}' or null")
+def _rule_of(schema: type, name: str) -> Rule | None:
+    """The rule of field ``name``: its own, else that of the nearest base class declaring one."""
+    for cls in schema.__mro__:
+        declared = getattr(cls, "__dataclass_fields__", {}).get(name)
+        if declared is not None and "rule" in declared.metadata:
+            return declared.metadata["rule"]
+    return None
 
 
-def _open_unit_interval(key: str, value: Any) -> None:
-    if not _is_number(value) or not 0 < value < 1:
-        _fail(key, value, "must be in the open interval (0, 1)")
+def _check_fields(node: Any, schema: type, path: str = "") -> None:
+    """Checks every field of ``node`` (a dataclass or a DictConfig) against ``schema``'s rules.
+
+    Nested schemas (a field typed with a dataclass, or ``algo``, by its name) are walked in
+    turn, so each message names the key's full dotted path.
+    """
+    hints = typing.get_type_hints(schema)
+    for declared in dataclasses.fields(schema):
+        name = declared.name
+        key = f"{path}.{name}" if path else name
+        value = _get(node, path, name)
+        if "schema" in declared.metadata:  # a schema chosen by the value (algo)
+            _check_fields(value, declared.metadata["schema"](value), key)
+            continue
+        if dataclasses.is_dataclass(hints[name]):
+            _check_fields(value, hints[name], key)
+            continue
+        rule = _rule_of(schema, name)
+        if rule is None:
+            raise TypeError(f"{schema.__name__}.{name} declares no Rule (use setting(...))")
+        kind, nullable = _type_of(hints[name])
+        if not rule.admits(value, kind, nullable):
+            shown = list(value) if typing.get_origin(kind) is list and _is_list(value) else value
+            _fail(key, shown, rule.describe(kind, nullable))
 
 
-def _unit_interval(key: str, value: Any) -> None:
-    if not _is_number(value) or not 0 < value <= 1:
-        _fail(key, value, "must be in (0, 1]")
+# -- the rules that relate several keys, all listed in CROSS_FIELD_RULES ----------------------
 
 
-def _choice(key: str, value: Any, choices: Iterable[str]) -> None:
-    choices = tuple(choices)
-    if value not in choices:
-        _fail(key, value, "must be one of " + ", ".join(repr(c) for c in choices))
+def _cudagraphs_need_cuda(cfg: Any) -> None:
+    if cfg.cudagraphs and cfg.device == "cpu":
+        _fail(
+            "cudagraphs", cfg.cudagraphs, "needs a CUDA device (device='cuda', 'cuda:N' or 'auto')"
+        )
 
 
-def _bool(key: str, value: Any) -> None:
-    if not isinstance(value, bool):
-        _fail(key, value, "must be true or false")
-
-
-def _optional_name(key: str, value: Any) -> None:
-    if value is not None and (not isinstance(value, str) or not value.strip()):
-        _fail(key, value, "must be null or a non-empty string")
-
-
-def _check_top_level(cfg: Any) -> None:
-    seed = _get(cfg, "", "seed")
-    if not _is_int(seed) or not 0 <= seed <= _MAX_SEED:
-        _fail("seed", seed, f"must be an integer in [0, {_MAX_SEED}]")
-    device = _get(cfg, "", "device")
-    if not isinstance(device, str) or not _DEVICE.fullmatch(device):
-        _fail("device", device, "must be 'cpu', 'cuda', 'cuda:N' or 'auto'")
-    _optional_name("resume", _get(cfg, "", "resume"))
-    _bool("compile", _get(cfg, "", "compile"))
-    cudagraphs = _get(cfg, "", "cudagraphs")
-    _bool("cudagraphs", cudagraphs)
-    if cudagraphs and device == "cpu":
-        _fail("cudagraphs", cudagraphs, "needs a CUDA device (device='cuda', 'cuda:N' or 'auto')")
-
-
-def _check_env(env: Any) -> None:
+def _env_name_is_known(cfg: Any) -> None:
     from torchrl_cdpp.app.envs import check_env_name
 
-    backend = _get(env, "env", "backend")
-    _choice("env.backend", backend, ENV_BACKENDS)
-    name = _get(env, "env", "name")
     try:
-        check_env_name(name, backend)  # looks the name up in registries; builds nothing
+        check_env_name(cfg.env.name, cfg.env.backend)  # looks the name up; builds nothing
     except ValueError as err:
         raise ConfigError(str(err)) from None
-    _int("env.frame_skip", _get(env, "env", "frame_skip"), 1)
-    scale = _get(env, "env", "reward_scale")
-    if not _is_number(scale) or not scale >= MIN_REWARD_SCALE:
-        # TorchRL's RewardScaling clamps smaller scales to this floor.
-        _fail("env.reward_scale", scale, f"must be a number >= {MIN_REWARD_SCALE}")
-    max_steps = _get(env, "env", "max_episode_steps")
-    if max_steps is not None:
-        _int("env.max_episode_steps", max_steps, 1)
 
 
-def _check_algo(algo: Any) -> None:
-    name = _get(algo, "algo", "name")
-    _choice("algo.name", name, (*CDPP_NAMES, "ddpg", "td3", "sac"))
-    _unit_interval("algo.gamma", _get(algo, "algo", "gamma"))
-    _unit_interval("algo.tau", _get(algo, "algo", "tau"))
-    _positive("algo.actor_lr", _get(algo, "algo", "actor_lr"))
-    _positive("algo.critic_lr", _get(algo, "algo", "critic_lr"))
-    if name in ("ddpg", "td3"):
-        _non_negative("algo.exploration_noise_std", _get(algo, "algo", "exploration_noise_std"))
-    if name == "td3":
-        _non_negative("algo.policy_noise", _get(algo, "algo", "policy_noise"))
-        _non_negative("algo.noise_clip", _get(algo, "algo", "noise_clip"))
-        _int("algo.policy_delay", _get(algo, "algo", "policy_delay"), 1)
-    if name == "sac":
-        _positive("algo.alpha_lr", _get(algo, "algo", "alpha_lr"))
-        _positive("algo.alpha_init", _get(algo, "algo", "alpha_init"))
-    if name not in CDPP_NAMES:
-        return
-    _temperature("algo.eta", _get(algo, "algo", "eta"), allow_zero=False)
-    _open_unit_interval("algo.eta_target_entropy", _get(algo, "algo", "eta_target_entropy"))
-    _int("algo.num_samples", _get(algo, "algo", "num_samples"), 1)
-    _non_negative("algo.noise_std", _get(algo, "algo", "noise_std"))
-    _non_negative("algo.alpha", _get(algo, "algo", "alpha"))
-    _choice("algo.operator", _get(algo, "algo", "operator"), OPERATORS)
-    _choice("algo.mc_dtype", _get(algo, "algo", "mc_dtype"), MC_DTYPES)
-    _int("algo.policy_num_samples", _get(algo, "algo", "policy_num_samples"), 1)
-    _non_negative("algo.policy_noise_std", _get(algo, "algo", "policy_noise_std"))
-    _temperature("algo.beta", _get(algo, "algo", "beta"), allow_zero=True)
-    _open_unit_interval("algo.beta_target_entropy", _get(algo, "algo", "beta_target_entropy"))
-    _bool("algo.policy_use_target", _get(algo, "algo", "policy_use_target"))
-
-
-def _check_collector(collector: Any) -> None:
-    total = _get(collector, "collector", "total_frames")
-    _int("collector.total_frames", total, 1)
-    _int("collector.init_random_frames", _get(collector, "collector", "init_random_frames"), 0)
-    per_batch = _get(collector, "collector", "frames_per_batch")
-    _int("collector.frames_per_batch", per_batch, 1)
+def _batches_fit_the_collector(cfg: Any) -> None:
+    collector = cfg.collector
+    per_batch, total = collector.frames_per_batch, collector.total_frames
+    num_envs, workers, kind = collector.env_per_collector, collector.num_workers, collector.kind
     if per_batch > total:
         _fail("collector.frames_per_batch", per_batch, f"must be <= collector.total_frames={total}")
-    num_envs = _get(collector, "collector", "env_per_collector")
-    _int("collector.env_per_collector", num_envs, 1)
     # Each batch holds the same number of steps from every env.
     if per_batch % num_envs:
         _fail(
@@ -468,16 +544,6 @@ def _check_collector(collector: Any) -> None:
             per_batch,
             f"must be a multiple of collector.env_per_collector={num_envs}",
         )
-    kind = _get(collector, "collector", "kind")
-    _choice("collector.kind", kind, COLLECTOR_KINDS)
-    workers = _get(collector, "collector", "num_workers")
-    _int("collector.num_workers", workers, 1)
-    address = _get(collector, "collector", "ray_address")
-    if address is not None and (not isinstance(address, str) or not address.strip()):
-        _fail("collector.ray_address", address, "must be null (a local instance) or a Ray address")
-    # Checked here, before any environment or network is built.
-    if kind == "ray" and importlib.util.find_spec("ray") is None:
-        _fail("collector.kind", kind, "needs Ray: pip install -e '.[ray]'")
     if kind != "sync" and per_batch % (workers * num_envs):
         _fail(
             "collector.frames_per_batch",
@@ -487,44 +553,46 @@ def _check_collector(collector: Any) -> None:
         )
 
 
-def _check_optim(optim: Any, buffer_size: int) -> None:
-    batch_size = _get(optim, "optim", "batch_size")
-    _int("optim.batch_size", batch_size, 1)
-    if batch_size > buffer_size:
-        _fail("optim.batch_size", batch_size, f"must be <= replay_buffer.size={buffer_size}")
-    _positive("optim.utd_ratio", _get(optim, "optim", "utd_ratio"))
-    max_grad_norm = _get(optim, "optim", "max_grad_norm")
-    if max_grad_norm is not None:
-        _positive("optim.max_grad_norm", max_grad_norm)
+def _ray_is_installed(cfg: Any) -> None:
+    # Checked here, before any environment or network is built.
+    if cfg.collector.kind == "ray" and importlib.util.find_spec("ray") is None:
+        _fail("collector.kind", cfg.collector.kind, "needs Ray: pip install -e '.[ray]'")
 
 
-def _check_network(network: Any) -> None:
-    sizes = _get(network, "network", "hidden_sizes")
-    if isinstance(sizes, str) or not isinstance(sizes, Iterable):
-        _fail("network.hidden_sizes", sizes, "must be a non-empty list of integers >= 1")
-    sizes = list(sizes)
-    if not sizes or not all(_is_int(size) and size >= 1 for size in sizes):
-        _fail("network.hidden_sizes", sizes, "must be a non-empty list of integers >= 1")
-    _choice("network.activation", _get(network, "network", "activation"), ACTIVATIONS)
+def _ray_learns_on_cpu(cfg: Any) -> None:
+    # The policy travels pickled to CPU-only Ray actors; a CUDA learner is not wired up yet.
+    if cfg.collector.kind == "ray" and cfg.device.startswith("cuda"):
+        _fail("device", cfg.device, "must be 'cpu' or 'auto' with collector.kind=ray")
 
 
-def _check_logger(logger: Any) -> None:
-    _choice("logger.backend", _get(logger, "logger", "backend"), LOGGER_BACKENDS)
-    project = _get(logger, "logger", "project")
-    if not isinstance(project, str) or not project.strip():
-        _fail("logger.project", project, "must be a non-empty string")
-    _optional_name("logger.exp_name", _get(logger, "logger", "exp_name"))
-    _optional_name("logger.group", _get(logger, "logger", "group"))
-    _choice("logger.mode", _get(logger, "logger", "mode"), WANDB_MODES)
-    _int("logger.eval_iter", _get(logger, "logger", "eval_iter"), 1)
-    _int("logger.eval_episodes", _get(logger, "logger", "eval_episodes"), 1)
-    _bool("logger.video", _get(logger, "logger", "video"))
+def _batch_fits_the_buffer(cfg: Any) -> None:
+    size = cfg.replay_buffer.size
+    if cfg.optim.batch_size > size:
+        _fail("optim.batch_size", cfg.optim.batch_size, f"must be <= replay_buffer.size={size}")
 
 
-def _check_checkpoint(checkpoint: Any) -> None:
-    _int("checkpoint.interval", _get(checkpoint, "checkpoint", "interval"), 1)
-    _bool("checkpoint.save_buffer", _get(checkpoint, "checkpoint", "save_buffer"))
-    _optional_name("checkpoint.buffer_dir", _get(checkpoint, "checkpoint", "buffer_dir"))
+def _checkpoint_exists(cfg: Any) -> None:
+    if not Path(str(cfg.checkpoint)).expanduser().is_file():
+        _fail(
+            "checkpoint",
+            cfg.checkpoint,
+            "must be the path of an existing checkpoint file (e.g. <run dir>/checkpoints/last.pt)",
+        )
+
+
+#: The rules of :class:`Config` that relate several keys (or look outside the config), run in
+#: this order once every key has passed its own :class:`Rule`.
+CROSS_FIELD_RULES: tuple[Callable[[Any], None], ...] = (
+    _cudagraphs_need_cuda,
+    _env_name_is_known,
+    _batches_fit_the_collector,
+    _ray_is_installed,
+    _ray_learns_on_cpu,
+    _batch_fits_the_buffer,
+)
+
+#: The same for :class:`EvaluateConfig`.
+EVALUATE_RULES: tuple[Callable[[Any], None], ...] = (_checkpoint_exists,)
 
 
 def resolve_cdpp_temperatures(cfg: Any) -> None:
@@ -562,6 +630,7 @@ def resolve_cdpp_temperatures(cfg: Any) -> None:
 def validate_config(cfg: Any) -> None:
     """Check every value of a :class:`Config` (or the DictConfig Hydra composed from it).
 
+    Every key against the :class:`Rule` on its field, then :data:`CROSS_FIELD_RULES`.
     Raises :class:`ConfigError` on the first invalid value. The env name is looked up in
     the DM Control and Gymnasium registries, but no environment is built. That lookup
     imports DM Control, which fixes its OpenGL backend: call
@@ -574,18 +643,13 @@ def validate_config(cfg: Any) -> None:
         ...
         torchrl_cdpp.app.config.ConfigError: algo.tau=0.0 is invalid: must be in (0, 1]
     """
-    _check_top_level(cfg)
-    _check_env(_get(cfg, "", "env"))
-    _check_algo(_get(cfg, "", "algo"))
-    collector = _get(cfg, "", "collector")
-    _check_collector(collector)
-    device = _get(cfg, "", "device")
-    if _get(collector, "collector", "kind") == "ray" and device.startswith("cuda"):
-        # The policy travels pickled to CPU-only Ray actors; a CUDA learner is not wired up yet.
-        _fail("device", device, "must be 'cpu' or 'auto' with collector.kind=ray")
-    buffer_size = _get(_get(cfg, "", "replay_buffer"), "replay_buffer", "size")
-    _int("replay_buffer.size", buffer_size, 1)
-    _check_optim(_get(cfg, "", "optim"), buffer_size)
-    _check_network(_get(cfg, "", "network"))
-    _check_logger(_get(cfg, "", "logger"))
-    _check_checkpoint(_get(cfg, "", "checkpoint"))
+    _check_fields(cfg, Config)
+    for rule in CROSS_FIELD_RULES:
+        rule(cfg)
+
+
+def validate_evaluate_config(cfg: Any) -> None:
+    """Checks an :class:`EvaluateConfig` as :func:`validate_config` does a :class:`Config`."""
+    _check_fields(cfg, EvaluateConfig)
+    for rule in EVALUATE_RULES:
+        rule(cfg)
