@@ -4,7 +4,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
-from torchrl.modules import TanhModule
+from torchrl.modules import Actor, TanhModule, ValueOperator
 from torchrl.objectives import DDPGLoss, HardUpdate, SoftUpdate
 
 from torchrl_cdpp import BoltzmannEstimator, CDPPLoss, MellowmaxEstimator
@@ -31,11 +31,73 @@ def make_loss(**kwargs):
     return loss
 
 
-def test_output_keys_and_finite_values(batch):
-    out = make_loss()(batch)
+def float64_loss(**kwargs) -> CDPPLoss:
+    """A float64 loss whose online networks differ from their target copies."""
+    loss = CDPPLoss(
+        make_actor(dtype=torch.float64), make_critic(dtype=torch.float64), noise_std=0.0, **kwargs
+    )
+    loss.make_value_estimator(gamma=0.9)
+    SoftUpdate(loss, tau=0.5)
+    with torch.no_grad():
+        for params in (loss.actor_network_params, loss.value_network_params):
+            for p in params.values(True, True):
+                p.add_(0.3 * torch.randn_like(p))
+    return loss
+
+
+def reference_values(loss: CDPPLoss, data: TensorDict) -> tuple[torch.Tensor, ...]:
+    """``Psi(s, a)``, the target ``y`` and ``Psi(s, mu(s))`` at zero sampling noise, step by step.
+
+    With every Monte Carlo candidate equal to its centre, M_eta of a set is Psi at the centre:
+    the target of eq. 19 is DDPG's, from the target networks.
+    """
+
+    def run(module, params, td):
+        with params.to_module(module):
+            return module(td.clone())["state_action_value" if module is critic else "action"]
+
+    critic = loss.value_network
+    obs, nxt = data.select("observation"), data["next"].select("observation")
+    with torch.no_grad():
+        q = run(critic, loss.value_network_params, data.select("observation", "action"))
+        mu_next = run(loss.actor_network, loss.target_actor_network_params, nxt)
+        q_next = run(critic, loss.target_value_network_params, nxt.set("action", mu_next))
+        mu = run(loss.actor_network, loss.actor_network_params, obs)
+        q_mu = run(critic, loss.value_network_params, obs.set("action", mu))
+    live = (~data["next", "terminated"]).double()
+    y = data["next", "reward"] + loss.gamma * live * q_next
+    return q.squeeze(-1), y.squeeze(-1), q_mu.squeeze(-1)
+
+
+def reference_losses(loss: CDPPLoss, data: TensorDict) -> dict[str, torch.Tensor]:
+    """The losses of eq. 19 and Algorithm 3 and the diagnostics, at zero sampling noise."""
+    q, y, q_mu = reference_values(loss, data)
+    zero = torch.zeros((), dtype=torch.float64)
+    return {
+        "loss_value": ((q - y) ** 2).mean(),
+        "loss_actor": -q_mu.mean(),
+        "pred_value": q.mean(),
+        "target_value": y.mean(),
+        "pred_value_max": q.max(),
+        "target_value_max": y.max(),
+        "kl_term": zero,  # Psi^-(s, a) minus M_eta of a set of copies of a
+        "mellowmax_entropy": zero + 1,  # a softmax over equal values is uniform
+        "psi_spread": zero,
+        "eta": zero + loss.eta,
+    }
+
+
+def test_outputs_match_a_float64_reference():
+    loss = float64_loss(eta=0.2)
+    data = make_batch((8,), dtype=torch.float64)
+    data["next", "terminated"][:3] = True
+    out = loss(data)
     assert sorted(out.keys()) == sorted(OUT_KEYS)
-    assert all(torch.isfinite(v).all() for v in out.values())
     assert out["loss_actor"].shape == () and out["loss_value"].shape == ()
+    expected = reference_losses(loss, data)
+    assert expected["loss_value"] > 0.01  # the online and target critics differ
+    for key in OUT_KEYS:
+        torch.testing.assert_close(out[key], expected[key], rtol=1e-10, atol=1e-10, msg=key)
 
 
 def test_default_estimator_is_mellowmax_and_make_value_estimator_sets_gamma():
@@ -165,11 +227,18 @@ def test_renamed_action_and_value_keys():
     loss = CDPPLoss(actor, critic, action_spec=spec)
     loss.set_keys(action="act", state_action_value="q")
     data = make_batch()
+    plain = CDPPLoss(
+        Actor(net_a, spec=spec), ValueOperator(net_c, in_keys=["observation", "action"])
+    )
+    torch.manual_seed(3)
+    expected = plain(data.clone())
     data.rename_key_("observation", "obs")
     data.rename_key_(("next", "observation"), ("next", "obs"))
     data.rename_key_("action", "act")
+    torch.manual_seed(3)
     out = loss(data)
-    assert torch.isfinite(out["loss_value"])
+    for key in OUT_KEYS:  # the same networks and noise, only the keys renamed
+        torch.testing.assert_close(out[key], expected[key], rtol=0, atol=0, msg=key)
 
 
 def test_keyword_call_returns_tuple_in_out_keys_order(batch):
@@ -203,10 +272,13 @@ def test_priority_weights_scale_the_losses(batch):
     torch.testing.assert_close(out["loss_actor"], plain["loss_actor"] * weighted["priority_weight"])
 
 
-def test_td_error_written_for_priorities(batch):
-    loss = make_loss()
-    loss(batch)
-    assert batch["td_error"].shape == (8,) and (batch["td_error"] >= 0).all()
+def test_td_error_written_for_priorities():
+    loss = float64_loss()
+    data = make_batch((8,), dtype=torch.float64)
+    loss(data)
+    q, y, _ = reference_values(loss, data)
+    assert data["td_error"].shape == (8,) and ((q - y).abs() > 1e-3).all()
+    torch.testing.assert_close(data["td_error"], (q - y) ** 2, rtol=1e-10, atol=1e-12)
 
 
 def test_state_dict_round_trip(batch):
@@ -262,10 +334,19 @@ def test_missing_key_raises_key_error_naming_it(batch):
         loss(batch)
 
 
-def test_batch_shapes(batch):
+def test_batch_shapes():
+    # Any batch shape: the same transitions in a [3, 5] batch or flattened give the same loss.
     loss = make_loss()
-    out = loss(make_batch((3, 5)))
-    assert torch.isfinite(out["loss_value"])
+    data = make_batch((3, 5))
+    shaped_data, flat_data = data.clone(), data.reshape(-1)
+    torch.manual_seed(1)
+    shaped = loss(shaped_data)
+    torch.manual_seed(1)
+    flat = loss(flat_data)
+    assert shaped_data["td_error"].shape == (3, 5) and flat_data["td_error"].shape == (15,)
+    torch.testing.assert_close(shaped_data["td_error"].reshape(-1), flat_data["td_error"])
+    for key in OUT_KEYS:
+        torch.testing.assert_close(shaped[key], flat[key], rtol=1e-6, atol=1e-6, msg=key)
     assert loss(make_batch((1,)))["loss_value"].shape == ()
 
 
@@ -279,28 +360,50 @@ def _update_step(loss, optim, updater, data):
 
 
 def test_torch_compile_of_a_whole_update_step():
+    # Inductor draws its own random numbers unless told to use eager's: with eager's, the
+    # compiled update must give what the eager one gives, step after step.
+    import torch._inductor.config as inductor_config
+    from torch._dynamo.testing import CompileCounterWithBackend
+
     torch._dynamo.reset()
-    loss = make_loss()
-    optim = torch.optim.Adam(loss.parameters(), lr=1e-3)
-    updater = SoftUpdate(loss, tau=0.01)
-    eager_loss = make_loss()
-    eager_loss.load_state_dict(loss.state_dict())
-    step = torch.compile(_update_step)
+
+    def build():
+        torch.manual_seed(0)
+        loss = make_loss()
+        return loss, torch.optim.Adam(loss.parameters(), lr=1e-3), SoftUpdate(loss, tau=0.01)
+
+    eager, compiled = build(), build()
+    initial = eager[0].value_network_params.clone()
+    counter = CompileCounterWithBackend("inductor")
+    step = torch.compile(_update_step, backend=counter)
     data = make_batch((16,))
-    for _ in range(3):
-        out = step(loss, optim, updater, data.clone())
-    assert all(torch.isfinite(v).all() for v in out.values())
-    # The compiled update moved the parameters and the targets.
-    assert not (loss.value_network_params == eager_loss.value_network_params).all()
-    assert not (loss.target_value_network_params == eager_loss.target_value_network_params).all()
+    with inductor_config.patch(fallback_random=True):
+        for i in range(3):
+            torch.manual_seed(i)
+            out_eager = _update_step(*eager, data.clone())
+            torch.manual_seed(i)
+            out = step(*compiled, data.clone())
+            for key in OUT_KEYS:
+                torch.testing.assert_close(out[key], out_eager[key], rtol=1e-5, atol=1e-5)
+    assert counter.frame_count >= 1 and counter.op_count > 0  # dynamo compiled it
+    for name in ("value_network_params", "target_value_network_params", "actor_network_params"):
+        moved, reference = getattr(compiled[0], name), getattr(eager[0], name)
+        torch.testing.assert_close(moved, reference, rtol=1e-5, atol=1e-6, msg=name)
+    # ... and the update did move them: the parameters and, through SoftUpdate, the targets.
+    assert not (compiled[0].value_network_params == initial).all()
+    assert not (compiled[0].target_value_network_params == initial).all()
 
 
 def test_compiled_loss_matches_eager_with_zero_noise():
+    from torch._dynamo.testing import CompileCounterWithBackend
+
     torch._dynamo.reset()
     loss = make_loss(noise_std=0.0)
     data = make_batch((16,))
     eager = loss(data.clone())
-    compiled = torch.compile(loss)(data.clone())
+    counter = CompileCounterWithBackend("inductor")
+    compiled = torch.compile(loss, backend=counter)(data.clone())
+    assert counter.frame_count >= 1
     for k in OUT_KEYS:
         torch.testing.assert_close(compiled[k], eager[k], rtol=1e-5, atol=1e-5)
 
@@ -325,10 +428,22 @@ def test_action_bounds_from_the_tanh_module_of_a_ddpg_style_actor(batch):
     loss = CDPPLoss(actor, make_critic())
     assert torch.equal(loss.action_low, torch.full((2,), -2.0))
     assert torch.equal(loss.action_high, torch.full((2,), 2.0))
-    # The estimator clamps its Monte Carlo actions to those bounds.
+    # The estimator clamps its Monte Carlo actions to those bounds: with noise large enough to
+    # reach them, the loss is that of an explicit spec with the same bounds, not of [-1, 1].
     assert torch.equal(loss.value_estimator.high, loss.action_high)
-    out = loss(batch)
-    assert torch.isfinite(out["loss_value"]) and torch.isfinite(out["loss_actor"])
+    kwargs = {"noise_std": 3.0}
+    same = CDPPLoss(actor, make_critic(), action_spec=make_spec(low=-2.0, high=2.0), **kwargs)
+    narrow = CDPPLoss(actor, make_critic(), action_spec=make_spec(low=-1.0, high=1.0), **kwargs)
+    wide = CDPPLoss(actor, make_critic(), **kwargs)
+    networks = {k: v for k, v in wide.state_dict().items() if not k.startswith("action_")}
+    for other in (same, narrow):
+        other.load_state_dict(networks, strict=False)  # the same networks, their own bounds
+    targets = []
+    for each in (wide, same, narrow):
+        torch.manual_seed(5)
+        targets.append(each(batch.clone())["target_value"])
+    torch.testing.assert_close(targets[0], targets[1], rtol=0, atol=0)
+    assert not torch.equal(targets[0], targets[2])
     # An explicit action_spec still wins over the TanhModule.
     explicit = CDPPLoss(actor, make_critic(), action_spec=make_spec(low=-0.5, high=0.5))
     assert torch.equal(explicit.action_high, torch.full((2,), 0.5))

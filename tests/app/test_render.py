@@ -33,17 +33,52 @@ def gl_backend() -> str:
     return backend
 
 
-def test_configure_picks_a_backend_that_renders(
-    gl_backend: str, monkeypatch: pytest.MonkeyPatch
+@pytest.mark.parametrize(
+    ("renders", "expected"), [({"egl", "osmesa"}, "egl"), ({"osmesa"}, "osmesa"), (set(), None)]
+)
+def test_configure_picks_the_first_backend_that_renders(
+    monkeypatch: pytest.MonkeyPatch, renders: set[str], expected: str | None
 ) -> None:
-    # Unset, and nothing that freezes the choice imported yet: the probed backend is set.
+    # Unset, and nothing that freezes the choice imported yet. Which backends render is decided
+    # here (a stand-in probe), so the choice itself is under test, on any machine.
     monkeypatch.delenv("MUJOCO_GL", raising=False)
     monkeypatch.delenv("PYOPENGL_PLATFORM", raising=False)
     for name in render._GL_LOCKING_MODULES:
         monkeypatch.delitem(sys.modules, name, raising=False)
-    assert configure_gl_backend() == gl_backend
-    assert os.environ["MUJOCO_GL"] == os.environ["PYOPENGL_PLATFORM"] == gl_backend
-    assert render.probe_gl_backend(os.environ["MUJOCO_GL"])
+    probed: list[str] = []
+
+    def probe(backend: str, **_) -> bool:
+        probed.append(backend)
+        return backend in renders
+
+    monkeypatch.setattr(render, "probe_gl_backend", probe)
+    render.available_gl_backend.cache_clear()  # a cached real answer would hide the stand-in
+    try:
+        assert configure_gl_backend() == expected
+    finally:
+        render.available_gl_backend.cache_clear()
+    # In order of preference, stopping at the first that renders.
+    assert probed == list(
+        GL_BACKENDS[: GL_BACKENDS.index(expected) + 1] if expected else GL_BACKENDS
+    )
+    if expected is None:
+        assert "MUJOCO_GL" not in os.environ and "PYOPENGL_PLATFORM" not in os.environ
+    else:  # MuJoCo and PyOpenGL must agree
+        assert os.environ["MUJOCO_GL"] == os.environ["PYOPENGL_PLATFORM"] == expected
+
+
+def test_configure_keeps_pyopengls_platform_if_set(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("MUJOCO_GL", raising=False)
+    monkeypatch.setenv("PYOPENGL_PLATFORM", "osmesa")
+    for name in render._GL_LOCKING_MODULES:
+        monkeypatch.delitem(sys.modules, name, raising=False)
+    monkeypatch.setattr(render, "probe_gl_backend", lambda backend, **_: backend == "egl")
+    render.available_gl_backend.cache_clear()
+    try:
+        assert configure_gl_backend() == "egl"
+    finally:
+        render.available_gl_backend.cache_clear()
+    assert (os.environ["MUJOCO_GL"], os.environ["PYOPENGL_PLATFORM"]) == ("egl", "osmesa")
 
 
 def test_bogus_backend_does_not_render() -> None:
