@@ -211,7 +211,9 @@ def test_baselines_train_with_diagnostics(tmp_path, algo):
     assert {"eval/return", "train/loss_value", "train/loss_actor", "diag/overestimation"} <= set(
         df["key"]
     )
-    assert df[df["key"] == "diag/policy_shift"]["value"].ge(0).all()
+    # Logged from the second evaluation on; the actor trained in between, so it moved.
+    shifts = df[df["key"] == "diag/policy_shift"]["value"]
+    assert len(shifts) > 0 and shifts.gt(0).all()
 
 
 # CDPP with both temperatures automatic: the compiled actor step also adapts beta.
