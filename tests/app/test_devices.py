@@ -113,3 +113,18 @@ def test_compile_on_cpu_uses_eagers_random_numbers():
         learner = agent("float32")
         learner.compile()  # lazy: nothing is compiled until the first update
         assert inductor_config.fallback_random is True
+
+
+def test_the_saved_config_records_what_auto_picked_on_this_machine(tmp_path, capsys):
+    # A run resumed or evaluated on another machine must keep the precision it trained with.
+    from hydra import compose, initialize_config_dir
+
+    from torchrl_cdpp.app.launch import prepare_run
+
+    config.register_configs()
+    with initialize_config_dir(version_base="1.3", config_dir=str(config.config_dir())):
+        cfg = compose("config", overrides=["env=Pendulum-v1", "algo.mc_dtype=auto"])
+    cfg, run_dir = prepare_run(cfg, tmp_path / "run", [])
+    picked = str(resolve_mc_dtype("auto", CPU)).removeprefix("torch.")
+    assert OmegaConf.load(run_dir / "config.yaml").algo.mc_dtype == picked == cfg.algo.mc_dtype
+    assert f"algo.mc_dtype=auto: {picked}" in capsys.readouterr().out

@@ -80,10 +80,27 @@ def prepare_run(
     else:
         run_dir = Path(output_dir)
     validate_config(cfg)
-    resolve_cdpp_temperatures(cfg)  # config.yaml records the values the run uses
+    # config.yaml records the values the run uses (a resume on another machine keeps them).
+    resolve_cdpp_temperatures(cfg)
+    _resolve_auto_mc_dtype(cfg)
     run_dir.mkdir(parents=True, exist_ok=True)
     OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
     return cfg, run_dir
+
+
+def _resolve_auto_mc_dtype(cfg: DictConfig) -> None:
+    """Replaces ``algo.mc_dtype=auto`` by the dtype it picks on the run's device, in place.
+
+    ``auto`` depends on the machine (bfloat16 where it has bfloat16 matrix units): a run
+    resumed or evaluated elsewhere must keep the precision its first part trained with.
+    """
+    if OmegaConf.select(cfg, "algo.mc_dtype") != "auto":
+        return
+    from torchrl_cdpp.app.devices import resolve_mc_dtype
+    from torchrl_cdpp.app.trainer import resolve_device
+
+    dtype = resolve_mc_dtype("auto", resolve_device(cfg.device), log=True)
+    cfg.algo.mc_dtype = str(dtype).removeprefix("torch.")
 
 
 def _quiet_simulators(video: bool) -> None:
