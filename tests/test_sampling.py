@@ -230,6 +230,24 @@ def test_cpu_blocks_of_whole_sets_equal_one_call(monkeypatch, mc_dtype):
     torch.testing.assert_close(shared, ref.detach())
 
 
+@pytest.mark.parametrize("mc_dtype", [None, torch.bfloat16])
+def test_cpu_blocks_broadcast_states_with_a_larger_batch_than_the_candidates(monkeypatch, mc_dtype):
+    # Found by review: the blocks took the sets' batch shape from the candidates alone, so
+    # [3, 4, S] states against [3, 1, n, A] candidates failed once the sets ran in blocks.
+    import torchrl_cdpp.sampling as sampling
+
+    net = MLP(in_features=5, out_features=1, num_cells=[32, 32])
+    critic = ValueOperator(net, in_keys=["observation", "action"])
+    states, cands = {"observation": torch.randn(3, 4, 3)}, torch.rand(3, 1, 7, 2)
+    with torch.no_grad():
+        whole = critic_on_candidates(critic, states, cands, mc_dtype=mc_dtype)
+        threads = torch.get_num_threads()  # blocks of 2 sets (the block size is per thread)
+        monkeypatch.setattr(sampling, "CPU_BLOCK_BYTES", 2 * 7 * 32 * 4 // threads)
+        blocked = critic_on_candidates(critic, states, cands, mc_dtype=mc_dtype)
+    assert blocked.shape == whole.shape == (3, 4, 7)
+    torch.testing.assert_close(blocked, whole, rtol=1e-6, atol=1e-6)
+
+
 def test_states_with_a_larger_batch_than_the_candidates_broadcast_without_grad():
     # Found by review: the in-place state-part addition needs the candidates' buffer to have
     # the broadcast shape; a [1, n, A] candidate set against [4, S] states must still broadcast.

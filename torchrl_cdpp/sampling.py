@@ -421,7 +421,12 @@ def _mlp_on_candidates_blocked(mlp, inputs, in_keys, action_key, mc_dtype) -> to
     candidates = next(
         x for x, k in zip(inputs, in_keys, strict=True) if unravel_key(k) == action_key
     )
-    batch, n = candidates.shape[:-2], candidates.shape[-2]
+    n = candidates.shape[-2]
+    # The sets' batch shape: the candidates' and the states' batch dimensions broadcast (either
+    # may be the larger, as in the unblocked call).
+    batch = torch.broadcast_shapes(
+        *(x.shape[:-2] if x is candidates else x.shape[:-1] for x in inputs)
+    )
     num_sets = math.prod(batch)
     width = max(layer.out_features for layer in mlp if type(layer) is torch.nn.Linear)
     itemsize = mlp[0].weight.element_size()
@@ -429,9 +434,9 @@ def _mlp_on_candidates_blocked(mlp, inputs, in_keys, action_key, mc_dtype) -> to
     per_block = max(1, block_bytes // (n * width * itemsize))
     if candidates.device.type != "cpu" or num_sets <= per_block:
         return _mlp_on_candidates(mlp, inputs, in_keys, action_key, mc_dtype)
-    # [S, ...] views: the states (broadcast to the sets' batch shape) and the candidates.
+    # [S, ...] views of the states and candidates, each broadcast to the sets' batch shape.
     flat = [
-        x.reshape(num_sets, n, x.shape[-1])
+        x.expand(*batch, n, x.shape[-1]).reshape(num_sets, n, x.shape[-1])
         if x is candidates
         else x.expand(*batch, x.shape[-1]).reshape(num_sets, x.shape[-1])
         for x in inputs
