@@ -1,0 +1,10 @@
+- env=HalfCheetah-v5
+- algo=cdpp_auto
+- seed=0
+- collector.total_frames=50000
+- logger.eval_iter=5000
+- checkpoint.interval=5000
+- compile=true
+- algo.mc_dtype=bfloat16
+- checkpoint.save_buffer=true
+- checkpoint.buffer_dir=/root/.cache/torchrl_cdpp/replay/precision_halfcheetah50k/bfloat16/precision_halfcheetah50k/bfloat16/HalfCheetah-v5/cdpp_auto/seed0
