@@ -11,15 +11,16 @@
 # own timeout and within one overall budget, a failed stage leaving the others to run:
 #   info      nvidia-smi, device, torch / CUDA and package versions
 #   td3       benchmarks/td3_cudagraph_check.py: TD3's policy delay under compile + CUDA graphs
-#   update    benchmarks/update_speed.py --device cuda --all-modes: 12 rows of updates/s
 #   e2e_cdpp  examples/cdpp.py algo=cdpp on HalfCheetah-v5, compile=true cudagraphs=true
 #   e2e_ddpg  the same with algo=ddpg: env steps/s of both, and their ratio
+#   update    benchmarks/update_speed.py --device cuda --all-modes: 12 rows of updates/s
 # and writes $OUT/gpu_check.md (default benchmarks/results/gpu_check/), with gpu_check.log (every
 # stage's output) and the two runs' metrics CSVs beside it. Exits 1 if a stage did not pass.
-# The end-to-end runs come last: one stopped by its timeout still reports the steps/s it logged
-# (and an update benchmark stopped while timing, the rounds it finished).
+# The end-to-end ratio (the GPU goal) is measured before the update benchmark, which gets what is
+# left of the budget: an end-to-end run stopped by its timeout still reports the steps/s it
+# logged, an update benchmark stopped while timing the rounds it finished.
 #
-# Settings (environment): GPU_CHECK_BUDGET (seconds for the whole script; GPU 280, dry 900),
+# Settings (environment): GPU_CHECK_BUDGET (seconds for the whole script; GPU 300, dry 900),
 # GPU_CHECK_COMMIT (the commit to report where the copy has no .git), PYTHON (GPU: python3),
 # GPU_CHECK_UPDATE_BATCHES ("256"; "256 64" if time allows), GPU_CHECK_E2E_FRAMES (20000),
 # GPU_CHECK_DRY_COMPILE=1 (dry: compile the update benchmark's contenders too; minutes on a CPU).
@@ -59,8 +60,9 @@ export PYTHONUNBUFFERED=1 HYDRA_FULL_ERROR=1 WANDB_MODE=disabled
 export PYTHONPATH="$ROOT${PYTHONPATH:+:$PYTHONPATH}"
 
 if [[ $MODE == gpu ]]; then
-  BUDGET=${GPU_CHECK_BUDGET:-280}
-  T_INSTALL=30 T_INFO=30 T_TD3=45 T_UPDATE=110 T_E2E_CDPP=70 T_E2E_DDPG=60
+  BUDGET=${GPU_CHECK_BUDGET:-300}
+  # About 5 minutes in all; compiling (tens of seconds per loss) dominates every stage.
+  T_INSTALL=30 T_INFO=15 T_TD3=45 T_E2E_CDPP=75 T_E2E_DDPG=60 T_UPDATE=100
   E2E_FRAMES=${GPU_CHECK_E2E_FRAMES:-20000}
   E2E_INIT=1000
   E2E_SKIP=200 # the first two learning batches: compiling and the CUDA-graph capture
@@ -194,7 +196,6 @@ fi
 
 run_stage td3 "$T_TD3" "$PY" benchmarks/td3_cudagraph_check.py "${TD3_ARGS[@]}"
 
-run_stage update "$T_UPDATE" "$PY" benchmarks/update_speed.py "${UPDATE_ARGS[@]}"
 
 E2E_COMMON=(env=HalfCheetah-v5 "${E2E_ARGS[@]}" logger=csv
   "collector.total_frames=$E2E_FRAMES" "collector.init_random_frames=$E2E_INIT"
@@ -209,6 +210,8 @@ for algo in cdpp ddpg; do
     cp "$WORK/e2e_$algo/metrics.csv" "$OUT/e2e_${algo}_metrics.csv"
   fi
 done
+
+run_stage update "$T_UPDATE" "$PY" benchmarks/update_speed.py "${UPDATE_ARGS[@]}"
 
 TOTAL=$(($(date +%s) - START))
 "$PY" benchmarks/gpu_check_table.py report "$WORK" --out "$OUT/gpu_check.md" \

@@ -2,7 +2,7 @@
 
 Builds the app's TD3 agent (``make_agent`` on the composed ``algo=td3`` config, HalfCheetah-sized:
 observation 17, action 6), compiles its update as ``compile=true`` does (``agent.compile``, with
-``cudagraphs=True`` on CUDA), runs a dozen updates on random replay-like batches and records,
+``cudagraphs=True`` on CUDA), runs 16 updates on random replay-like batches and records,
 per update, whether the critic's, the actor's and the target networks' parameters changed.
 Expected with ``policy_delay=2``: the critic every update, the actor and the targets on exactly
 every second update (the same updates for both). A CUDA graph replays what it recorded, so an
@@ -130,7 +130,7 @@ def main() -> int:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    parser.add_argument("--updates", type=int, default=12)
+    parser.add_argument("--updates", type=int, default=16)
     parser.add_argument("--batch-size", type=int, default=64)
     parser.add_argument("--no-compile", action="store_true", help="the eager update")
     parser.add_argument(

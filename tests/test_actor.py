@@ -177,6 +177,25 @@ def test_noise_std_annealing_schedule():
     assert module.noise_std == pytest.approx(0.1)
 
 
+def test_setting_noise_std_makes_it_constant_and_reaches_the_exploring_calls():
+    module = BoltzmannSamplingModule(
+        make_critic(),
+        action_spec=make_spec(),
+        noise_std=0.4,
+        noise_std_end=0.1,
+        annealing_num_steps=100,
+    )
+    module.step(50)
+    buffer = module.current_noise_std
+    module.noise_std = 0.2
+    assert module.noise_std == pytest.approx(0.2)
+    assert module.current_noise_std is buffer and buffer.item() == pytest.approx(0.2)
+    module.step(500)  # the schedule no longer moves it
+    assert module.noise_std == pytest.approx(0.2) and buffer.item() == pytest.approx(0.2)
+    with pytest.raises(ValueError, match="noise_std"):
+        module.noise_std = -1.0
+
+
 def annealed_module(**kwargs) -> BoltzmannSamplingModule:
     kwargs = {"noise_std": 0.4, "noise_std_end": 0.1, "annealing_num_steps": 700, **kwargs}
     return BoltzmannSamplingModule(make_critic(), action_spec=make_spec(), **kwargs)

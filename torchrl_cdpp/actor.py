@@ -203,6 +203,15 @@ class BoltzmannSamplingModule(TensorDictModuleBase):
         progress = min(self.annealed_frames.item() / self.annealing_num_steps, 1.0)
         return self.noise_std_init + progress * (self.noise_std_end - self.noise_std_init)
 
+    @noise_std.setter
+    def noise_std(self, value: float) -> None:
+        # A constant standard deviation from now on: the schedule's start and end both become
+        # ``value`` (so a later step() keeps it), written into the buffer in place.
+        value = check_non_negative(value, "noise_std")
+        self.noise_std_init = self.noise_std_end = value
+        with torch.no_grad():
+            self.current_noise_std.fill_(value)
+
     @torch.no_grad()
     def step(self, frames: int = 1) -> None:
         """Advances the ``noise_std`` schedule by ``frames`` (a no-op without annealing).

@@ -128,3 +128,11 @@ def test_the_saved_config_records_what_auto_picked_on_this_machine(tmp_path, cap
     picked = str(resolve_mc_dtype("auto", CPU)).removeprefix("torch.")
     assert OmegaConf.load(run_dir / "config.yaml").algo.mc_dtype == picked == cfg.algo.mc_dtype
     assert f"algo.mc_dtype=auto: {picked}" in capsys.readouterr().out
+    # Resuming with the same command line (algo.mc_dtype=auto again) is not a change of the run.
+    (run_dir / "checkpoints").mkdir()
+    (run_dir / "checkpoints" / "last.pt").touch()  # prepare_run only checks that it exists
+    overrides = ["env=Pendulum-v1", "algo.mc_dtype=auto", f"resume={run_dir}"]
+    with initialize_config_dir(version_base="1.3", config_dir=str(config.config_dir())):
+        again = compose("config", overrides=overrides)
+    resumed, _ = prepare_run(again, tmp_path / "elsewhere", overrides)
+    assert resumed.algo.mc_dtype == picked

@@ -197,3 +197,26 @@ def test_max_grad_norm_clips_each_network_before_its_step(name):
         assert len(pre_clip[network]) == len(clipped)
         assert all(norm > max_norm for norm in pre_clip[network]), (network, pre_clip)
         assert all(norm <= max_norm * (1 + 1e-4) for norm in clipped), (network, clipped)
+
+
+@pytest.mark.parametrize("name", ["ddpg", "cdpp"])
+def test_the_actor_step_uses_the_updated_critic(name):
+    # The paper's order (Algorithm 3): the critic steps first, and the actor's gradient is that
+    # of the updated critic: loss_actor is -Psi_new(s, mu_old(s)), not -Psi_old(s, mu_old(s)).
+    torch.manual_seed(0)
+    agent = make(name)
+    loss, batch = agent.loss, make_batch(reward_scale=10.0)
+    actor_before, critic_before = loss.actor_network_params.clone(), agent.critic_params.clone()
+
+    def psi_of_actor(critic_params) -> torch.Tensor:
+        td = batch.select("observation").clone()
+        with torch.no_grad(), actor_before.to_module(loss.actor_network):
+            td = loss.actor_network(td)
+        with torch.no_grad(), critic_params.to_module(loss.value_network):
+            return -loss.value_network(td)["state_action_value"].mean()
+
+    out = agent.update(batch.clone())
+    assert _moved(critic_before, agent.critic_params)
+    new, old = psi_of_actor(agent.critic_params), psi_of_actor(critic_before)
+    torch.testing.assert_close(out["loss_actor"], new)
+    assert not torch.allclose(out["loss_actor"], old)

@@ -347,10 +347,11 @@ class Agent:
         eager's ``torch.randn``: 0.09 ms, docs/PERFORMANCE.md), and the compiled update then
         draws the same noise as the eager one.
         """
-        if next(self.loss.parameters()).device.type == "cpu":
+        device = next(self.loss.parameters()).device
+        if device.type == "cpu":
             compile_with_eager_random()
-        self._critic_update = _compiled(self.critic_step, cudagraphs)
-        self._actor_update = _compiled(self.actor_step, cudagraphs)
+        self._critic_update = _compiled(self.critic_step, cudagraphs, device)
+        self._actor_update = _compiled(self.actor_step, cudagraphs, device)
         self._cudagraphs = cudagraphs
 
     def critic_step(self, batch: TensorDictBase) -> TensorDict:
@@ -401,9 +402,14 @@ class Agent:
         that returned it).
         """
         self._num_updates += 1
+        actor_step = self._num_updates % self.policy_delay == 0
+        # The actor step gets the batch as sampled: the critic step writes ``td_error`` into
+        # its input, except on a CUDA-graph replay, and a key that comes and goes would make
+        # the compiled actor step recompile, or its graph copy its inputs key by key.
+        actor_batch = batch.copy() if actor_step else None
         out = self._run(self._critic_update, batch)
-        if self._num_updates % self.policy_delay == 0:
-            out.update(self._run(self._actor_update, batch))
+        if actor_step:
+            out.update(self._run(self._actor_update, actor_batch))
         return out
 
     def _run(self, step: Callable, batch: TensorDictBase) -> TensorDict:
@@ -465,14 +471,15 @@ class Agent:
                 module.load_state_dict(saved[name])
 
 
-def _compiled(step: Callable, cudagraphs: bool) -> Callable:
-    """``torch.compile(step)``, captured as a CUDA graph with ``cudagraphs``."""
+def _compiled(step: Callable, cudagraphs: bool, device: torch.device) -> Callable:
+    """``torch.compile(step)``, captured as a CUDA graph on ``device`` with ``cudagraphs``."""
     step = torch.compile(step)
     if cudagraphs:
         from tensordict.nn import CudaGraphModule
 
-        # in_keys=[]: the step takes a whole TensorDict (the batch) and returns one.
-        step = CudaGraphModule(step, in_keys=[], out_keys=[], warmup=5)
+        # in_keys=[]: the step takes a whole TensorDict (the batch) and returns one. device:
+        # the capture stream must be the learner's GPU's, not the current CUDA device's.
+        step = CudaGraphModule(step, in_keys=[], out_keys=[], warmup=5, device=device)
     return step
 
 

@@ -64,6 +64,7 @@ def prepare_run(
                 "checkpoints/last.pt"
             )
         saved = config_with_current_defaults(OmegaConf.load(saved_path))
+        _resolve_auto_mc_dtype(cfg)  # the saved config records what ``auto`` picked
         for key in _override_keys(overrides):
             same = OmegaConf.select(cfg, key) == OmegaConf.select(saved, key)
             if not key.startswith(RESUMABLE_KEYS) and not same:
