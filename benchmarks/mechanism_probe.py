@@ -30,7 +30,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl_cdpp.app.agents import make_agent
 from torchrl_cdpp.app.analysis import markdown_table
 from torchrl_cdpp.app.checkpoint import load_checkpoint
-from torchrl_cdpp.app.collectors import env_from_config
+from torchrl_cdpp.app.envs import env_from_config
 from torchrl_cdpp.app.launch import config_with_current_defaults
 from torchrl_cdpp.sampling import critic_on_candidates, monte_carlo_actions
 

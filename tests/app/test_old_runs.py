@@ -14,7 +14,7 @@ import torch
 
 from torchrl_cdpp.app.agents import make_agent
 from torchrl_cdpp.app.checkpoint import load_checkpoint
-from torchrl_cdpp.app.collectors import env_from_config
+from torchrl_cdpp.app.envs import env_from_config
 from torchrl_cdpp.app.evaluation import evaluate_checkpoint
 from torchrl_cdpp.app.launch import config_with_current_defaults
 

@@ -36,24 +36,11 @@ import os
 import torch
 from torchrl.envs import EnvBase, ParallelEnv, SerialEnv
 
-from torchrl_cdpp.app.config import ConfigError
-from torchrl_cdpp.app.envs import make_env
+from torchrl_cdpp.app.config import COLLECTOR_KINDS, ConfigError
+from torchrl_cdpp.app.envs import env_from_config
 
-__all__ = ["COLLECTOR_KINDS", "env_from_config", "make_collector", "make_train_env"]
-
-COLLECTOR_KINDS = ("sync", "multi_sync", "multi_async")
-
-
-def env_from_config(cfg, seed: int, *, from_pixels: bool = False) -> EnvBase:
-    """One environment of ``cfg.env`` (training, evaluation and video all build it this way)."""
-    return make_env(
-        cfg.env.name,
-        backend=cfg.env.backend,
-        seed=seed,
-        frame_skip=cfg.env.frame_skip,
-        max_episode_steps=cfg.env.max_episode_steps,
-        from_pixels=from_pixels,
-    )
+# COLLECTOR_KINDS (the values of collector.kind) is config.py's, which validates them.
+__all__ = ["COLLECTOR_KINDS", "make_collector", "make_train_env"]
 
 
 def _env_factory(cfg, seed: int):
@@ -107,7 +94,8 @@ def make_collector(
         return cls(env_fns, policy, **common)
     if kind == "ray":
         return _make_ray_collector(cfg, policy, env_fns, common)
-    raise ValueError(f"collector.kind={kind!r} is invalid: must be one of {COLLECTOR_KINDS}")
+    allowed = ", ".join(repr(k) for k in COLLECTOR_KINDS)
+    raise ConfigError(f"collector.kind={kind!r} is invalid: must be one of {allowed}")
 
 
 def _make_ray_collector(cfg, policy, env_fns, common):

@@ -1,4 +1,7 @@
-"""What the learner's device can do: the choice behind ``algo.mc_dtype=auto``.
+"""The learner's device and what it can do; the seeds of a run.
+
+:func:`resolve_device` reads ``device`` (``auto``, ``cpu``, ``cuda:N``) and
+:func:`seed_everything` seeds torch, NumPy and Python at the start of a run.
 
 ``algo.mc_dtype`` sets the dtype of the hidden-to-hidden matmuls of CDPP's Monte Carlo critic
 target (:class:`~torchrl_cdpp.CDPPLoss`'s ``mc_dtype``). ``auto`` picks bfloat16 where the
@@ -15,9 +18,13 @@ Example:
 
 from __future__ import annotations
 
+import random
 from pathlib import Path
 
+import numpy as np
 import torch
+
+from torchrl_cdpp.app.config import ConfigError
 
 __all__ = [
     "BF16_CPU_FLAGS",
@@ -25,8 +32,27 @@ __all__ = [
     "bf16_matmul_units",
     "compile_with_eager_random",
     "cpu_flags",
+    "resolve_device",
     "resolve_mc_dtype",
+    "seed_everything",
 ]
+
+
+def resolve_device(name: str) -> torch.device:
+    """``"auto"`` is CUDA when available, else CPU; a CUDA device that is absent is an error."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    device = torch.device(name)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"device={name} is invalid: CUDA is not available on this machine")
+    return device
+
+
+def seed_everything(seed: int) -> None:
+    """Seeds torch, NumPy and Python's ``random``."""
+    torch.manual_seed(seed)
+    np.random.seed(seed)
+    random.seed(seed)
 
 
 def compile_with_eager_random() -> None:

@@ -23,7 +23,7 @@ if TYPE_CHECKING:
     import torch
     from torchrl.envs import EnvBase, TransformedEnv
 
-__all__ = ["BACKENDS", "check_env_name", "infer_backend", "make_env"]
+__all__ = ["BACKENDS", "check_env_name", "env_from_config", "infer_backend", "make_env"]
 
 #: Concrete backends; ``"auto"`` is also accepted wherever a backend is chosen.
 BACKENDS: tuple[str, ...] = ("dm_control", "gym")
@@ -279,3 +279,15 @@ def make_env(
     if seed is not None:
         env.set_seed(seed)
     return env
+
+
+def env_from_config(cfg, seed: int, *, from_pixels: bool = False) -> EnvBase:
+    """One environment of ``cfg.env`` (training, evaluation and video all build it this way)."""
+    return make_env(
+        cfg.env.name,
+        backend=cfg.env.backend,
+        seed=seed,
+        frame_skip=cfg.env.frame_skip,
+        max_episode_steps=cfg.env.max_episode_steps,
+        from_pixels=from_pixels,
+    )

@@ -1,4 +1,8 @@
-"""Scoring a saved agent: rebuild it from its checkpoint and run deterministic episodes."""
+"""Scoring a policy: deterministic episodes, during training or from a saved checkpoint.
+
+:func:`evaluate` runs the episodes (the trainer's evaluation step calls it);
+:func:`evaluate_checkpoint` rebuilds an agent from its checkpoint first (``examples/evaluate.py``).
+"""
 
 from __future__ import annotations
 
@@ -6,11 +10,31 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from torchrl_cdpp.app.checkpoint import CheckpointError, load_checkpoint
 from torchrl_cdpp.app.config import ConfigError, validate_evaluate_config
 
-__all__ = ["evaluate_checkpoint", "main"]
+__all__ = ["evaluate", "evaluate_checkpoint", "main"]
+
+
+@torch.no_grad()
+def evaluate(
+    env, policy, num_episodes: int, max_steps: int = 100_000, *, return_rollouts: bool = False
+):
+    """Returns of ``num_episodes`` deterministic episodes (``ExplorationType.DETERMINISTIC``).
+
+    With ``return_rollouts=True``, also the episodes themselves (for the diagnostics).
+    """
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    returns, rollouts = [], []
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(num_episodes):
+            rollout = env.rollout(max_steps, policy, break_when_any_done=True)
+            returns.append(rollout["next", "reward"].sum().item())
+            rollouts.append(rollout)
+    return (returns, rollouts) if return_rollouts else returns
 
 
 def evaluate_checkpoint(
@@ -23,9 +47,9 @@ def evaluate_checkpoint(
 ) -> dict:
     """Returns ``{"returns": [...], "mean": m, "std": s, "frames": n, "video": path | None}``."""
     from torchrl_cdpp.app.agents import make_agent
-    from torchrl_cdpp.app.collectors import env_from_config
+    from torchrl_cdpp.app.devices import resolve_device
+    from torchrl_cdpp.app.envs import env_from_config
     from torchrl_cdpp.app.launch import config_with_current_defaults
-    from torchrl_cdpp.app.trainer import evaluate, resolve_device
 
     state = load_checkpoint(checkpoint_path)
     # A checkpoint of an older version lacks the keys added since: they take their defaults.

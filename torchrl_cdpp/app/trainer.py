@@ -8,7 +8,6 @@ Readable top to bottom (CleanRL's habit); what differs between algorithms lives 
 from __future__ import annotations
 
 import math
-import random
 import shutil
 import sys
 import time
@@ -19,7 +18,6 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import RewardScaling
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_cdpp.app.agents import Agent, make_agent
 from torchrl_cdpp.app.checkpoint import (
@@ -28,56 +26,18 @@ from torchrl_cdpp.app.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
-from torchrl_cdpp.app.collectors import env_from_config, make_collector
-from torchrl_cdpp.app.config import ConfigError
+from torchrl_cdpp.app.collectors import make_collector
+from torchrl_cdpp.app.devices import resolve_device, seed_everything
 from torchrl_cdpp.app.diagnostics import InertMechanismWarning, overestimation, policy_shift
+from torchrl_cdpp.app.envs import env_from_config
+from torchrl_cdpp.app.evaluation import evaluate
 from torchrl_cdpp.app.faults import GracefulStop, NonFiniteError, first_non_finite
 from torchrl_cdpp.app.metrics import MetricsWriter, make_torchrl_logger
 from torchrl_cdpp.app.plots import plot_learning_curve
 
-__all__ = [
-    "evaluate",
-    "make_replay_buffer",
-    "mean_over_updates",
-    "resolve_device",
-    "seed_everything",
-    "train",
-]
+__all__ = ["make_replay_buffer", "mean_over_updates", "train"]
 
 CHECKPOINT_VERSION = 1
-
-
-def resolve_device(name: str) -> torch.device:
-    """``"auto"`` is CUDA when available, else CPU; a CUDA device that is absent is an error."""
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    device = torch.device(name)
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise ConfigError(f"device={name} is invalid: CUDA is not available on this machine")
-    return device
-
-
-def seed_everything(seed: int) -> None:
-    torch.manual_seed(seed)
-    np.random.seed(seed)
-    random.seed(seed)
-
-
-@torch.no_grad()
-def evaluate(
-    env, policy, num_episodes: int, max_steps: int = 100_000, *, return_rollouts: bool = False
-):
-    """Returns of ``num_episodes`` deterministic episodes (``ExplorationType.DETERMINISTIC``).
-
-    With ``return_rollouts=True``, also the episodes themselves (for the diagnostics).
-    """
-    returns, rollouts = [], []
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
-        for _ in range(num_episodes):
-            rollout = env.rollout(max_steps, policy, break_when_any_done=True)
-            returns.append(rollout["next", "reward"].sum().item())
-            rollouts.append(rollout)
-    return (returns, rollouts) if return_rollouts else returns
 
 
 def make_replay_buffer(cfg, device: torch.device) -> TensorDictReplayBuffer:

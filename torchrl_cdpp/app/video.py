@@ -26,7 +26,7 @@ def record_episode(
     """
     import imageio.v2 as imageio
 
-    from torchrl_cdpp.app.collectors import env_from_config
+    from torchrl_cdpp.app.envs import env_from_config
 
     try:
         env = env_from_config(cfg, cfg.seed if seed is None else seed, from_pixels=True)
