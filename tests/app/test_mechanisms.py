@@ -8,7 +8,7 @@ from tensordict import TensorDict
 
 from torchrl_cdpp.app.config import CDPPConfig, Config, EnvConfig
 from torchrl_cdpp.app.diagnostics import InertMechanismWarning
-from torchrl_cdpp.app.trainer import make_replay_buffer
+from torchrl_cdpp.app.steps import make_replay_buffer
 
 from .test_train_app import metrics, train
 

@@ -18,7 +18,7 @@ from torchrl.data import Bounded
 
 from torchrl_cdpp.app.agents import ALGORITHMS, Agent, make_agent
 from torchrl_cdpp.app.launch import config_with_current_defaults
-from torchrl_cdpp.app.trainer import mean_over_updates
+from torchrl_cdpp.app.steps import mean_over_updates
 
 SPEC = Bounded(-torch.ones(2), torch.ones(2), (2,))
 N_OBS, BATCH = 3, 8

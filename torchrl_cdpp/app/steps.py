@@ -1,0 +1,467 @@
+"""The named steps of the training loop: restore, collect, update, evaluate, log, checkpoint.
+
+:func:`torchrl_cdpp.app.trainer.train` runs them in that order. They share one :class:`Run`:
+the config, what learns and what the loop carries from one batch to the next (frame counter,
+schedules, the diagnostics' probe states). Each step is a function of the run.
+
+The order of the work, and so of the random numbers drawn, is the one a run has always had:
+``tests/app/test_behaviour.py`` checks that short runs log bit-identical metrics.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl import timeit
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs import EnvBase, RewardScaling
+
+from torchrl_cdpp.app import evaluation
+from torchrl_cdpp.app.agents import Agent, make_agent
+from torchrl_cdpp.app.checkpoint import (
+    load_checkpoint,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+)
+from torchrl_cdpp.app.collectors import make_collector
+from torchrl_cdpp.app.devices import resolve_device, seed_everything
+from torchrl_cdpp.app.diagnostics import InertMechanismWarning, overestimation, policy_shift
+from torchrl_cdpp.app.envs import env_from_config
+from torchrl_cdpp.app.faults import NonFiniteError, first_non_finite
+from torchrl_cdpp.app.metrics import MetricsWriter, make_torchrl_logger
+
+__all__ = [
+    "CHECKPOINT_VERSION",
+    "PHASES",
+    "Batch",
+    "Run",
+    "checkpoint",
+    "checkpoint_due",
+    "close",
+    "collect",
+    "evaluate",
+    "evaluation_due",
+    "finish_inert_check",
+    "log",
+    "make_replay_buffer",
+    "mean_over_updates",
+    "restore",
+    "save",
+    "say",
+    "update",
+]
+
+CHECKPOINT_VERSION = 1
+
+#: The phases timed with TorchRL's ``timeit`` and logged as ``time/<phase>``.
+PHASES = ("restore", "collect", "update", "evaluate", "log", "checkpoint")
+
+_BUFFER_FRAMES = "frames.txt"  # in a buffer dump: the frame count of the checkpoint it matches
+
+
+@dataclass
+class Run:
+    """One training run: its config, what learns, and the loop's state between batches."""
+
+    cfg: Any
+    run_dir: Path
+    config_dict: dict
+    device: torch.device
+    eval_env: EnvBase
+    agent: Agent
+    buffer: TensorDictReplayBuffer
+    learning_starts: int  # updates begin after this frame (later on a resume without a buffer)
+    frames: int = 0
+    wandb_id: str | None = None
+    inert_check: InertMechanismWarning = field(default_factory=InertMechanismWarning)
+    collector: Any = None
+    logger: Any = None
+    metrics: MetricsWriter | None = None
+    bar: Any = None
+    next_eval: int = 0
+    next_ckpt: int = 0
+    pending_updates: float = 0.0  # fractional updates carried over (utd_ratio < 1)
+    last_eval: float = math.nan
+    probe: TensorDictBase | None = None  # fixed replay states for diag/policy_shift
+    probe_actions: torch.Tensor | None = None
+    status: str = "finished"
+    start: float = 0.0  # time.perf_counter() when the loop began
+    tic: float = 0.0  # when, and at which frame, the last time/fps was measured
+    tic_frames: int = 0
+
+    @property
+    def total(self) -> int:
+        return self.cfg.collector.total_frames
+
+    @property
+    def ckpt_path(self) -> Path:
+        return self.run_dir / "checkpoints" / "last.pt"
+
+    @property
+    def buffer_dir(self) -> Path:
+        return Path(self.cfg.checkpoint.buffer_dir or self.ckpt_path.parent / "buffer").expanduser()
+
+
+@dataclass
+class Batch:
+    """A collected batch, flattened, as stored; its sampling entropy is a diagnostic apart."""
+
+    data: TensorDictBase
+    sampling_entropy: torch.Tensor | None
+
+
+def make_replay_buffer(cfg, device: torch.device) -> TensorDictReplayBuffer:
+    """The replay buffer; with ``env.reward_scale`` != 1 its samples carry scaled rewards.
+
+    The scaling is a transform applied when sampling (TorchRL's :class:`RewardScaling` on
+    ``("next", "reward")``): the stored data, and buffer dumps, stay in the task's units.
+    """
+    scale = float(cfg.env.reward_scale)
+    return TensorDictReplayBuffer(
+        storage=LazyTensorStorage(cfg.replay_buffer.size, device=device),
+        batch_size=cfg.optim.batch_size,
+        transform=None
+        if scale == 1.0
+        else RewardScaling(loc=0.0, scale=scale, in_keys=[("next", "reward")]),
+    )
+
+
+def restore(cfg, run_dir: Path, config_dict: dict) -> Run:
+    """The run at its start: built from ``cfg``, and at its last checkpoint with ``cfg.resume``.
+
+    Seeds, the evaluation env (which also gives the specs), the agent and the replay buffer;
+    then, when resuming, the checkpoint's state (:func:`_load`); then compilation, the
+    collector, the loggers and the progress bar.
+    """
+    device = resolve_device(cfg.device)
+    checkpoint = load_checkpoint(run_dir / "checkpoints" / "last.pt") if cfg.resume else None
+    seed_everything(cfg.seed)
+    eval_env = env_from_config(cfg, seed=cfg.seed + 10_000)
+    n_obs = eval_env.observation_spec["observation"].shape[-1]
+    agent = make_agent(cfg, n_obs, eval_env.action_spec, device)
+    buffer = make_replay_buffer(cfg, device)
+    learning_starts = cfg.collector.init_random_frames
+    run = Run(cfg, run_dir, config_dict, device, eval_env, agent, buffer, learning_starts)
+    if checkpoint is not None:
+        _load(run, checkpoint)
+    if cfg.compile:
+        agent.compile(cudagraphs=cfg.cudagraphs)
+    run.collector = make_collector(
+        cfg,
+        agent.exploration_policy,
+        seed=cfg.seed + run.frames,
+        total_frames=max(run.total - run.frames, 1),
+        init_random_frames=max(cfg.collector.init_random_frames - run.frames, 0),
+        policy_device=device,
+    )
+    run.logger = make_torchrl_logger(cfg, run_dir, config_dict, run_id=run.wandb_id)
+    run.metrics = MetricsWriter(run_dir / "metrics.csv", logger=run.logger)
+    run.next_eval = (run.frames // cfg.logger.eval_iter + 1) * cfg.logger.eval_iter
+    run.next_ckpt = (run.frames // cfg.checkpoint.interval + 1) * cfg.checkpoint.interval
+    run.start = run.tic = time.perf_counter()
+    run.tic_frames = run.frames
+    run.bar = _progress_bar(run)
+    return run
+
+
+def _load(run: Run, checkpoint: dict) -> None:
+    """The checkpoint's agent, frames and RNG states; metrics after it are dropped.
+
+    The replay buffer comes back from its dump when the checkpoint saved one; otherwise
+    learning waits until the current policy has refilled part of it.
+    """
+    cfg = run.cfg
+    run.agent.load_state_dict(checkpoint["agent"])
+    run.frames = int(checkpoint["frames"])
+    set_rng_state(checkpoint["rng"])
+    run.wandb_id = checkpoint.get("wandb_id")
+    run.inert_check.done = bool(checkpoint.get("inert_check_done"))  # once per run
+    MetricsWriter.truncate(run.run_dir / "metrics.csv", run.frames)
+    missing = (
+        _buffer_dump_matches(run.buffer_dir, run.frames)
+        if checkpoint.get("buffer_saved")
+        else "the replay buffer was not saved (checkpoint.save_buffer=false)"
+    )
+    if missing is None:
+        run.buffer.loads(run.buffer_dir)
+        return
+    run.learning_starts = run.frames + min(cfg.collector.init_random_frames, run.frames)
+    print(
+        f"note: {missing}; refilling the replay buffer with the current policy until "
+        f"frame {run.learning_starts} before updates resume",
+        flush=True,
+    )
+
+
+def _progress_bar(run: Run):
+    """A tqdm bar for terminals; logs of background runs get the one-line eval reports only."""
+    from tqdm.auto import tqdm
+
+    return tqdm(
+        total=run.total,
+        initial=run.frames,
+        unit="frames",
+        dynamic_ncols=True,
+        mininterval=2.0,
+        disable=not sys.stderr.isatty(),
+    )
+
+
+def collect(run: Run, batches: Iterator[TensorDictBase]) -> Batch | None:
+    """The collector's next batch, stored in the replay buffer; ``None`` once the run is done.
+
+    Counts the frames, takes the exploration policy's sampling entropy out of the data (a
+    diagnostic, not replay data; random warm-up frames carry none) and advances the
+    exploration module's annealing, if it has one.
+    """
+    data = next(batches, None)
+    if data is None or run.frames >= run.total:
+        return None
+    data = data.reshape(-1)
+    from_policy = run.frames >= run.cfg.collector.init_random_frames
+    run.frames += data.numel()
+    sampling_entropy = None
+    key = run.agent.sampling_entropy_key
+    if key is not None and key in data.keys():
+        if from_policy:
+            # On the learner's device, beside the loss's diagnostics.
+            sampling_entropy = data.get(key).mean().to(run.device)
+        data = data.exclude(key)
+    run.buffer.extend(data.to(run.device))
+    step_schedule = getattr(run.agent.exploration_policy[-1], "step", None)
+    if step_schedule is not None:  # the annealing hook of exploration modules
+        step_schedule(data.numel())
+    return Batch(data, sampling_entropy)
+
+
+def mean_over_updates(outputs: list[TensorDictBase]) -> TensorDict:
+    """Each entry's mean over the updates that returned it (all its elements, stacked).
+
+    With a policy delay (TD3) the critic-only updates return no actor terms: ``torch.stack`` of
+    the outputs would fail on their different keys, and zeros in their place would bias the
+    actor's means. An entry that every update returned gets the mean of stacking them all.
+    """
+    keys = dict.fromkeys(key for out in outputs for key in out.keys(True, True))
+    means = {}
+    for key in keys:
+        values = [out.get(key) for out in outputs if key in out.keys(True, True)]
+        means[key] = torch.stack(values).mean()
+    return TensorDict(means, [])
+
+
+def update(run: Run, batch: Batch) -> dict:
+    """``optim.utd_ratio`` updates per new frame once learning has started; the ``train/`` log.
+
+    The log holds the batch's finished episodes' return and sampling entropy, then the means of
+    the loss terms and diagnostics over this batch's updates, then ``time/fps``. New weights
+    go to the collector's workers; a non-finite value stops the run (:func:`_check_finite`).
+    """
+    cfg = run.cfg
+    train_log = {}
+    done = batch.data["next", "done"].squeeze(-1)
+    returns = batch.data["next", "episode_reward"].squeeze(-1)[done]
+    if returns.numel():
+        train_log["train/return"] = returns.mean()
+    if batch.sampling_entropy is not None:
+        train_log["train/sampling_entropy"] = batch.sampling_entropy
+    if run.frames > run.learning_starts and len(run.buffer) >= cfg.optim.batch_size:
+        run.pending_updates += cfg.optim.utd_ratio * batch.data.numel()
+        n_updates, run.pending_updates = int(run.pending_updates), run.pending_updates % 1
+        losses = [run.agent.update(run.buffer.sample()) for _ in range(n_updates)]
+        if losses:
+            # Workers of the multi-process kinds get the new weights (a no-op in-process).
+            run.collector.update_policy_weights_()
+            # One host sync per batch rather than one per update.
+            mean = mean_over_updates(losses)
+            train_log.update(_update_log(run, mean))
+            _check_finite(run, train_log)
+            if "mellowmax_entropy" in mean.keys():
+                warning = run.inert_check.observe(
+                    len(losses), mean["mellowmax_entropy"], batch.sampling_entropy
+                )
+                say(warning)
+    now = time.perf_counter()
+    train_log["time/fps"] = (run.frames - run.tic_frames) / max(now - run.tic, 1e-9)
+    run.tic, run.tic_frames = now, run.frames
+    return train_log
+
+
+def _update_log(run: Run, mean: TensorDictBase) -> dict:
+    """The logged means of the updates' outputs (TD3's critic-only updates: no loss_actor)."""
+    agent, reward_scale = run.agent, float(run.cfg.env.reward_scale)
+    out = {"train/loss_value": mean[agent.loss_keys["critic"]]}
+    if "loss_actor" in mean.keys():
+        out["train/loss_actor"] = mean["loss_actor"]
+    # Values compare with returns in the task's units; the mechanism diagnostics stay in the
+    # critic's, where eta and beta act on them.
+    for key in ("pred_value", "target_value"):
+        if key in mean.keys():
+            out[f"train/{key}"] = mean[key] / reward_scale
+    for key in ("alpha", "kl_term", "mellowmax_entropy", "psi_spread", "eta"):
+        if key in mean.keys():
+            out[f"train/{key}"] = mean[key]
+    beta = agent.current_beta()
+    if beta is not None:
+        out["train/beta"] = beta
+    return out
+
+
+def _check_finite(run: Run, train_log: dict) -> None:
+    """Saves ``nonfinite.pt`` and raises :class:`NonFiniteError` if a loss or weight is not finite."""
+    named = [(k, torch.as_tensor(v)) for k, v in train_log.items() if k.startswith("train/")]
+    named += [(f"parameter {k}", v) for k, v in run.agent.loss.named_parameters()]
+    bad = first_non_finite(named)
+    if bad is not None:
+        path = run.ckpt_path.parent / "nonfinite.pt"
+        save(run, path)
+        raise NonFiniteError(
+            f"{bad} is not finite at frame {run.frames} (a diagnostic checkpoint is in "
+            f"{path}; consider optim.max_grad_norm or smaller learning rates)"
+        )
+
+
+def evaluation_due(run: Run) -> bool:
+    """Every ``logger.eval_iter`` frames, and at the end of the run."""
+    return run.frames >= run.next_eval or run.frames >= run.total
+
+
+def evaluate(run: Run) -> dict:
+    """The ``eval/`` and ``diag/`` log of an evaluation (when :func:`evaluation_due`).
+
+    Deterministic episodes on the evaluation env; once learning has started, also the
+    diagnostics: overestimation on those episodes, and the policy's shift on fixed replay
+    states drawn at the first evaluation.
+    """
+    cfg = run.cfg
+    run.next_eval += cfg.logger.eval_iter
+    returns, rollouts = evaluation.evaluate(
+        run.eval_env, run.agent.eval_policy, cfg.logger.eval_episodes, return_rollouts=True
+    )
+    run.last_eval = float(np.mean(returns))
+    eval_log = {"eval/return": run.last_eval, "eval/return_std": float(np.std(returns))}
+    if run.frames > run.learning_starts:
+        eval_log["diag/overestimation"] = overestimation(
+            run.agent, rollouts, cfg.algo.gamma, value_scale=float(cfg.env.reward_scale)
+        )
+        if run.probe is None:
+            # Indexing, not sample(256): the buffer's own batch size is the training one.
+            index = torch.randint(len(run.buffer), (256,))
+            run.probe = run.buffer[index].select("observation").clone()
+        shift, run.probe_actions = policy_shift(run.agent.eval_policy, run.probe, run.probe_actions)
+        if not math.isnan(shift):
+            eval_log["diag/policy_shift"] = shift
+    return eval_log
+
+
+def log(run: Run, batch: Batch, train_log: dict, eval_log: dict) -> None:
+    """Writes the batch's rows to ``metrics.csv`` (and the TorchRL logger), reports progress.
+
+    Rows: ``train/`` and ``time/`` first, then ``eval/`` and ``diag/``. ``time/<phase>`` is
+    the seconds spent in each of :data:`PHASES` that ran since the previous batch's rows
+    (TorchRL's ``timeit``, reset here; this batch's log and checkpoint count in the next rows).
+    """
+    times = timeit.todict(percall=False, prefix="time")
+    timeit.erase()
+    for phase in PHASES:
+        if times.get(f"time/{phase}", 0.0) > 0.0:  # 0: the phase did not run since
+            train_log[f"time/{phase}"] = times[f"time/{phase}"]
+    run.metrics.log(train_log, step=run.frames)
+    fps = train_log["time/fps"]
+    if eval_log:
+        run.metrics.log(eval_log, step=run.frames)
+        say(f"frames={run.frames} eval/return={run.last_eval:.1f} fps={fps:.0f}")
+    run.bar.update(batch.data.numel())
+    run.bar.set_postfix(fps=f"{fps:.0f}", eval_return=f"{run.last_eval:.1f}")
+
+
+def checkpoint_due(run: Run) -> bool:
+    """Every ``checkpoint.interval`` frames (and the loop saves once more at its end)."""
+    return run.frames >= run.next_ckpt
+
+
+def checkpoint(run: Run) -> None:
+    """Saves ``checkpoints/last.pt`` (when :func:`checkpoint_due`)."""
+    run.next_ckpt += run.cfg.checkpoint.interval
+    save(run)
+
+
+def save(run: Run, path: Path | None = None) -> None:
+    """A checkpoint at ``path`` (default ``checkpoints/last.pt``, with the buffer dump if asked).
+
+    The buffer is written first: a checkpoint that says "buffer saved" always has one on disk.
+    """
+    path = run.ckpt_path if path is None else path
+    buffer_saved = bool(run.cfg.checkpoint.save_buffer) and path == run.ckpt_path
+    if buffer_saved:
+        _save_buffer(run.buffer, run.buffer_dir, run.frames)
+    save_checkpoint(
+        {
+            "version": CHECKPOINT_VERSION,
+            "frames": run.frames,
+            "agent": run.agent.state_dict(),
+            "rng": rng_state(),
+            "config": run.config_dict,
+            "buffer_saved": buffer_saved,
+            "wandb_id": getattr(getattr(run.logger, "experiment", None), "id", None),
+            "inert_check_done": run.inert_check.done,
+        },
+        path,
+    )
+
+
+def _save_buffer(buffer: TensorDictReplayBuffer, directory: Path, frames: int) -> None:
+    """Dumps the replay buffer with TorchRL's storage checkpointer, replacing the old dump whole."""
+    tmp = directory.with_name(directory.name + ".tmp")
+    old = directory.with_name(directory.name + ".old")
+    shutil.rmtree(tmp, ignore_errors=True)
+    directory.parent.mkdir(parents=True, exist_ok=True)
+    buffer.dumps(tmp)
+    (tmp / _BUFFER_FRAMES).write_text(str(frames))
+    if directory.exists():
+        directory.rename(old)
+    tmp.rename(directory)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def _buffer_dump_matches(directory: Path, frames: int) -> str | None:
+    """Why the dump in ``directory`` cannot restore the checkpoint at ``frames`` (None: it can)."""
+    if not directory.is_dir():
+        return f"no buffer dump in {directory}"
+    marker = directory / _BUFFER_FRAMES
+    # Dumps written before the marker existed were always the checkpoint's own.
+    if marker.is_file() and marker.read_text().strip() != str(frames):
+        return f"the dump in {directory} is of frame {marker.read_text().strip()}, not {frames}"
+    return None
+
+
+def finish_inert_check(run: Run) -> None:
+    """Closes the inert-mechanism check of a run shorter than its window (the warning if due)."""
+    say(run.inert_check.finish())
+
+
+def close(run: Run) -> None:
+    """Closes the progress bar, the collector and the loggers (whatever ended the run)."""
+    run.bar.close()
+    run.collector.shutdown()
+    run.metrics.close()
+    if run.logger is not None and hasattr(getattr(run.logger, "experiment", None), "finish"):
+        run.logger.experiment.finish()
+
+
+def say(line: str | None) -> None:
+    """A line on stdout that leaves the progress bar intact (nothing for ``None``)."""
+    if line:
+        from tqdm.auto import tqdm
+
+        tqdm.write(line, file=sys.stdout)
