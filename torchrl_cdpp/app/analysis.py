@@ -386,7 +386,7 @@ def summary_table(df, budgets: list[int]) -> str:
     return markdown_table(header, rows)
 
 
-def main(argv: list[str] | None = None) -> Path:
+def _parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -406,7 +406,12 @@ def main(argv: list[str] | None = None) -> Path:
     )
     parser.add_argument("--reference", default="cdpp", help="the algorithm the t-tests compare to")
     parser.add_argument("--last", type=int, default=4, help="evaluations in a run's score")
-    args = parser.parse_args(argv)
+    return parser.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> Path:
+    """Writes ``<results>/analysis/``: the plots and ``summary.md`` (see the module docstring)."""
+    args = _parse_args(argv)
     df = load_suite(args.results)
     out = args.results / "analysis"
     out.mkdir(parents=True, exist_ok=True)
@@ -416,72 +421,83 @@ def main(argv: list[str] | None = None) -> Path:
         if task_df.empty:
             sections += [f"## {task}", "", "No complete run yet.", ""]
             continue
-        _plot_bands(
-            task_df,
-            "eval/return",
-            "evaluation return",
-            f"{task}: evaluation return",
-            out / f"curves_{task}.png",
-        )
-        threshold = default_threshold(task_df) if args.threshold is None else args.threshold
-        _plot_threshold(
-            task_df,
-            threshold,
-            f"{task}: steps to return {threshold:g}",
-            out / f"steps_to_threshold_{task}.png",
-        )
-        complete = sorted(set(zip(task_df["algo"], task_df["seed"], strict=True)))
-        sections += [
-            f"## {task}",
-            "",
-            "Complete runs: " + ", ".join(f"{a} seed{k}" for a, k in complete) + ".",
-            "",
-            summary_table(task_df, args.budgets),
-            "",
-            f"Scores (each run's mean over its last {args.last} evaluations), a bootstrap "
-            f"confidence interval over seeds and Welch's t-test against `{args.reference}`:",
-            "",
-            significance_table(task_df, args.reference, args.last),
-            "",
-            f"Steps to the threshold {threshold:g} (the first evaluation at or above it; "
-            "mean +- std over the seeds that reached it):",
-            "",
-            threshold_table(task_df, threshold),
-            "",
-        ]
-        if incomplete:
-            sections += [
-                "Not included (in progress): "
-                + ", ".join(f"{a} seed{k} at {step}" for (a, k), step in sorted(incomplete.items()))
-                + ".",
-                "",
-            ]
-        sections += [
-            "Stability of the learning curves (per run, then mean +- std over seeds):",
-            "",
-            stability_table(task_df),
-            "",
-        ]
-        after = max(args.budgets) // 2
-        for diag in _DIAGNOSTICS:
-            if not (task_df["key"] == diag.key).any():
-                continue
-            _plot_bands(
-                task_df,
-                diag.key,
-                diag.ylabel,
-                f"{task}: {diag.title}",
-                out / f"{diag.name}_{task}.png",
-            )
-            sections += [
-                diag.heading,
-                "",
-                diagnostic_table(task_df, diag.key, after, diag.digits),
-                "",
-            ]
+        sections += _task_section(task, task_df, incomplete, args, out)
     (out / "summary.md").write_text("\n".join(sections))
     print(f"wrote {out}")
     return out
+
+
+def _task_section(task: str, task_df, incomplete: dict, args, out: Path) -> list[str]:
+    """One task's plots (written to ``out``) and its section of ``summary.md``."""
+    _plot_bands(
+        task_df,
+        "eval/return",
+        "evaluation return",
+        f"{task}: evaluation return",
+        out / f"curves_{task}.png",
+    )
+    threshold = default_threshold(task_df) if args.threshold is None else args.threshold
+    _plot_threshold(
+        task_df,
+        threshold,
+        f"{task}: steps to return {threshold:g}",
+        out / f"steps_to_threshold_{task}.png",
+    )
+    complete = sorted(set(zip(task_df["algo"], task_df["seed"], strict=True)))
+    sections = [
+        f"## {task}",
+        "",
+        "Complete runs: " + ", ".join(f"{a} seed{k}" for a, k in complete) + ".",
+        "",
+        summary_table(task_df, args.budgets),
+        "",
+        f"Scores (each run's mean over its last {args.last} evaluations), a bootstrap "
+        f"confidence interval over seeds and Welch's t-test against `{args.reference}`:",
+        "",
+        significance_table(task_df, args.reference, args.last),
+        "",
+        f"Steps to the threshold {threshold:g} (the first evaluation at or above it; "
+        "mean +- std over the seeds that reached it):",
+        "",
+        threshold_table(task_df, threshold),
+        "",
+    ]
+    if incomplete:
+        sections += [
+            "Not included (in progress): "
+            + ", ".join(f"{a} seed{k} at {step}" for (a, k), step in sorted(incomplete.items()))
+            + ".",
+            "",
+        ]
+    sections += [
+        "Stability of the learning curves (per run, then mean +- std over seeds):",
+        "",
+        stability_table(task_df),
+        "",
+    ]
+    return sections + _diagnostic_sections(task, task_df, max(args.budgets) // 2, out)
+
+
+def _diagnostic_sections(task: str, task_df, after: int, out: Path) -> list[str]:
+    """The plot and table of each diagnostic the task's runs logged."""
+    sections = []
+    for diag in _DIAGNOSTICS:
+        if not (task_df["key"] == diag.key).any():
+            continue
+        _plot_bands(
+            task_df,
+            diag.key,
+            diag.ylabel,
+            f"{task}: {diag.title}",
+            out / f"{diag.name}_{task}.png",
+        )
+        sections += [
+            diag.heading,
+            "",
+            diagnostic_table(task_df, diag.key, after, diag.digits),
+            "",
+        ]
+    return sections
 
 
 if __name__ == "__main__":
