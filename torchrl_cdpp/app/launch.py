@@ -97,8 +97,7 @@ def _resolve_auto_mc_dtype(cfg: DictConfig) -> None:
     """
     if OmegaConf.select(cfg, "algo.mc_dtype") != "auto":
         return
-    from torchrl_cdpp.app.devices import resolve_mc_dtype
-    from torchrl_cdpp.app.trainer import resolve_device
+    from torchrl_cdpp.app.devices import resolve_device, resolve_mc_dtype
 
     dtype = resolve_mc_dtype("auto", resolve_device(cfg.device), log=True)
     cfg.algo.mc_dtype = str(dtype).removeprefix("torch.")
