@@ -7,6 +7,7 @@ import itertools
 import re
 from pathlib import Path
 
+import pandas as pd
 import pytest
 import yaml
 from hydra import compose, initialize_config_dir
@@ -322,8 +323,10 @@ def test_the_sweep_runs_the_training_app_on_a_metric_it_logs() -> None:
     spec = _sweep()
     assert (ROOT / spec["program"]).is_file()
     assert spec["method"] == "grid" and spec["metric"]["goal"] in ("maximize", "minimize")
-    # The metric is one the trainer logs, and W&B passes Hydra overrides without dashes.
-    assert f'"{spec["metric"]["name"]}"' in (ROOT / "torchrl_cdpp/app/trainer.py").read_text()
+    # The metric is one a training run logs (the metrics.csv of a recorded CDPP run), and W&B
+    # passes Hydra overrides without dashes.
+    logged = pd.read_csv(ROOT / "tests/data/behaviour/cdpp/metrics.csv")["key"]
+    assert spec["metric"]["name"] in set(logged)
     assert spec["command"] == ["${env}", "python", "${program}", "${args_no_hyphens}"]
 
 
