@@ -322,8 +322,8 @@ def test_the_sweep_runs_the_training_app_on_a_metric_it_logs() -> None:
     spec = _sweep()
     assert (ROOT / spec["program"]).is_file()
     assert spec["method"] == "grid" and spec["metric"]["goal"] in ("maximize", "minimize")
-    # The metric is one the trainer logs, and W&B passes Hydra overrides without dashes.
-    assert f'"{spec["metric"]["name"]}"' in (ROOT / "torchrl_cdpp/app/trainer.py").read_text()
+    # The metric is one the trainer's steps log, and W&B passes Hydra overrides without dashes.
+    assert f'"{spec["metric"]["name"]}"' in (ROOT / "torchrl_cdpp/app/steps.py").read_text()
     assert spec["command"] == ["${env}", "python", "${program}", "${args_no_hyphens}"]
 
 
