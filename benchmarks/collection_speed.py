@@ -18,8 +18,9 @@ import torch
 from omegaconf import OmegaConf
 
 from torchrl_cdpp.app.agents import make_agent
+from torchrl_cdpp.app.algorithms import CDPPConfig
 from torchrl_cdpp.app.collectors import make_collector
-from torchrl_cdpp.app.config import CDPPConfig, Config
+from torchrl_cdpp.app.config import Config
 from torchrl_cdpp.app.envs import make_env
 
 SETTINGS = [

@@ -39,7 +39,13 @@ from pathlib import Path
 import pandas as pd
 
 ROOT = Path(__file__).resolve().parents[1]
-ALGOS = ("cdpp", "cdpp_b", "ddpg", "td3", "sac")
+
+
+def registered_algorithms() -> list[str]:
+    """The default ``--algos``: every algorithm of the app's registry, under its own preset."""
+    from torchrl_cdpp.app.algorithms import names
+
+    return list(names())
 
 
 def finished(run_dir: Path, frames: int) -> bool:
@@ -124,13 +130,14 @@ def record_pin(args) -> None:
         f.write(f"{stamp} code={code_commit()} root={ROOT} argv={shlex.join(sys.argv[1:])}\n")
 
 
-def main() -> None:
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The command line; ``--algos`` defaults to the registry's algorithms."""
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--suite", required=True)
     parser.add_argument("--task", default="cheetah-run")
-    parser.add_argument("--algos", nargs="+", default=list(ALGOS))
+    parser.add_argument("--algos", nargs="+", default=None, help="default: every algorithm")
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument("--frames", type=int, default=100_000)
     parser.add_argument("--eval-iter", type=int, default=5000)
@@ -149,7 +156,9 @@ def main() -> None:
         help="dump replay buffers here with the checkpoints (outside the tree)",
     )
     parser.add_argument("overrides", nargs="*", help="extra Hydra overrides for every run")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
+    if args.algos is None:
+        args.algos = registered_algorithms()
     args.results = args.results.expanduser().resolve()
     if args.buffer_cache is not None:
         args.buffer_cache = args.buffer_cache.expanduser().resolve()
@@ -158,6 +167,11 @@ def main() -> None:
     if unknown:
         known = sorted(p.stem for p in (ROOT / "conf" / "algo").glob("*.yaml"))
         parser.error(f"--algos: unknown preset(s) {unknown}; the presets are {known}")
+    return args
+
+
+def main() -> None:
+    args = parse_args()
     record_pin(args)
     # Seed-major order: every algorithm gets seed 0 before any gets seed 1.
     work = [(algo, seed) for seed in args.seeds for algo in args.algos]

@@ -5,7 +5,7 @@
     python examples/cdpp.py resume=outputs/<date>/<run>
     python examples/cdpp.py -m algo.eta=0.15,0.05,0.005,0.0005 seed=0,1,2
 
-Every key is documented in conf/ and torchrl_cdpp/app/config.py.
+Every key is documented in conf/, torchrl_cdpp/app/config.py and torchrl_cdpp/app/algorithms/.
 """
 
 import hydra

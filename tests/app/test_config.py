@@ -13,15 +13,20 @@ from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 from omegaconf import DictConfig, OmegaConf
 
-from torchrl_cdpp.app.config import (
-    ALGO_SCHEMAS,
+from torchrl_cdpp.app.algorithms import (
+    ALGORITHMS,
+    DDPG,
     CDPPConfig,
+    DDPGConfig,
+    resolve_cdpp_temperatures,
+    resolve_defaults,
+    schemas,
+)
+from torchrl_cdpp.app.config import (
     Config,
     ConfigError,
-    DDPGConfig,
     config_dir,
     register_configs,
-    resolve_cdpp_temperatures,
     validate_config,
 )
 from torchrl_cdpp.temperature import PAPER_ETA
@@ -70,7 +75,7 @@ def test_algo_presets_are_their_schema_with_their_own_values(preset: str) -> Non
 
     path = CONF / "algo" / f"{preset}.yaml"
     own = _yaml(path)
-    schema = ALGO_SCHEMAS[own["name"]]
+    schema = schemas()[own["name"]]
     (listed,) = [d for d in OmegaConf.load(path).defaults if d != "_self_"]
     stored = ConfigStore.instance().repo["algo"][f"{listed}.yaml"].node
     assert OmegaConf.get_type(stored) is schema
@@ -111,12 +116,14 @@ def test_the_papers_temperatures_are_one_override_away(overrides) -> None:
 
 
 def test_explicit_temperatures_are_kept_and_baselines_untouched() -> None:
+    # resolve_defaults: each algorithm's own hook (CDPP's is resolve_cdpp_temperatures).
     cfg = compose_cfg("env=cheetah-run", "algo.eta=0.2")
-    resolve_cdpp_temperatures(cfg)
+    resolve_defaults(cfg)
     assert (cfg.algo.eta, cfg.algo.beta) == (0.2, "auto")
-    cfg = compose_cfg("env=cheetah-run", "algo=ddpg")
-    resolve_cdpp_temperatures(cfg)
-    assert OmegaConf.to_object(cfg.algo) == DDPGConfig()
+    for name in ("ddpg", "td3", "sac"):
+        cfg = compose_cfg("env=cheetah-run", f"algo={name}")
+        resolve_defaults(cfg)
+        assert OmegaConf.to_object(cfg.algo) == schemas()[name]()
 
 
 def test_the_saved_config_records_the_resolved_temperatures(tmp_path) -> None:
@@ -379,7 +386,7 @@ def test_validate_evaluate_config_rejects(tmp_path, kwargs, message) -> None:
 
 def test_a_subclass_that_changes_a_default_keeps_the_base_rule() -> None:
     # DDPGConfig writes `tau: float = 1e-3`; the range comes from AlgoConfig's setting().
-    from torchrl_cdpp.app.config import AlgoConfig
+    from torchrl_cdpp.app.algorithms import AlgoConfig
 
     assert "rule" not in DDPGConfig.__dataclass_fields__["tau"].metadata
     assert "rule" in AlgoConfig.__dataclass_fields__["tau"].metadata
@@ -392,6 +399,7 @@ def test_a_field_without_a_rule_is_a_programming_error(monkeypatch) -> None:
     class Loose(DDPGConfig):
         extra: int = 3
 
-    monkeypatch.setitem(ALGO_SCHEMAS, "ddpg", Loose)  # the schema is looked up by algo.name
+    # The schema is looked up in the registry by algo.name.
+    monkeypatch.setitem(ALGORITHMS, "ddpg", DDPG(config=Loose))
     with pytest.raises(TypeError, match="Loose.extra declares no Rule"):
         validate_config(Config(algo=Loose()))

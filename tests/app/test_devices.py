@@ -9,7 +9,8 @@ from torchrl.data import Bounded
 
 from torchrl_cdpp.app import config
 from torchrl_cdpp.app.agents import make_agent
-from torchrl_cdpp.app.config import CDPPConfig, Config
+from torchrl_cdpp.app.algorithms import CDPPConfig, cdpp
+from torchrl_cdpp.app.config import Config
 from torchrl_cdpp.app.devices import (
     MC_DTYPE_NAMES,
     bf16_matmul_units,
@@ -80,7 +81,7 @@ def test_auto_logs_its_choice_once(capsys):
 
 
 def test_config_names_match_the_resolver():
-    assert config.MC_DTYPES == (*MC_DTYPE_NAMES, "auto")
+    assert cdpp.MC_DTYPES == (*MC_DTYPE_NAMES, "auto")
     assert CDPPConfig().mc_dtype == "float32"  # the app's default stays float32
 
 

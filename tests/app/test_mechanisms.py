@@ -6,7 +6,8 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from torchrl_cdpp.app.config import CDPPConfig, Config, EnvConfig
+from torchrl_cdpp.app.algorithms import CDPPConfig
+from torchrl_cdpp.app.config import Config, EnvConfig
 from torchrl_cdpp.app.diagnostics import InertMechanismWarning
 from torchrl_cdpp.app.steps import make_replay_buffer
 

@@ -12,7 +12,7 @@ import pandas as pd
 import pytest
 import torch
 
-from torchrl_cdpp.app.agents import ALGORITHMS
+from torchrl_cdpp.app.algorithms import names
 from torchrl_cdpp.app.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -221,7 +221,7 @@ _COMPILED_RUN_ARGS = {"cdpp": ["algo.num_samples=4", "algo.eta=auto", "algo.beta
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("algo", sorted(ALGORITHMS))
+@pytest.mark.parametrize("algo", names())
 def test_compile_true_compiles_both_update_steps_and_trains(tmp_path, algo):
     # 400 learning frames at 0.05 updates per frame: 20 updates, 5 per batch (TD3: 2 actor steps).
     args = ["env=Pendulum-v1", f"algo={algo}", "compile=true", "optim.utd_ratio=0.05"]

@@ -16,7 +16,8 @@ from omegaconf import OmegaConf
 from tensordict import TensorDict
 from torchrl.data import Bounded
 
-from torchrl_cdpp.app.agents import ALGORITHMS, Agent, make_agent
+from torchrl_cdpp.app.agents import Agent, make_agent
+from torchrl_cdpp.app.algorithms import names
 from torchrl_cdpp.app.launch import config_with_current_defaults
 from torchrl_cdpp.app.steps import mean_over_updates
 
@@ -110,7 +111,7 @@ def test_td3_updates_actor_and_targets_every_second_update_compiled():
     assert_td3_cadence(agent)
 
 
-@pytest.mark.parametrize("name", sorted(ALGORITHMS))
+@pytest.mark.parametrize("name", names())
 def test_the_actor_moves_on_every_policy_delay_th_update(name):
     agent = make(name)
     for n in range(1, 2 * agent.policy_delay + 1):
@@ -123,7 +124,7 @@ def test_the_actor_moves_on_every_policy_delay_th_update(name):
         assert agent.loss_keys["critic"] in out.keys()
 
 
-@pytest.mark.parametrize("name", sorted(ALGORITHMS))
+@pytest.mark.parametrize("name", names())
 def test_the_same_seed_gives_the_same_parameters(name):
     def run() -> dict:
         torch.manual_seed(0)
@@ -180,7 +181,7 @@ def _record_clipped_norms(agent: Agent) -> dict[str, list[float]]:
     return norms
 
 
-@pytest.mark.parametrize("name", sorted(ALGORITHMS))
+@pytest.mark.parametrize("name", names())
 def test_max_grad_norm_clips_each_network_before_its_step(name):
     max_norm = 1e-4
     torch.manual_seed(0)

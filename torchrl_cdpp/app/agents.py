@@ -1,8 +1,13 @@
-"""Agents of the training app: networks, loss, exploration policy, optimisers and the update.
+"""The agent of the training app: the loss, exploration policy, optimisers and the update.
 
-One small builder per algorithm says how to make its loss and its exploration policy; the
-networks, the optimisers and the update step are shared (BenchMARL's layout). Adding an
-algorithm is a builder, a config dataclass and a YAML file.
+What differs between algorithms lives in each algorithm's object (:mod:`torchrl_cdpp.app.algorithms`,
+one module each: its config schema, loss, exploration policy, parameter groups, policy delay,
+value predictor and the two halves of its loss); the networks (:mod:`torchrl_cdpp.app.networks`),
+the optimisers and the two-step update here are shared (BenchMARL's layout). :func:`make_agent`
+looks ``cfg.algo.name`` up in the registry. Adding an algorithm is one module under
+``torchrl_cdpp/app/algorithms/`` (a config dataclass and an
+:class:`~torchrl_cdpp.app.algorithms.Algorithm` subclass, registered) and one
+``conf/algo/<name>.yaml``; nothing here changes (``tests/app/test_registry.py`` adds one).
 """
 
 from __future__ import annotations
@@ -12,296 +17,36 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import (
-    NormalParamExtractor,
-    TensorDictModule,
-    TensorDictModuleBase,
-    TensorDictSequential,
-)
+from tensordict.nn import TensorDictModuleBase
 from torch import nn
 from torchrl.data import Bounded
-from torchrl.modules import (
-    MLP,
-    Actor,
-    AdditiveGaussianModule,
-    ProbabilisticActor,
-    TanhModule,
-    TanhNormal,
-    ValueOperator,
-)
-from torchrl.objectives import DDPGLoss, LossModule, SACLoss, SoftUpdate, TD3Loss
+from torchrl.objectives import LossModule, SoftUpdate
 
-from torchrl_cdpp import BoltzmannSamplingActor, CDPPLoss
-from torchrl_cdpp.app.config import resolve_cdpp_temperatures
-from torchrl_cdpp.app.devices import compile_with_eager_random, resolve_mc_dtype
+from torchrl_cdpp import BoltzmannSamplingActor
+from torchrl_cdpp.app.algorithms import ALGORITHMS, Algorithm, get_algorithm
+from torchrl_cdpp.app.devices import compile_with_eager_random
+from torchrl_cdpp.app.networks import make_actor, make_critic, make_stochastic_actor
 from torchrl_cdpp.temperature import AutoTemperature
 
 __all__ = [
     "ALGORITHMS",
     "Agent",
-    "AlgorithmSpec",
     "make_actor",
     "make_agent",
     "make_critic",
     "make_stochastic_actor",
 ]
 
-_ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
-
-
-def make_actor(
-    n_obs: int, action_spec: Bounded, hidden_sizes: list[int], activation: str = "relu"
-) -> TensorDictSequential:
-    """The deterministic actor mu: an MLP whose tanh output is scaled to the action bounds."""
-    n_act = action_spec.shape[-1]
-    mlp = MLP(
-        in_features=n_obs,
-        out_features=n_act,
-        num_cells=list(hidden_sizes),
-        activation_class=_ACTIVATIONS[activation],
-    )
-    return TensorDictSequential(
-        Actor(mlp, in_keys=["observation"], out_keys=["param"]),
-        TanhModule(in_keys=["param"], out_keys=["action"], spec=action_spec),
-    )
-
-
-def make_critic(
-    n_obs: int, n_act: int, hidden_sizes: list[int], activation: str = "relu"
-) -> ValueOperator:
-    """The critic Psi(s, a) (a Q-network for DDPG): an MLP on the concatenated state and action."""
-    mlp = MLP(
-        in_features=n_obs + n_act,
-        out_features=1,
-        num_cells=list(hidden_sizes),
-        activation_class=_ACTIVATIONS[activation],
-    )
-    return ValueOperator(mlp, in_keys=["observation", "action"])
-
-
-def _cdpp_loss(algo, actor, critic, action_spec) -> LossModule:
-    # The target's critic runs on the learner's device, where the critic's parameters are; the
-    # exploration policy (BoltzmannSamplingActor.from_loss) stays in float32 whatever this is.
-    device = next(critic.parameters()).device
-    mc_dtype = resolve_mc_dtype(algo.mc_dtype, device, log=True)
-    loss = CDPPLoss(
-        actor,
-        critic,
-        action_spec=action_spec,
-        eta=algo.eta,
-        eta_target_entropy=algo.eta_target_entropy,
-        num_samples=algo.num_samples,
-        noise_std=algo.noise_std,
-        alpha=algo.alpha,
-        operator=algo.operator,
-        mc_dtype=mc_dtype,
-    )
-    loss.make_value_estimator(gamma=algo.gamma)
-    return loss
-
-
-def _cdpp_policy(algo, loss, actor, action_spec) -> TensorDictModuleBase:
-    # Algorithm 2: Boltzmann sampling around the target actor, scored by the target critic.
-    return BoltzmannSamplingActor.from_loss(
-        loss,
-        use_target=algo.policy_use_target,
-        num_samples=algo.policy_num_samples,
-        noise_std=algo.policy_noise_std,
-        beta=algo.beta,
-        beta_target_entropy=algo.beta_target_entropy,
-    )
-
-
-def _ddpg_loss(algo, actor, critic, action_spec) -> LossModule:
-    # The paper's DDPG baseline keeps target copies of both networks.
-    loss = DDPGLoss(actor, critic, delay_actor=True, delay_value=True)
-    loss.make_value_estimator(gamma=algo.gamma)
-    return loss
-
-
-def _ddpg_policy(algo, loss, actor, action_spec) -> TensorDictModuleBase:
-    noise = AdditiveGaussianModule(
-        spec=action_spec,
-        sigma_init=float(algo.exploration_noise_std),
-        sigma_end=float(algo.exploration_noise_std),
-        annealing_num_steps=1,
-    )
-    return TensorDictSequential(actor, noise)
-
-
-def _td3_loss(algo, actor, critic, action_spec) -> LossModule:
-    loss = TD3Loss(
-        actor,
-        critic,
-        action_spec=action_spec,
-        num_qvalue_nets=2,
-        policy_noise=algo.policy_noise,
-        noise_clip=algo.noise_clip,
-    )
-    loss.make_value_estimator(gamma=algo.gamma)
-    return loss
-
-
-def make_stochastic_actor(
-    n_obs: int, action_spec: Bounded, hidden_sizes: list[int], activation: str = "relu"
-) -> ProbabilisticActor:
-    """SAC's actor: a tanh-squashed Gaussian within the action bounds; its mode at evaluation."""
-    n_act = action_spec.shape[-1]
-    mlp = MLP(
-        in_features=n_obs,
-        out_features=2 * n_act,
-        num_cells=list(hidden_sizes),
-        activation_class=_ACTIVATIONS[activation],
-    )
-    module = TensorDictModule(
-        nn.Sequential(mlp, NormalParamExtractor()),
-        in_keys=["observation"],
-        out_keys=["loc", "scale"],
-    )
-    return ProbabilisticActor(
-        module,
-        in_keys=["loc", "scale"],
-        spec=action_spec,
-        distribution_class=TanhNormal,
-        distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high},
-        return_log_prob=False,
-    )
-
-
-def _sac_loss(algo, actor, critic, action_spec) -> LossModule:
-    loss = SACLoss(
-        actor,
-        critic,
-        num_qvalue_nets=2,
-        action_spec=action_spec,
-        alpha_init=algo.alpha_init,
-        target_entropy="auto",
-    )
-    loss.make_value_estimator(gamma=algo.gamma)
-    return loss
-
-
-def _own_policy(algo, loss, actor, action_spec) -> TensorDictModuleBase:
-    # SAC explores by sampling its own stochastic actor (ExplorationType.RANDOM).
-    return actor
-
-
-# -- loss terms of the split update ----------------------------------------------------------
-# Each pair replaces one ``loss(batch)`` call by its two halves, with the losses' own per-term
-# methods: the critic's terms (which write the batch's ``td_error``, as ``forward`` does) and
-# the actor's. They return plain dicts of tensors; the Agent detaches them.
-
-
-def _value_terms(loss, batch: TensorDictBase) -> dict[str, torch.Tensor]:
-    """DDPGLoss: ``loss_value`` and its diagnostics, as ``DDPGLoss.forward`` returns them."""
-    loss_value, metadata = loss.loss_value(batch)
-    return {"loss_value": loss_value, **metadata}
-
-
-def _cdpp_value_terms(loss, batch: TensorDictBase) -> dict[str, torch.Tensor]:
-    """CDPPLoss: as DDPG, after ``forward``'s check that the batch has every entry it reads."""
-    loss._check_in_keys(batch)
-    return _value_terms(loss, batch)
-
-
-def _actor_terms(loss, batch: TensorDictBase) -> dict[str, torch.Tensor]:
-    """DDPGLoss / CDPPLoss: ``-Psi(s, mu(s))`` with the critic detached."""
-    loss_actor, metadata = loss.loss_actor(batch)
-    return {"loss_actor": loss_actor, **metadata}
-
-
-def _td3_value_terms(loss, batch: TensorDictBase) -> dict[str, torch.Tensor]:
-    """TD3Loss.value_loss; the priority is the larger Q-network's squared error, as forward's."""
-    loss_qvalue, metadata = loss.value_loss(batch)
-    batch.set(loss.tensor_keys.priority, metadata.pop("td_error").detach().max(0)[0])
-    return {"loss_qvalue": loss_qvalue, **metadata}
-
-
-def _td3_actor_terms(loss, batch: TensorDictBase) -> dict[str, torch.Tensor]:
-    """TD3Loss.actor_loss: ``-Q_1(s, mu(s))`` with the Q-networks detached."""
-    loss_actor, metadata = loss.actor_loss(batch)
-    return {"loss_actor": loss_actor, **metadata}
-
-
-# What SACLoss.forward clears for torch.compile after its terms (TensorDict weak references).
-_SAC_PARAMS = (
-    "actor_network_params",
-    "qvalue_network_params",
-    "target_actor_network_params",
-    "target_qvalue_network_params",
-)
-
-
-def _sac_value_terms(loss, batch: TensorDictBase) -> dict[str, torch.Tensor]:
-    """SACLoss (version 2: no state-value network, the app's) Q-loss; forward's ``td_error``."""
-    loss_qvalue, metadata = loss.qvalue_v2_loss(batch)
-    batch.set(loss.tensor_keys.priority, metadata["td_error"])
-    loss._clear_weakrefs(batch, *_SAC_PARAMS)
-    return {"loss_qvalue": loss_qvalue}
-
-
-def _sac_actor_terms(loss, batch: TensorDictBase) -> dict[str, torch.Tensor]:
-    """SAC's actor and temperature losses, reduced and reported as ``SACLoss.forward`` does."""
-    loss_actor, metadata = loss.actor_loss(batch)
-    log_prob = metadata["log_prob"]
-    weights = loss._maybe_get_priority_weight(batch)
-    loss_alpha = loss._reduce_loss(loss.alpha_loss(log_prob), tensordict=batch, weights=weights)
-    loss._clear_weakrefs(batch, *_SAC_PARAMS)
-    return {
-        "loss_actor": loss_actor,
-        "loss_alpha": loss_alpha,
-        "alpha": loss._alpha,
-        "entropy": -log_prob.mean(),
-    }
-
-
-@dataclass(frozen=True)
-class AlgorithmSpec:
-    """How an algorithm builds its networks, loss and exploration policy, and what it optimises."""
-
-    make_loss: Callable  # (algo_cfg, actor, critic, action_spec) -> LossModule
-    make_policy: Callable  # (algo_cfg, loss, actor, action_spec) -> exploration policy
-    make_actor: Callable = make_actor  # (n_obs, action_spec, hidden_sizes, activation)
-    # The split update's halves, (loss, batch) -> {name: tensor}: the critic's terms (its loss
-    # under critic_loss_key, the diagnostics) and the actor's (loss_actor; SAC: loss_alpha).
-    critic_terms: Callable = _value_terms
-    actor_terms: Callable = _actor_terms
-    critic_loss_key: str = "loss_value"
-    critic_params: str = "value_network_params"  # the loss's attribute holding the critic
-
-
-#: The algorithms of the app, by ``algo.name``.
-ALGORITHMS: dict[str, AlgorithmSpec] = {
-    "cdpp": AlgorithmSpec(_cdpp_loss, _cdpp_policy, critic_terms=_cdpp_value_terms),
-    "cdpp_b": AlgorithmSpec(_cdpp_loss, _cdpp_policy, critic_terms=_cdpp_value_terms),
-    "ddpg": AlgorithmSpec(_ddpg_loss, _ddpg_policy),
-    "td3": AlgorithmSpec(
-        _td3_loss,
-        _ddpg_policy,
-        critic_terms=_td3_value_terms,
-        actor_terms=_td3_actor_terms,
-        critic_loss_key="loss_qvalue",
-        critic_params="qvalue_network_params",
-    ),
-    "sac": AlgorithmSpec(
-        _sac_loss,
-        _own_policy,
-        make_actor=make_stochastic_actor,
-        critic_terms=_sac_value_terms,
-        actor_terms=_sac_actor_terms,
-        critic_loss_key="loss_qvalue",
-        critic_params="qvalue_network_params",
-    ),
-}
-
 
 @dataclass
 class Agent:
     """Everything that learns: the loss (networks and targets), optimisers and target updater.
 
-    ``optimizers`` maps ``"actor"``, ``"critic"`` and, for SAC, ``"alpha"`` to Adam optimisers;
-    ``loss_keys`` maps the same names to the loss terms they minimise. ``critic_terms`` and
-    ``actor_terms`` compute the two halves of the loss (:class:`AlgorithmSpec`).
+    ``optimizers`` maps the algorithm's parameter groups (``"actor"``, ``"critic"`` and, for
+    SAC, ``"alpha"``: :meth:`Algorithm.param_groups`) to Adam optimisers; ``loss_keys`` maps
+    the same names to the loss terms they minimise. ``critic_terms`` and ``actor_terms``
+    compute the two halves of the loss, and ``value_predictor`` the online critic's value
+    (the algorithm's methods of those names).
 
     An update is two steps, in the paper's order (Algorithm 3: the critic, then the actor with
     the gradient of the updated critic, then the targets), Fujimoto's TD3 and LeanRL's:
@@ -321,6 +66,7 @@ class Agent:
     critic_params: TensorDictBase
     critic_terms: Callable[[LossModule, TensorDictBase], dict]
     actor_terms: Callable[[LossModule, TensorDictBase], dict]
+    value_predictor: Callable[[LossModule, TensorDictBase], torch.Tensor]
     policy_delay: int = 1
     max_grad_norm: float | None = None
 
@@ -436,10 +182,7 @@ class Agent:
     def predict_value(self, tensordict: TensorDictBase) -> torch.Tensor:
         """The online critic's Psi(s, a) (first Q-network for TD3 / SAC) on given state-actions."""
         td = tensordict.select("observation", "action").clone(False)
-        if hasattr(self.loss, "qvalue_network"):
-            with self.critic_params[0].to_module(self.loss.qvalue_network):
-                return self.loss.qvalue_network(td)["state_action_value"].squeeze(-1)
-        return self.loss.value_network(td)["state_action_value"].squeeze(-1)
+        return self.value_predictor(self.loss, td)
 
     def _policy_temperatures(self) -> dict[str, AutoTemperature]:
         # The exploration policy's own state (beta="auto"); its networks are the loss's.
@@ -485,39 +228,36 @@ def _compiled(step: Callable, cudagraphs: bool, device: torch.device) -> Callabl
 
 def make_agent(cfg, n_obs: int, action_spec: Bounded, device: torch.device) -> Agent:
     """Builds the agent named by ``cfg.algo.name`` for a task's observation size and actions."""
-    resolve_cdpp_temperatures(cfg)  # a no-op for a config from prepare_run or a checkpoint
+    algorithm: Algorithm = get_algorithm(cfg.algo.name)
+    algorithm.resolve_defaults(cfg)  # a no-op for a config from prepare_run or a checkpoint
     algo, net = cfg.algo, cfg.network
-    spec = ALGORITHMS[algo.name]
     action_spec = action_spec.to(device)
-    actor = spec.make_actor(n_obs, action_spec, net.hidden_sizes, net.activation).to(device)
-    critic = make_critic(n_obs, action_spec.shape[-1], net.hidden_sizes, net.activation)
+    actor = algorithm.make_actor(n_obs, action_spec, net).to(device)
+    critic = algorithm.make_critic(n_obs, action_spec.shape[-1], net)
     critic = critic.to(device)
-    loss = spec.make_loss(algo, actor, critic, action_spec)
+    loss = algorithm.make_loss(algo, actor, critic, action_spec)
     # The updater first: a loss warns when its target parameters are read without one.
     updater = SoftUpdate(loss, tau=algo.tau)
-    policy = spec.make_policy(algo, loss, actor, action_spec)
-    critic_params = getattr(loss, spec.critic_params)
+    policy = algorithm.make_policy(algo, loss, actor, action_spec)
+    groups = algorithm.param_groups(algo, loss)
+    if list(groups)[:2] != ["actor", "critic"]:
+        raise ValueError(f"{algorithm!r}: param_groups must start with 'actor' and 'critic'")
     # fused=True: one kernel for the whole parameter list instead of a loop of small ops.
     optimizers = {
-        "actor": torch.optim.Adam(
-            loss.actor_network_params.values(True, True), lr=algo.actor_lr, fused=True
-        ),
-        "critic": torch.optim.Adam(critic_params.values(True, True), lr=algo.critic_lr, fused=True),
+        name: torch.optim.Adam(group.params, lr=group.lr, fused=group.fused)
+        for name, group in groups.items()
     }
-    loss_keys = {"actor": "loss_actor", "critic": spec.critic_loss_key}
-    if algo.name == "sac":
-        optimizers["alpha"] = torch.optim.Adam([loss.log_alpha], lr=algo.alpha_lr)
-        loss_keys["alpha"] = "loss_alpha"
     return Agent(
         loss=loss,
         updater=updater,
         exploration_policy=policy,
         eval_policy=actor,
         optimizers=optimizers,
-        loss_keys=loss_keys,
-        critic_params=critic_params,
-        critic_terms=spec.critic_terms,
-        actor_terms=spec.actor_terms,
-        policy_delay=int(getattr(algo, "policy_delay", 1)),
+        loss_keys={name: group.loss_key for name, group in groups.items()},
+        critic_params=algorithm.critic_parameters(loss),
+        critic_terms=algorithm.critic_terms,
+        actor_terms=algorithm.actor_terms,
+        value_predictor=algorithm.predict_value,
+        policy_delay=algorithm.policy_delay(algo),
         max_grad_norm=cfg.optim.max_grad_norm,
     )

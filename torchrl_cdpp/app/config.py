@@ -9,7 +9,11 @@ that relate several keys are the functions of :data:`CROSS_FIELD_RULES`. :func:`
 runs both and raises :class:`ConfigError` with a one-line ``key=value is invalid: what is
 allowed`` message.
 
+The algorithms' schemas (``algo``) live with the algorithms, in :mod:`torchrl_cdpp.app.algorithms`,
+whose registry this module reads (lazily, inside functions: it imports no algorithm).
+
 Example:
+    >>> from torchrl_cdpp.app.algorithms import CDPPConfig
     >>> cfg = Config(algo=CDPPConfig(eta=-1.0))
     >>> validate_config(cfg)
     Traceback (most recent call last):
@@ -30,27 +34,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NoReturn
 
-from torchrl_cdpp.operators import OPERATORS as _OPERATOR_FUNCTIONS
-from torchrl_cdpp.temperature import (
-    AUTO,
-    BETA_TARGET_ENTROPY,
-    ETA_TARGET_ENTROPY,
-    PAPER_BETA,
-    PAPER_ETA,
-)
+from torchrl_cdpp.temperature import AUTO
 
 __all__ = [
-    "ALGO_SCHEMAS",
     "CROSS_FIELD_RULES",
-    "AlgoConfig",
-    "CDPPConfig",
     "CheckpointConfig",
     "CollectorConfig",
     "Config",
     "ConfigError",
-    "DDPGConfig",
-    "SACConfig",
-    "TD3Config",
     "EnvConfig",
     "EvaluateConfig",
     "LoggerConfig",
@@ -60,7 +51,6 @@ __all__ = [
     "Rule",
     "config_dir",
     "register_configs",
-    "resolve_cdpp_temperatures",
     "setting",
     "validate_config",
     "validate_evaluate_config",
@@ -70,9 +60,6 @@ __all__ = [
 MISSING: Any = "???"
 
 ENV_BACKENDS = ("auto", "dm_control", "gym")
-CDPP_NAMES = ("cdpp", "cdpp_b")
-OPERATORS = tuple(_OPERATOR_FUNCTIONS)  # algo.operator: the core's soft maximums
-MC_DTYPES = ("float32", "bfloat16", "auto")  # algo.mc_dtype; auto: torchrl_cdpp.app.devices
 COLLECTOR_KINDS = ("sync", "multi_sync", "multi_async", "ray")
 ACTIVATIONS = ("relu", "tanh", "elu")
 LOGGER_BACKENDS = ("csv", "wandb", "tensorboard", "none")
@@ -137,7 +124,7 @@ class Rule:
     def admits(self, value: Any, kind: Any, nullable: bool) -> bool:
         """Whether ``value`` is allowed for a field of type ``kind`` (``nullable``: may be null)."""
         if value is None:
-            return nullable or self.auto  # a null temperature: resolve_cdpp_temperatures fills it
+            return nullable or self.auto  # a null temperature: the algorithm resolves it
         if self.choices is not None:
             return value in self._choices()
         if self.auto:
@@ -207,85 +194,6 @@ class EnvConfig:
 
 
 @dataclass
-class AlgoConfig:
-    """Settings shared by every algorithm; subclasses fill in the defaults."""
-
-    name: str = setting(MISSING, choices=lambda: tuple(ALGO_SCHEMAS))
-    gamma: float = setting(0.99, gt=0, le=1)
-    tau: float = setting(MISSING, gt=0, le=1)
-    actor_lr: float = setting(MISSING, gt=0)
-    critic_lr: float = setting(MISSING, gt=0)
-
-
-@dataclass
-class CDPPConfig(AlgoConfig):
-    """CDPP and CDPP-B (Boltzmann operator), defaults from the paper's Tables II and III."""
-
-    name: str = "cdpp"
-    tau: float = 5e-3
-    actor_lr: float = 5e-5
-    critic_lr: float = 5e-4
-    # A number, "auto", or null: "auto" on DM Control tasks, the paper's 0.05 on Gymnasium ones
-    # (resolve_cdpp_temperatures; typed Any: OmegaConf has no float-or-string type).
-    eta: Any = setting(None, gt=0, auto=True)
-    # The target of eta=auto.
-    eta_target_entropy: float = setting(ETA_TARGET_ENTROPY, gt=0, lt=1)
-    num_samples: int = setting(30, ge=1)  # Monte Carlo samples for the critic target
-    noise_std: float = setting(0.1, ge=0)  # sampling noise of the critic-target actions
-    alpha: float = setting(1.0, ge=0)  # KL term coefficient
-    operator: str = setting("mellowmax", choices=OPERATORS)
-    # Dtype of the target critic's hidden-to-hidden matmuls on the Monte Carlo sets (CDPPLoss's
-    # mc_dtype): float32, bfloat16, or auto (bfloat16 where the device has bfloat16 matrix
-    # units). float32 until learning-equivalence runs show bfloat16 learns the same.
-    mc_dtype: str = setting("float32", choices=MC_DTYPES)
-    policy_num_samples: int = setting(50, ge=1)
-    policy_noise_std: float = setting(0.1, ge=0)
-    # The Boltzmann policy's: a number, "auto", or null (as eta; paper: 1).
-    beta: Any = setting(None, ge=0, auto=True)
-    # The target of beta=auto.
-    beta_target_entropy: float = setting(BETA_TARGET_ENTROPY, gt=0, lt=1)
-    # Explore with the target networks, as in the paper.
-    policy_use_target: bool = setting(True)
-
-
-@dataclass
-class DDPGConfig(AlgoConfig):
-    """DDPG baseline."""
-
-    name: str = "ddpg"
-    tau: float = 1e-3
-    actor_lr: float = 1e-4
-    critic_lr: float = 1e-3
-    exploration_noise_std: float = setting(0.1, ge=0)
-
-
-@dataclass
-class TD3Config(AlgoConfig):
-    """TD3 baseline (TorchRL TD3Loss) with its usual settings."""
-
-    name: str = "td3"
-    tau: float = 5e-3
-    actor_lr: float = 3e-4
-    critic_lr: float = 3e-4
-    exploration_noise_std: float = setting(0.1, ge=0)
-    policy_noise: float = setting(0.2, ge=0)  # target policy smoothing noise
-    noise_clip: float = setting(0.5, ge=0)
-    policy_delay: int = setting(2, ge=1)  # critic updates per actor (and target) update
-
-
-@dataclass
-class SACConfig(AlgoConfig):
-    """SAC baseline (TorchRL SACLoss) with automatic entropy tuning."""
-
-    name: str = "sac"
-    tau: float = 5e-3
-    actor_lr: float = 3e-4
-    critic_lr: float = 3e-4
-    alpha_lr: float = setting(3e-4, gt=0)
-    alpha_init: float = setting(1.0, gt=0)
-
-
-@dataclass
 class CollectorConfig:
     """Data collection; frame counts are environment steps seen by the agent."""
 
@@ -346,6 +254,7 @@ class Config:
     """The whole run. ``algo`` has no default in Hydra: the ``algo`` group chooses its schema.
 
     Example:
+        >>> from torchrl_cdpp.app.algorithms import DDPGConfig
         >>> Config(algo=DDPGConfig()).algo.actor_lr
         0.0001
     """
@@ -357,7 +266,7 @@ class Config:
     cudagraphs: bool = setting(False)
     env: EnvConfig = field(default_factory=EnvConfig)
     # Typed Any so that the group option (CDPPConfig or DDPGConfig) sets the node's type; the
-    # validation reads the node's schema from ALGO_SCHEMAS by algo.name.
+    # validation reads the node's schema from the algorithm registry by algo.name.
     algo: Any = field(default=MISSING, metadata={"schema": lambda algo: _algo_schema(algo)})
     collector: CollectorConfig = field(default_factory=CollectorConfig)
     replay_buffer: ReplayBufferConfig = field(default_factory=ReplayBufferConfig)
@@ -380,16 +289,6 @@ class EvaluateConfig:
     video_path: str | None = setting(None)  # defaults to <run dir>/videos/evaluate.mp4
 
 
-#: The algorithm schemas by ``algo.name`` (CDPP-B is the CDPP schema with another operator).
-ALGO_SCHEMAS: dict[str, type] = {
-    "cdpp": CDPPConfig,
-    "cdpp_b": CDPPConfig,
-    "ddpg": DDPGConfig,
-    "td3": TD3Config,
-    "sac": SACConfig,
-}
-
-
 def config_dir() -> Path:
     """The ``conf/`` folder of a source checkout (for ``initialize_config_dir``).
 
@@ -404,21 +303,21 @@ def register_configs() -> None:
     """Store the schemas in Hydra's ConfigStore; call before ``hydra.main`` or ``compose``.
 
     ``base_config`` is the primary schema (named first in ``conf/config.yaml``), and each
-    group has a ``*_schema`` entry that its YAML options list in their own defaults.
-    Calling it again is harmless.
+    group has a ``*_schema`` entry that its YAML options list in their own defaults (for
+    ``algo``, each registered algorithm's :attr:`~torchrl_cdpp.app.algorithms.Algorithm.schema_name`).
+    Calling it again is harmless, and needed after registering another algorithm.
 
     Example:
         >>> register_configs()
     """
     from hydra.core.config_store import ConfigStore
 
+    from torchrl_cdpp.app.algorithms import store_schemas
+
     store = ConfigStore.instance()
     store.store(name="base_config", node=Config)
     store.store(group="env", name="env_schema", node=EnvConfig)
-    store.store(group="algo", name="cdpp_schema", node=CDPPConfig)
-    store.store(group="algo", name="ddpg_schema", node=DDPGConfig)
-    store.store(group="algo", name="td3_schema", node=TD3Config)
-    store.store(group="algo", name="sac_schema", node=SACConfig)
+    store_schemas(store)  # each registered algorithm's, group algo
     store.store(group="logger", name="logger_schema", node=LoggerConfig)
     store.store(name="evaluate_config", node=EvaluateConfig)
 
@@ -462,11 +361,13 @@ def _is_list(value: Any) -> bool:
 
 def _algo_schema(algo: Any) -> type:
     """The schema an ``algo`` node follows: by its name (the base schema for an unknown one)."""
+    from torchrl_cdpp.app.algorithms import AlgoConfig, schemas  # the registry
+
     try:
         name = algo.name
     except Exception:  # missing: the base schema's check of algo.name says so
         return AlgoConfig
-    return ALGO_SCHEMAS.get(name, AlgoConfig) if isinstance(name, str) else AlgoConfig
+    return schemas().get(name, AlgoConfig) if isinstance(name, str) else AlgoConfig
 
 
 def _type_of(annotation: Any) -> tuple[Any, bool]:
@@ -595,38 +496,6 @@ CROSS_FIELD_RULES: tuple[Callable[[Any], None], ...] = (
 EVALUATE_RULES: tuple[Callable[[Any], None], ...] = (_checkpoint_exists,)
 
 
-def resolve_cdpp_temperatures(cfg: Any) -> None:
-    """Fills a CDPP config's ``algo.eta`` / ``algo.beta`` left at null, in place.
-
-    Null means: ``"auto"`` on DM Control tasks, whose rewards (at most 1 per step) leave the
-    paper's fixed values inert (docs/MECHANISMS.md), and the paper's values (0.05, 1) on
-    Gymnasium tasks. The task's backend decides, not the env preset's name. Explicit values,
-    and other algorithms, are left as they are.
-
-    Example:
-        >>> cfg = Config(algo=CDPPConfig())
-        >>> resolve_cdpp_temperatures(cfg)
-        >>> cfg.algo.eta, cfg.algo.beta
-        ('auto', 'auto')
-        >>> cfg = Config(env=EnvConfig(name="HalfCheetah-v5"), algo=CDPPConfig(beta=0.5))
-        >>> resolve_cdpp_temperatures(cfg)
-        >>> cfg.algo.eta, cfg.algo.beta
-        (0.05, 0.5)
-    """
-    algo = cfg.algo
-    if getattr(algo, "name", None) not in CDPP_NAMES:
-        return
-    if algo.eta is not None and algo.beta is not None:
-        return
-    from torchrl_cdpp.app.envs import check_env_name
-
-    dm_control = check_env_name(cfg.env.name, cfg.env.backend) == "dm_control"
-    if algo.eta is None:
-        algo.eta = AUTO if dm_control else PAPER_ETA
-    if algo.beta is None:
-        algo.beta = AUTO if dm_control else PAPER_BETA
-
-
 def validate_config(cfg: Any) -> None:
     """Check every value of a :class:`Config` (or the DictConfig Hydra composed from it).
 
@@ -637,6 +506,7 @@ def validate_config(cfg: Any) -> None:
     :func:`torchrl_cdpp.app.render.configure_gl_backend` first when videos are wanted.
 
     Example:
+        >>> from torchrl_cdpp.app.algorithms import CDPPConfig, DDPGConfig
         >>> validate_config(Config(algo=CDPPConfig()))
         >>> validate_config(Config(algo=DDPGConfig(tau=0.0)))
         Traceback (most recent call last):
@@ -653,3 +523,27 @@ def validate_evaluate_config(cfg: Any) -> None:
     _check_fields(cfg, EvaluateConfig)
     for rule in EVALUATE_RULES:
         rule(cfg)
+
+
+# Names that lived here before the algorithm registry (torchrl_cdpp.app.algorithms), kept
+# importable from this module for user code; the project's own code imports them from there.
+_MOVED_TO_ALGORITHMS = (
+    "AlgoConfig",
+    "CDPPConfig",
+    "DDPGConfig",
+    "SACConfig",
+    "TD3Config",
+    "resolve_cdpp_temperatures",
+)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _MOVED_TO_ALGORITHMS:
+        from torchrl_cdpp.app import algorithms
+
+        return getattr(algorithms, name)
+    if name == "ALGO_SCHEMAS":  # the schemas by algo.name, as the registry has them now
+        from torchrl_cdpp.app.algorithms import schemas
+
+        return schemas()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

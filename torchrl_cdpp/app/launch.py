@@ -10,7 +10,8 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from torchrl_cdpp.app.config import ConfigError, resolve_cdpp_temperatures, validate_config
+from torchrl_cdpp.app.algorithms import resolve_defaults, schemas
+from torchrl_cdpp.app.config import ConfigError, validate_config
 
 __all__ = ["RESUMABLE_KEYS", "config_with_current_defaults", "main", "prepare_run"]
 
@@ -32,15 +33,16 @@ def _override_keys(overrides: list[str]) -> list[str]:
 
 def config_with_current_defaults(saved: DictConfig | dict) -> DictConfig:
     """A saved run config on today's schema: keys added since the run take their defaults."""
-    from torchrl_cdpp.app.config import ALGO_SCHEMAS, Config
+    from torchrl_cdpp.app.config import Config
 
     saved = OmegaConf.create(saved) if isinstance(saved, dict) else saved
     name = OmegaConf.select(saved, "algo.name")
-    if name not in ALGO_SCHEMAS:
+    known = schemas()  # the algorithm registry's, by algo.name
+    if name not in known:
         raise ConfigError(
-            f"algo.name={name!r} is invalid in the run's config.yaml: must be one of {sorted(ALGO_SCHEMAS)}"
+            f"algo.name={name!r} is invalid in the run's config.yaml: must be one of {sorted(known)}"
         )
-    return OmegaConf.merge(OmegaConf.structured(Config(algo=ALGO_SCHEMAS[name]())), saved)
+    return OmegaConf.merge(OmegaConf.structured(Config(algo=known[name]())), saved)
 
 
 def prepare_run(
@@ -82,7 +84,7 @@ def prepare_run(
         run_dir = Path(output_dir)
     validate_config(cfg)
     # config.yaml records the values the run uses (a resume on another machine keeps them).
-    resolve_cdpp_temperatures(cfg)
+    resolve_defaults(cfg)  # the algorithm's (CDPP: eta and beta left at null)
     _resolve_auto_mc_dtype(cfg)
     run_dir.mkdir(parents=True, exist_ok=True)
     OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)

@@ -1,0 +1,209 @@
+"""The algorithm registry: one place that names the algorithms, read by everything else.
+
+The last tests add an algorithm from this module alone (a schema, an Algorithm subclass and a
+YAML file in a copy of ``conf/``) and train it through ``make_agent`` and ``Agent.update``.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import re
+import shutil
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+from tensordict import TensorDict
+from torchrl.data import Bounded
+
+from torchrl_cdpp.app import algorithms
+from torchrl_cdpp.app.agents import make_agent
+from torchrl_cdpp.app.algorithms import DDPG, DDPGConfig, get_algorithm, names, register
+from torchrl_cdpp.app.config import (
+    Config,
+    ConfigError,
+    config_dir,
+    register_configs,
+    setting,
+    validate_config,
+)
+from torchrl_cdpp.app.launch import config_with_current_defaults
+
+ROOT = Path(__file__).resolve().parents[2]
+APP = ROOT / "torchrl_cdpp" / "app"
+SPEC = Bounded(-torch.ones(2), torch.ones(2), (2,))
+N_OBS, BATCH = 3, 8
+
+
+def test_each_algorithm_has_its_yaml_file_naming_its_schema() -> None:
+    for name in names():
+        algorithm = get_algorithm(name)
+        preset = OmegaConf.load(config_dir() / "algo" / f"{name}.yaml")
+        assert preset.name == name
+        assert algorithm.schema_name in preset.defaults, (name, list(preset.defaults))
+        assert algorithm.config().name in names()
+
+
+def test_the_config_validation_allows_exactly_the_registered_names() -> None:
+    message = "algo.name='ppo' is invalid: must be one of " + ", ".join(map(repr, names()))
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        validate_config(Config(algo=DDPGConfig(name="ppo")))
+    with pytest.raises(KeyError, match="no algorithm named 'ppo'"):
+        get_algorithm("ppo")
+
+
+def test_the_readme_table_lists_the_registered_algorithms() -> None:
+    readme = (ROOT / "README.md").read_text()
+    section = readme.split("### Algorithms", 1)[1].split("\n#", 1)[0]
+    rows = re.findall(r"^\| `([a-z0-9_]+)` \|", section, flags=re.MULTILINE)
+    assert rows == list(names())
+
+
+def test_the_suite_runner_runs_every_registered_algorithm_by_default() -> None:
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("run_suite", ROOT / "benchmarks/run_suite.py")
+    run_suite = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(run_suite)
+    assert run_suite.parse_args(["--suite", "s", "--task", "t", "--frames", "1"]).algos == list(
+        names()
+    )
+
+
+def _module_name(path: Path) -> str:
+    parts = path.relative_to(ROOT).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _top_level_imports(path: Path) -> set[str]:
+    """What a module imports when it is imported (imports inside functions are lazy)."""
+    names_ = set()
+    for node in ast.parse(path.read_text()).body:
+        if isinstance(node, ast.ImportFrom) and node.module and not node.level:
+            names_.add(node.module)
+            names_ |= {f"{node.module}.{alias.name}" for alias in node.names}
+        elif isinstance(node, ast.Import):
+            names_ |= {alias.name for alias in node.names}
+    return names_
+
+
+def test_the_app_has_no_import_cycle_and_config_imports_no_algorithm() -> None:
+    modules = {_module_name(p): p for p in sorted(APP.rglob("*.py"))}
+    edges = {
+        name: {m for m in _top_level_imports(path) if m in modules and m != name}
+        for name, path in modules.items()
+    }
+    state: dict[str, str] = {}
+
+    def visit(module: str, path: list[str]) -> None:
+        state[module] = "open"
+        for nxt in sorted(edges[module]):
+            assert state.get(nxt) != "open", f"import cycle: {' -> '.join([*path, module, nxt])}"
+            if nxt not in state:
+                visit(nxt, [*path, module])
+        state[module] = "done"
+
+    for module in sorted(edges):
+        if module not in state:
+            visit(module, [])
+    # config.py: no algorithm at all at import time, and no specific one even lazily.
+    config_imports = {
+        node.module
+        for node in ast.walk(ast.parse((APP / "config.py").read_text()))
+        if isinstance(node, ast.ImportFrom) and node.module
+    }
+    assert not {m for m in config_imports if m.startswith("torchrl_cdpp.app.algorithms.")}
+    assert not {m for m in edges["torchrl_cdpp.app.config"] if ".algorithms" in m}
+
+
+# -- adding an algorithm: this module and one YAML file --------------------------------------
+
+
+@dataclasses.dataclass
+class DelayedDDPGConfig(DDPGConfig):
+    """DDPG whose actor and targets move on every ``policy_delay``-th update only."""
+
+    name: str = "ddpg_delayed"
+    policy_delay: int = setting(3, ge=1)
+
+
+class DelayedDDPG(DDPG):
+    name = "ddpg_delayed"
+    config = DelayedDDPGConfig
+
+    def policy_delay(self, algo) -> int:
+        return int(algo.policy_delay)
+
+
+YAML = """\
+defaults:
+  - ddpg_delayed_schema
+  - _self_
+
+name: ddpg_delayed
+policy_delay: 3
+"""
+
+
+@pytest.fixture
+def delayed_ddpg(tmp_path):
+    """The algorithm registered, and a copy of ``conf/`` with its YAML file; undone after."""
+    algorithm = register(DelayedDDPG())
+    conf = tmp_path / "conf"
+    shutil.copytree(config_dir(), conf)
+    (conf / "algo" / "ddpg_delayed.yaml").write_text(YAML)
+    register_configs()
+    try:
+        yield conf
+    finally:
+        algorithms.ALGORITHMS.pop(algorithm.name)
+
+
+def _batch() -> TensorDict:
+    return TensorDict(
+        {
+            "observation": torch.randn(BATCH, N_OBS),
+            "action": SPEC.rand((BATCH,)),
+            ("next", "observation"): torch.randn(BATCH, N_OBS),
+            ("next", "reward"): torch.randn(BATCH, 1),
+            ("next", "done"): torch.zeros(BATCH, 1, dtype=torch.bool),
+            ("next", "terminated"): torch.zeros(BATCH, 1, dtype=torch.bool),
+        },
+        [BATCH],
+    )
+
+
+def test_a_new_algorithm_needs_one_module_and_one_yaml_file(delayed_ddpg) -> None:
+    with initialize_config_dir(config_dir=str(delayed_ddpg), version_base="1.3"):
+        cfg = compose("config", overrides=["algo=ddpg_delayed", "network.hidden_sizes=[16]"])
+    assert OmegaConf.get_type(cfg.algo) is DelayedDDPGConfig
+    validate_config(cfg)  # algo.name is one of the registry's, policy_delay has its rule
+    cfg.algo.policy_delay = 0
+    with pytest.raises(ConfigError, match=re.escape("algo.policy_delay=0 is invalid")):
+        validate_config(cfg)
+    cfg.algo.policy_delay = 3
+    agent = make_agent(cfg, N_OBS, SPEC, torch.device("cpu"))
+    assert agent.policy_delay == 3 and agent.loss_keys == {
+        "actor": "loss_actor",
+        "critic": "loss_value",
+    }
+    torch.manual_seed(0)
+    for n in range(1, 7):
+        actor, critic = agent.loss.actor_network_params.clone(), agent.critic_params.clone()
+        out = agent.update(_batch())
+        assert (agent.critic_params != critic).any()
+        assert bool((agent.loss.actor_network_params != actor).any()) == (n % 3 == 0)
+        assert ("loss_actor" in out.keys()) == (n % 3 == 0)
+    assert agent.predict_value(_batch()).shape == (BATCH,)
+    # A run of it resumes: its saved config is read on its schema.
+    saved = OmegaConf.to_container(cfg)
+    assert OmegaConf.get_type(config_with_current_defaults(saved).algo) is DelayedDDPGConfig
+
+
+def test_a_name_is_registered_once(delayed_ddpg) -> None:
+    with pytest.raises(ValueError, match="'ddpg_delayed' is registered already"):
+        register(DelayedDDPG())
+    assert "ddpg_delayed" in names()

@@ -1,0 +1,168 @@
+"""What an algorithm of the app is: :class:`Algorithm`, its :class:`AlgoConfig` schema.
+
+An :class:`Algorithm` owns everything that differs between algorithms: its config schema, its
+loss, its exploration policy, its parameter groups (one Adam optimiser each), its policy delay,
+the value its diagnostics read, the two halves of its loss for the split update, and the
+defaults it resolves from the rest of the config. The networks, the update and the trainer are
+shared (:mod:`torchrl_cdpp.app.agents`). The registry, :mod:`torchrl_cdpp.app.algorithms`, maps
+``algo.name`` to an :class:`Algorithm`.
+
+This module imports no specific algorithm, and ``config.py`` imports none: the schema of an
+``algo`` node is looked up in the registry, by name, when a config is validated.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.data import Bounded
+from torchrl.objectives import LossModule
+
+from torchrl_cdpp.app.config import MISSING, setting
+from torchrl_cdpp.app.networks import make_actor, make_critic
+
+__all__ = ["AlgoConfig", "Algorithm", "ParamGroup"]
+
+
+def _registered_names() -> tuple[str, ...]:
+    from torchrl_cdpp.app.algorithms import names  # the registry imports this module
+
+    return names()
+
+
+@dataclass
+class AlgoConfig:
+    """Settings shared by every algorithm; subclasses fill in the defaults."""
+
+    name: str = setting(MISSING, choices=_registered_names)
+    gamma: float = setting(0.99, gt=0, le=1)
+    tau: float = setting(MISSING, gt=0, le=1)
+    actor_lr: float = setting(MISSING, gt=0)
+    critic_lr: float = setting(MISSING, gt=0)
+
+
+@dataclass
+class ParamGroup:
+    """Parameters that one Adam optimiser steps, on the loss term named ``loss_key``.
+
+    ``fused``: Adam's own argument (True: one kernel for the whole list; None: Adam's default).
+    """
+
+    params: Iterable[torch.Tensor]
+    lr: float
+    loss_key: str
+    fused: bool | None = True
+
+
+class Algorithm:
+    """One algorithm of the app: its schema and how it builds its loss, policy and optimisers.
+
+    A subclass sets :attr:`name` and :attr:`config` and overrides :meth:`make_loss`; the other
+    methods have the defaults of a DDPG-like algorithm (a deterministic actor, a critic under
+    ``value_network``, an actor and a critic optimiser, no policy delay). One class may serve
+    several names (CDPP and CDPP-B): ``Algorithm(name)`` overrides the class's name.
+
+    Attributes:
+        name: the ``algo.name`` it is registered under (and its ``conf/algo/<name>.yaml``).
+        config: its schema, a subclass of :class:`AlgoConfig`.
+        schema_name: the schema's entry in Hydra's ConfigStore (group ``algo``), which the
+            YAML files of the algorithm name in their defaults; ``<name>_schema`` by default.
+        critic_loss_key: the critic's loss term, as :meth:`critic_terms` returns it.
+        critic_params_key: the loss's attribute holding the critic's parameters.
+    """
+
+    name: ClassVar[str] = ""
+    config: ClassVar[type[AlgoConfig]] = AlgoConfig
+    schema_name: str | None = None
+    critic_loss_key: ClassVar[str] = "loss_value"
+    critic_params_key: ClassVar[str] = "value_network_params"
+
+    def __init__(self, name: str | None = None, config: type[AlgoConfig] | None = None):
+        if name is not None:
+            self.name = name
+        if config is not None:
+            self.config = config
+        if not self.name:
+            raise ValueError(f"{type(self).__name__} needs a name")
+        if self.schema_name is None:
+            self.schema_name = f"{self.name}_schema"
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(name={self.name!r}, config={self.config.__name__})"
+
+    # -- building the agent ---------------------------------------------------------------
+
+    def make_actor(self, n_obs: int, action_spec: Bounded, network: Any) -> TensorDictModuleBase:
+        """The actor (``network``: the config's ``network`` node); deterministic by default."""
+        return make_actor(n_obs, action_spec, network.hidden_sizes, network.activation)
+
+    def make_critic(self, n_obs: int, n_act: int, network: Any) -> TensorDictModuleBase:
+        """The critic Psi(s, a) / Q(s, a) the loss copies (as many times as it needs)."""
+        return make_critic(n_obs, n_act, network.hidden_sizes, network.activation)
+
+    def make_loss(self, algo: Any, actor, critic, action_spec: Bounded) -> LossModule:
+        """The loss, with its value estimator made (``algo``: the config's ``algo`` node)."""
+        raise NotImplementedError(f"{type(self).__name__}.make_loss")
+
+    def make_policy(
+        self, algo: Any, loss: LossModule, actor, action_spec: Bounded
+    ) -> TensorDictModuleBase:
+        """The exploration policy; by default the actor itself (SAC samples its own)."""
+        return actor
+
+    def critic_parameters(self, loss: LossModule) -> TensorDictBase:
+        """The critic's parameters in the loss (several Q-networks stacked for TD3 and SAC)."""
+        return getattr(loss, self.critic_params_key)
+
+    def param_groups(self, algo: Any, loss: LossModule) -> dict[str, ParamGroup]:
+        """One entry per optimiser, by name: ``"actor"`` and ``"critic"`` (and e.g. SAC's alpha).
+
+        The update steps ``"critic"`` on its own and every other group in the actor's step.
+        """
+        return {
+            "actor": ParamGroup(
+                loss.actor_network_params.values(True, True), algo.actor_lr, "loss_actor"
+            ),
+            "critic": ParamGroup(
+                self.critic_parameters(loss).values(True, True),
+                algo.critic_lr,
+                self.critic_loss_key,
+            ),
+        }
+
+    def policy_delay(self, algo: Any) -> int:
+        """Critic updates per actor (and target) update."""
+        return 1
+
+    def resolve_defaults(self, cfg: Any) -> None:
+        """Fills, in place, the ``algo`` values whose default depends on the rest of ``cfg``.
+
+        Runs when a run is prepared (so that its ``config.yaml`` records the values used) and
+        again in :func:`~torchrl_cdpp.app.agents.make_agent`, where it is then a no-op.
+        """
+
+    # -- the split update's halves: (loss, batch) -> {name: tensor} -------------------------
+    # Each pair replaces one ``loss(batch)`` call by its two halves, with the loss's own
+    # per-term methods: the critic's terms (which write the batch's ``td_error``, as ``forward``
+    # does) and the actor's. They return plain dicts of tensors; the Agent detaches them.
+
+    def critic_terms(self, loss: LossModule, batch: TensorDictBase) -> dict[str, torch.Tensor]:
+        """The critic's loss under :attr:`critic_loss_key`, and its diagnostics (DDPGLoss's)."""
+        loss_value, metadata = loss.loss_value(batch)
+        return {"loss_value": loss_value, **metadata}
+
+    def actor_terms(self, loss: LossModule, batch: TensorDictBase) -> dict[str, torch.Tensor]:
+        """The actor's loss ``loss_actor`` (and every other group's), with its diagnostics."""
+        loss_actor, metadata = loss.loss_actor(batch)
+        return {"loss_actor": loss_actor, **metadata}
+
+    # -- diagnostics ----------------------------------------------------------------------
+
+    def predict_value(self, loss: LossModule, td: TensorDictBase) -> torch.Tensor:
+        """The online critic's value of ``td``'s state-actions (no gradient is needed)."""
+        return loss.value_network(td)["state_action_value"].squeeze(-1)

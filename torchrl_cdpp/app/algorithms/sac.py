@@ -1,0 +1,94 @@
+"""SAC: TorchRL's :class:`~torchrl.objectives.SACLoss` with automatic entropy tuning."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from torchrl.objectives import LossModule, SACLoss
+
+from torchrl_cdpp.app.algorithms.base import AlgoConfig, Algorithm, ParamGroup
+from torchrl_cdpp.app.algorithms.td3 import predict_first_q
+from torchrl_cdpp.app.config import setting
+from torchrl_cdpp.app.networks import make_stochastic_actor
+
+__all__ = ["SAC", "SACConfig"]
+
+
+@dataclass
+class SACConfig(AlgoConfig):
+    """SAC baseline (TorchRL SACLoss) with automatic entropy tuning."""
+
+    name: str = "sac"
+    tau: float = 5e-3
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    alpha_lr: float = setting(3e-4, gt=0)
+    alpha_init: float = setting(1.0, gt=0)
+
+
+# What SACLoss.forward clears for torch.compile after its terms (TensorDict weak references).
+_SAC_PARAMS = (
+    "actor_network_params",
+    "qvalue_network_params",
+    "target_actor_network_params",
+    "target_qvalue_network_params",
+)
+
+
+class SAC(Algorithm):
+    """SAC (version 2: no state-value network): a stochastic actor that explores by sampling.
+
+    Its temperature is a third parameter group, ``"alpha"``, stepped with the actor.
+    """
+
+    name = "sac"
+    config = SACConfig
+    critic_loss_key = "loss_qvalue"
+    critic_params_key = "qvalue_network_params"
+
+    def make_actor(self, n_obs, action_spec, network):
+        return make_stochastic_actor(n_obs, action_spec, network.hidden_sizes, network.activation)
+
+    def make_loss(self, algo, actor, critic, action_spec) -> LossModule:
+        loss = SACLoss(
+            actor,
+            critic,
+            num_qvalue_nets=2,
+            action_spec=action_spec,
+            alpha_init=algo.alpha_init,
+            target_entropy="auto",
+        )
+        loss.make_value_estimator(gamma=algo.gamma)
+        return loss
+
+    # make_policy: the actor itself (ExplorationType.RANDOM samples it), the base's default.
+
+    def param_groups(self, algo, loss) -> dict[str, ParamGroup]:
+        groups = super().param_groups(algo, loss)
+        groups["alpha"] = ParamGroup([loss.log_alpha], algo.alpha_lr, "loss_alpha", fused=None)
+        return groups
+
+    def critic_terms(self, loss, batch):
+        """SACLoss's Q-loss (``qvalue_v2_loss``); forward's ``td_error``."""
+        loss_qvalue, metadata = loss.qvalue_v2_loss(batch)
+        batch.set(loss.tensor_keys.priority, metadata["td_error"])
+        loss._clear_weakrefs(batch, *_SAC_PARAMS)
+        return {"loss_qvalue": loss_qvalue}
+
+    def actor_terms(self, loss, batch):
+        """SAC's actor and temperature losses, reduced and reported as ``SACLoss.forward`` does."""
+        loss_actor, metadata = loss.actor_loss(batch)
+        log_prob = metadata["log_prob"]
+        weights = loss._maybe_get_priority_weight(batch)
+        loss_alpha = loss._reduce_loss(loss.alpha_loss(log_prob), tensordict=batch, weights=weights)
+        loss._clear_weakrefs(batch, *_SAC_PARAMS)
+        return {
+            "loss_actor": loss_actor,
+            "loss_alpha": loss_alpha,
+            "alpha": loss._alpha,
+            "entropy": -log_prob.mean(),
+        }
+
+    def predict_value(self, loss, td):
+        """The first Q-network's value."""
+        return predict_first_q(loss, td)

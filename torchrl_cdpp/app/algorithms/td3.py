@@ -1,0 +1,78 @@
+"""TD3: TorchRL's :class:`~torchrl.objectives.TD3Loss` with its usual settings."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.objectives import LossModule, TD3Loss
+
+from torchrl_cdpp.app.algorithms.base import AlgoConfig, Algorithm
+from torchrl_cdpp.app.algorithms.ddpg import gaussian_exploration
+from torchrl_cdpp.app.config import setting
+
+__all__ = ["TD3", "TD3Config"]
+
+
+@dataclass
+class TD3Config(AlgoConfig):
+    """TD3 baseline (TorchRL TD3Loss) with its usual settings."""
+
+    name: str = "td3"
+    tau: float = 5e-3
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    exploration_noise_std: float = setting(0.1, ge=0)
+    policy_noise: float = setting(0.2, ge=0)  # target policy smoothing noise
+    noise_clip: float = setting(0.5, ge=0)
+    policy_delay: int = setting(2, ge=1)  # critic updates per actor (and target) update
+
+
+def predict_first_q(loss: LossModule, td: TensorDictBase) -> torch.Tensor:
+    """The first of the loss's stacked Q-networks on ``td`` (TD3 and SAC)."""
+    with loss.qvalue_network_params[0].to_module(loss.qvalue_network):
+        return loss.qvalue_network(td)["state_action_value"].squeeze(-1)
+
+
+class TD3(Algorithm):
+    """TD3: two Q-networks, target policy smoothing, a delayed actor; Gaussian exploration."""
+
+    name = "td3"
+    config = TD3Config
+    critic_loss_key = "loss_qvalue"
+    critic_params_key = "qvalue_network_params"
+
+    def make_loss(self, algo, actor, critic, action_spec) -> LossModule:
+        loss = TD3Loss(
+            actor,
+            critic,
+            action_spec=action_spec,
+            num_qvalue_nets=2,
+            policy_noise=algo.policy_noise,
+            noise_clip=algo.noise_clip,
+        )
+        loss.make_value_estimator(gamma=algo.gamma)
+        return loss
+
+    def make_policy(self, algo, loss, actor, action_spec) -> TensorDictModuleBase:
+        return gaussian_exploration(algo, actor, action_spec)
+
+    def policy_delay(self, algo) -> int:
+        return int(algo.policy_delay)
+
+    def critic_terms(self, loss, batch):
+        """TD3Loss.value_loss; the priority is the larger Q-network's squared error, as forward's."""
+        loss_qvalue, metadata = loss.value_loss(batch)
+        batch.set(loss.tensor_keys.priority, metadata.pop("td_error").detach().max(0)[0])
+        return {"loss_qvalue": loss_qvalue, **metadata}
+
+    def actor_terms(self, loss, batch):
+        """TD3Loss.actor_loss: ``-Q_1(s, mu(s))`` with the Q-networks detached."""
+        loss_actor, metadata = loss.actor_loss(batch)
+        return {"loss_actor": loss_actor, **metadata}
+
+    def predict_value(self, loss, td):
+        """The first Q-network's value."""
+        return predict_first_q(loss, td)

@@ -1,0 +1,72 @@
+"""The app's networks: the deterministic actor, SAC's stochastic actor and the critic.
+
+Shared by every algorithm (:mod:`torchrl_cdpp.app.algorithms`); each algorithm picks its actor.
+"""
+
+from __future__ import annotations
+
+from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.data import Bounded
+from torchrl.modules import MLP, Actor, ProbabilisticActor, TanhModule, TanhNormal, ValueOperator
+
+__all__ = ["ACTIVATIONS", "make_actor", "make_critic", "make_stochastic_actor"]
+
+#: ``network.activation``: the activation classes by name.
+ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
+
+
+def make_actor(
+    n_obs: int, action_spec: Bounded, hidden_sizes: list[int], activation: str = "relu"
+) -> TensorDictSequential:
+    """The deterministic actor mu: an MLP whose tanh output is scaled to the action bounds."""
+    n_act = action_spec.shape[-1]
+    mlp = MLP(
+        in_features=n_obs,
+        out_features=n_act,
+        num_cells=list(hidden_sizes),
+        activation_class=ACTIVATIONS[activation],
+    )
+    return TensorDictSequential(
+        Actor(mlp, in_keys=["observation"], out_keys=["param"]),
+        TanhModule(in_keys=["param"], out_keys=["action"], spec=action_spec),
+    )
+
+
+def make_critic(
+    n_obs: int, n_act: int, hidden_sizes: list[int], activation: str = "relu"
+) -> ValueOperator:
+    """The critic Psi(s, a) (a Q-network for DDPG): an MLP on the concatenated state and action."""
+    mlp = MLP(
+        in_features=n_obs + n_act,
+        out_features=1,
+        num_cells=list(hidden_sizes),
+        activation_class=ACTIVATIONS[activation],
+    )
+    return ValueOperator(mlp, in_keys=["observation", "action"])
+
+
+def make_stochastic_actor(
+    n_obs: int, action_spec: Bounded, hidden_sizes: list[int], activation: str = "relu"
+) -> ProbabilisticActor:
+    """SAC's actor: a tanh-squashed Gaussian within the action bounds; its mode at evaluation."""
+    n_act = action_spec.shape[-1]
+    mlp = MLP(
+        in_features=n_obs,
+        out_features=2 * n_act,
+        num_cells=list(hidden_sizes),
+        activation_class=ACTIVATIONS[activation],
+    )
+    module = TensorDictModule(
+        nn.Sequential(mlp, NormalParamExtractor()),
+        in_keys=["observation"],
+        out_keys=["loc", "scale"],
+    )
+    return ProbabilisticActor(
+        module,
+        in_keys=["loc", "scale"],
+        spec=action_spec,
+        distribution_class=TanhNormal,
+        distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high},
+        return_log_prob=False,
+    )
