@@ -207,3 +207,15 @@ def test_a_name_is_registered_once(delayed_ddpg) -> None:
     with pytest.raises(ValueError, match="'ddpg_delayed' is registered already"):
         register(DelayedDDPG())
     assert "ddpg_delayed" in names()
+
+
+def test_the_names_that_moved_stay_importable_from_config() -> None:
+    # User code may import the schemas from config.py, where they lived before the registry.
+    from torchrl_cdpp.app import agents, config
+
+    assert config.CDPPConfig is algorithms.CDPPConfig and config.AlgoConfig is algorithms.AlgoConfig
+    assert config.resolve_cdpp_temperatures is algorithms.resolve_cdpp_temperatures
+    assert config.ALGO_SCHEMAS == algorithms.schemas()
+    assert agents.ALGORITHMS is algorithms.ALGORITHMS
+    with pytest.raises(AttributeError):
+        config.NoSuchName  # noqa: B018
