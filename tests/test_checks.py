@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from import_graph import assert_acyclic
 
 from torchrl_cdpp._checks import (
     AUTO,
@@ -101,19 +102,7 @@ def test_the_core_imports_nothing_of_the_app_and_has_no_import_cycle():
     # re-exports, and no core module imports it).
     edges = {m: {i for i in imp if i in graph and i != "torchrl_cdpp"} for m, imp in graph.items()}
     assert not any("torchrl_cdpp" in imp for m, imp in graph.items() if m != "torchrl_cdpp")
-    state: dict[str, str] = {}
-
-    def visit(module: str, path: list[str]) -> None:
-        state[module] = "open"
-        for nxt in sorted(edges[module]):
-            assert state.get(nxt) != "open", f"import cycle: {' -> '.join([*path, module, nxt])}"
-            if nxt not in state:
-                visit(nxt, [*path, module])
-        state[module] = "done"
-
-    for module in sorted(edges):
-        if module not in state:
-            visit(module, [])
+    assert_acyclic(edges)
     assert edges["torchrl_cdpp._checks"] == set()  # the bottom floor
 
 

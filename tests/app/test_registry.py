@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
+from import_graph import assert_acyclic
 from omegaconf import OmegaConf
 from tensordict import TensorDict
 from torchrl.data import Bounded
@@ -96,19 +97,7 @@ def test_the_app_has_no_import_cycle_and_config_imports_no_algorithm() -> None:
         name: {m for m in _top_level_imports(path) if m in modules and m != name}
         for name, path in modules.items()
     }
-    state: dict[str, str] = {}
-
-    def visit(module: str, path: list[str]) -> None:
-        state[module] = "open"
-        for nxt in sorted(edges[module]):
-            assert state.get(nxt) != "open", f"import cycle: {' -> '.join([*path, module, nxt])}"
-            if nxt not in state:
-                visit(nxt, [*path, module])
-        state[module] = "done"
-
-    for module in sorted(edges):
-        if module not in state:
-            visit(module, [])
+    assert_acyclic(edges)
     # config.py: no algorithm at all at import time, and no specific one even lazily.
     config_imports = {
         node.module
