@@ -222,6 +222,13 @@ def make_mode_updates(
     return fns
 
 
+def compiled_graphs() -> int:
+    """How many graphs Dynamo has compiled in this process so far (to catch timed recompiles)."""
+    from torch._dynamo.utils import counters
+
+    return int(counters["stats"]["unique_graphs"])
+
+
 def rate(fn: Callable, batches: list, seconds: float, device: torch.device | str = "cpu") -> float:
     synchronize(device)
     n, start = 0, time.perf_counter()
@@ -429,17 +436,23 @@ def bench_updates(args) -> None:
                 for name, kind, comp, dtype in rows
             }
         flops = {}
-        for name, fn in updates.items():
-            start = time.perf_counter()
-            # Warm-up and compilation on the batches themselves: the first call adds "td_error"
-            # to a batch, and a compiled update must not meet that change while being timed.
-            for batch in batches * 2:
-                fn(batch)
-            if " eager" in name:
-                flops[name] = update_flops(fn, batches[0].clone())
-            synchronize(device)
-            if args.all_modes:
-                print(f"warm: {name} in {time.perf_counter() - start:.1f} s", file=sys.stderr)
+        for pass_ in range(2):
+            for name, fn in updates.items():
+                start = time.perf_counter()
+                # Warm-up and compilation on the batches themselves: the first call adds
+                # "td_error" to a batch, and a compiled update must not meet that change while
+                # being timed.
+                for batch in batches * 2:
+                    fn(batch)
+                if pass_ == 0 and " eager" in name:
+                    flops[name] = update_flops(fn, batches[0].clone())
+                synchronize(device)
+                if args.all_modes:
+                    print(f"warm: {name} in {time.perf_counter() - start:.1f} s", file=sys.stderr)
+            # A second pass: building and warming a later contender can invalidate an earlier
+            # one's compiled code (a guard on tensordict's global tensorclass memo), which would
+            # otherwise recompile inside its first timed round.
+        graphs_before = compiled_graphs()
         results = {name: [] for name in updates}
         for round_ in range(args.rounds):  # interleaved: machine noise hits every contender alike
             for name, fn in updates.items():
@@ -476,6 +489,9 @@ def bench_updates(args) -> None:
                     if name.startswith("CDPP") and mode_of(name) == mode
                 ]
         print(f"| {batch_size} | ratios | {', '.join(ratios)} | | | | | |")
+        recompiled = compiled_graphs() - graphs_before
+        if recompiled:
+            print(f"| {batch_size} | warning | {recompiled} compilation(s) during the timed rounds | | | | | |")
     print()
     latency = actor_latency_ms(device=device)
     print(f"BoltzmannSamplingActor (m = 50) latency per environment step: {latency:.3f} ms")
@@ -561,6 +577,10 @@ def main() -> None:
         parser.error(f"--device {args.device}: CUDA is not available on this machine")
     if device.type == "cpu":
         compile_with_eager_random()  # as the app's compile=true on a CPU
+    # Every contender's update is a closure of the same function, so Dynamo counts all of their
+    # compilations against one code object's limit (8): past it, the later contenders (batch
+    # 256) would silently run eager. 64 leaves room for every row of --all-modes.
+    torch._dynamo.config.recompile_limit = 64
     print(header(args.threads, device))
     if args.end_to_end:
         bench_end_to_end(args)
