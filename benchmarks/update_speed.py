@@ -491,7 +491,9 @@ def bench_updates(args) -> None:
         print(f"| {batch_size} | ratios | {', '.join(ratios)} | | | | | |")
         recompiled = compiled_graphs() - graphs_before
         if recompiled:
-            print(f"| {batch_size} | warning | {recompiled} compilation(s) during the timed rounds | | | | | |")
+            print(
+                f"| {batch_size} | warning | {recompiled} compilation(s) during the timed rounds | | | | | |"
+            )
     print()
     latency = actor_latency_ms(device=device)
     print(f"BoltzmannSamplingActor (m = 50) latency per environment step: {latency:.3f} ms")
