@@ -61,7 +61,7 @@ class UpdateRow:
 
 
 def parse_update_rows(text: str) -> list[UpdateRow]:
-    """The contender rows of update_speed.py's markdown table (the ratios row left out).
+    """The contender rows of update_speed.py's markdown table (ratios and warnings left out).
 
     Where the table is missing for a batch size (the run was stopped while timing), the
     per-round ``rate | batch | round | contender | updates/s`` lines that ``--all-modes``
@@ -71,6 +71,7 @@ def parse_update_rows(text: str) -> list[UpdateRow]:
     ...     "| 256 | DDPGLoss eager | 812.5 | 800.0 | 820.1 | 0.361 | 293.3 | 1% |\\n"
     ...     "| 256 | TD3Loss compiled+cudagraphs | skipped (CPU) | | | | | |\\n"
     ...     "| 256 | ratios | a / b = 1.00x | | | | | |\\n"
+    ...     "| 256 | warning | 1 compilation(s) during the timed rounds | | | | | |\\n"
     ... )
     >>> [(r.batch, r.label, r.updates_per_s, r.note) for r in rows]
     [(256, 'DDPGLoss eager', 812.5, ''), (256, 'TD3Loss compiled+cudagraphs', None, 'skipped (CPU)')]
@@ -84,7 +85,9 @@ def parse_update_rows(text: str) -> list[UpdateRow]:
             except ValueError:
                 pass
             continue
-        if len(cells) < 3 or not cells[0].isdigit() or cells[1] == "ratios":
+        # Not contenders: the ratios, and the harness's warning of a compilation while timing
+        # (the raw log keeps it).
+        if len(cells) < 3 or not cells[0].isdigit() or cells[1] in ("ratios", "warning"):
             continue
         try:
             rows.append(UpdateRow(int(cells[0]), cells[1], float(cells[2])))
