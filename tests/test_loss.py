@@ -359,6 +359,7 @@ def _update_step(loss, optim, updater, data):
     return out.detach()
 
 
+@pytest.mark.slow  # compiles a whole update: ~10 s
 def test_torch_compile_of_a_whole_update_step():
     # Inductor draws its own random numbers unless told to use eager's: with eager's, the
     # compiled update must give what the eager one gives, step after step.

@@ -104,6 +104,7 @@ def test_td3_updates_actor_and_targets_every_second_update_eager():
     assert_td3_cadence(make("td3"))
 
 
+@pytest.mark.slow  # compiles both steps of TD3: ~20 s; the eager test above is the fast check
 def test_td3_updates_actor_and_targets_every_second_update_compiled():
     torch._dynamo.reset()
     agent = make("td3")
