@@ -1,6 +1,6 @@
 seed: 0
 device: cpu
-resume: null
+resume: /work/main/benchmarks/results/halfcheetah200k/HalfCheetah-v5/ddpg_cdpp_hparams/seed0
 compile: true
 cudagraphs: false
 env:
