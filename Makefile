@@ -36,9 +36,9 @@ install-previous: $(VENV_PREVIOUS)/.installed
 train: install
 	$(BIN)/python examples/cdpp.py env=$(ENV) $(ARGS)
 
-# The full suite, on TorchRL $(TORCHRL_CURRENT).
+# The full suite, on TorchRL $(TORCHRL_CURRENT), in two pytest-xdist workers (CI has 2 cores).
 test: install
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2
 
 # The fast tier (no end-to-end runs of the app), on TorchRL $(TORCHRL_PREVIOUS).
 test-previous: install-previous

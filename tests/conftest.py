@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -9,6 +11,13 @@ from torchrl.data import Bounded
 from torchrl.modules import MLP, Actor, ValueOperator
 
 N_OBS, N_ACT = 3, 2
+
+# Under pytest-xdist (`pytest -n 2`, as CI runs the full suite), one intra-op thread per worker:
+# two workers of two threads each on two cores oversubscribe them, and OpenMP's spinning threads
+# then make a compute-bound test 10-20x slower. (The app's subprocess runs are given one
+# thread by their tests already.)
+if "PYTEST_XDIST_WORKER" in os.environ:
+    torch.set_num_threads(1)
 
 
 def make_spec(n_act: int = N_ACT, low: float = -1.0, high: float = 1.0) -> Bounded:
