@@ -40,7 +40,8 @@ train: install
 test: install
 	$(BIN)/python -m pytest -q -n 2
 
-# The fast tier (no end-to-end runs of the app), on TorchRL $(TORCHRL_PREVIOUS).
+# The fast tier (no end-to-end runs of the app, no benchmark runs, one compiled update), on
+# TorchRL $(TORCHRL_PREVIOUS).
 test-previous: install-previous
 	$(VENV_PREVIOUS)/bin/python -m pytest -q -m "not slow"
 

@@ -61,7 +61,7 @@ class UpdateRow:
 
 
 def parse_update_rows(text: str) -> list[UpdateRow]:
-    """The contender rows of update_speed.py's markdown table (ratios and warnings left out).
+    """The contender rows of update_speed.py's markdown table, and its warnings (no ratios).
 
     Where the table is missing for a batch size (the run was stopped while timing), the
     per-round ``rate | batch | round | contender | updates/s`` lines that ``--all-modes``
@@ -74,7 +74,7 @@ def parse_update_rows(text: str) -> list[UpdateRow]:
     ...     "| 256 | warning | 1 compilation(s) during the timed rounds | | | | | |\\n"
     ... )
     >>> [(r.batch, r.label, r.updates_per_s, r.note) for r in rows]
-    [(256, 'DDPGLoss eager', 812.5, ''), (256, 'TD3Loss compiled+cudagraphs', None, 'skipped (CPU)')]
+    [(256, 'DDPGLoss eager', 812.5, ''), (256, 'TD3Loss compiled+cudagraphs', None, 'skipped (CPU)'), (256, 'warning', None, '1 compilation(s) during the timed rounds')]
     """
     rows, rates = [], {}
     for line in text.splitlines():
@@ -85,9 +85,9 @@ def parse_update_rows(text: str) -> list[UpdateRow]:
             except ValueError:
                 pass
             continue
-        # Not contenders: the ratios, and the harness's warning of a compilation while timing
-        # (the raw log keeps it).
-        if len(cells) < 3 or not cells[0].isdigit() or cells[1] in ("ratios", "warning"):
+        # The ratios are recomputed here. A "warning" row (something compiled while the
+        # harness was timing) is kept as a row without a rate, so the report shows it.
+        if len(cells) < 3 or not cells[0].isdigit() or cells[1] == "ratios":
             continue
         try:
             rows.append(UpdateRow(int(cells[0]), cells[1], float(cells[2])))

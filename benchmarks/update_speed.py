@@ -582,7 +582,12 @@ def main() -> None:
     # Every contender's update is a closure of the same function, so Dynamo counts all of their
     # compilations against one code object's limit (8): past it, the later contenders (batch
     # 256) would silently run eager. 64 leaves room for every row of --all-modes.
-    torch._dynamo.config.recompile_limit = 64
+    # Hitting it anyway fails loudly rather than timing eager code as "compiled". (torch < 2.7
+    # names these cache_size_limit and fail_on_cache_limit_hit.)
+    dynamo = torch._dynamo.config
+    new_names = hasattr(dynamo, "recompile_limit")
+    setattr(dynamo, "recompile_limit" if new_names else "cache_size_limit", 64)
+    setattr(dynamo, "fail_on_recompile_limit_hit" if new_names else "fail_on_cache_limit_hit", True)
     print(header(args.threads, device))
     if args.end_to_end:
         bench_end_to_end(args)

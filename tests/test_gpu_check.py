@@ -233,7 +233,7 @@ def test_update_speed_legacy_contenders_unchanged():
     assert update_speed.eager_name("CDPPLoss compiled (float32)") == "CDPPLoss eager (float32)"
 
 
-@pytest.mark.slow  # runs the benchmark, compiled rows included: ~9 s
+@pytest.mark.slow  # runs the benchmark in a subprocess (eager rows): ~9 s
 def test_update_speed_cpu_run_prints_the_legacy_rows():
     args = ["--device", "cpu", "--no-compile", "--batch-sizes", "8", "--rounds", "1"]
     args += ["--seconds", "0.05", "--mc-dtypes", "float32", "--threads", "1"]

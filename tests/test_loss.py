@@ -359,7 +359,8 @@ def _update_step(loss, optim, updater, data):
     return out.detach()
 
 
-@pytest.mark.slow  # compiles a whole update: ~10 s
+# Compiles a whole update (~10 s): kept in the fast tier, the one compiled update that CI runs on
+# both TorchRL releases.
 def test_torch_compile_of_a_whole_update_step():
     # Inductor draws its own random numbers unless told to use eager's: with eager's, the
     # compiled update must give what the eager one gives, step after step.
