@@ -106,10 +106,18 @@ class Agent:
         Also writes the batch's ``td_error`` (the losses' priority), as the losses' forward does.
         """
         out = self.critic_terms(self.loss, batch)
-        out[self.loss_keys["critic"]].backward()
+        self.critic_loss(out).backward()
         self._clip_grads("critic", self.critic_params, out)
         self._step(["critic"])
         return TensorDict(out, []).detach()
+
+    def critic_loss(self, out: TensorDictBase | dict) -> torch.Tensor:
+        """The critic's loss term in a step's outputs: the "critic" parameter group's.
+
+        Each algorithm names it (``loss_value``; TD3's and SAC's ``loss_qvalue``), so shared
+        code asks the agent rather than looking the name up.
+        """
+        return out[self.loss_keys["critic"]]
 
     def actor_step(self, batch: TensorDictBase) -> TensorDict:
         """One step of the actor (and SAC's temperature), then the targets and ``beta="auto"``.

@@ -300,7 +300,7 @@ def update(run: Run, batch: Batch) -> dict:
 def _update_log(run: Run, mean: TensorDictBase) -> dict:
     """The logged means of the updates' outputs (TD3's critic-only updates: no loss_actor)."""
     agent, reward_scale = run.agent, float(run.cfg.env.reward_scale)
-    out = {"train/loss_value": mean[agent.loss_keys["critic"]]}
+    out = {"train/loss_value": agent.critic_loss(mean)}
     if "loss_actor" in mean.keys():
         out["train/loss_actor"] = mean["loss_actor"]
     # Values compare with returns in the task's units; the mechanism diagnostics stay in the
