@@ -164,13 +164,7 @@ def test_target_updates_are_seen_by_reference():
 
 
 def test_noise_std_annealing_schedule():
-    module = BoltzmannSamplingModule(
-        make_critic(),
-        action_spec=make_spec(),
-        noise_std=0.4,
-        noise_std_end=0.1,
-        annealing_num_steps=100,
-    )
+    module = annealed_module(annealing_num_steps=100)
     module.step(50)
     assert module.noise_std == pytest.approx(0.25)
     module.step(500)
@@ -178,13 +172,7 @@ def test_noise_std_annealing_schedule():
 
 
 def test_setting_noise_std_makes_it_constant_and_reaches_the_exploring_calls():
-    module = BoltzmannSamplingModule(
-        make_critic(),
-        action_spec=make_spec(),
-        noise_std=0.4,
-        noise_std_end=0.1,
-        annealing_num_steps=100,
-    )
+    module = annealed_module(annealing_num_steps=100)
     module.step(50)
     buffer = module.current_noise_std
     module.noise_std = 0.2
