@@ -16,17 +16,22 @@ __all__ = ["ACTIVATIONS", "make_actor", "make_critic", "make_stochastic_actor"]
 ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
 
 
+def _mlp(in_features: int, out_features: int, hidden_sizes: list[int], activation: str) -> MLP:
+    """The MLP every network here is built on: ``hidden_sizes`` cells of ``network.activation``."""
+    return MLP(
+        in_features=in_features,
+        out_features=out_features,
+        num_cells=list(hidden_sizes),
+        activation_class=ACTIVATIONS[activation],
+    )
+
+
 def make_actor(
     n_obs: int, action_spec: Bounded, hidden_sizes: list[int], activation: str = "relu"
 ) -> TensorDictSequential:
     """The deterministic actor mu: an MLP whose tanh output is scaled to the action bounds."""
     n_act = action_spec.shape[-1]
-    mlp = MLP(
-        in_features=n_obs,
-        out_features=n_act,
-        num_cells=list(hidden_sizes),
-        activation_class=ACTIVATIONS[activation],
-    )
+    mlp = _mlp(n_obs, n_act, hidden_sizes, activation)
     return TensorDictSequential(
         Actor(mlp, in_keys=["observation"], out_keys=["param"]),
         TanhModule(in_keys=["param"], out_keys=["action"], spec=action_spec),
@@ -37,12 +42,7 @@ def make_critic(
     n_obs: int, n_act: int, hidden_sizes: list[int], activation: str = "relu"
 ) -> ValueOperator:
     """The critic Psi(s, a) (a Q-network for DDPG): an MLP on the concatenated state and action."""
-    mlp = MLP(
-        in_features=n_obs + n_act,
-        out_features=1,
-        num_cells=list(hidden_sizes),
-        activation_class=ACTIVATIONS[activation],
-    )
+    mlp = _mlp(n_obs + n_act, 1, hidden_sizes, activation)
     return ValueOperator(mlp, in_keys=["observation", "action"])
 
 
@@ -51,12 +51,7 @@ def make_stochastic_actor(
 ) -> ProbabilisticActor:
     """SAC's actor: a tanh-squashed Gaussian within the action bounds; its mode at evaluation."""
     n_act = action_spec.shape[-1]
-    mlp = MLP(
-        in_features=n_obs,
-        out_features=2 * n_act,
-        num_cells=list(hidden_sizes),
-        activation_class=ACTIVATIONS[activation],
-    )
+    mlp = _mlp(n_obs, 2 * n_act, hidden_sizes, activation)
     module = TensorDictModule(
         nn.Sequential(mlp, NormalParamExtractor()),
         in_keys=["observation"],
