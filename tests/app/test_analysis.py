@@ -8,13 +8,17 @@ from pathlib import Path
 import pytest
 
 from torchrl_cdpp.app.analysis import (
+    compare,
     complete_runs,
     default_threshold,
     diagnostic_table,
     largest_drop,
     load_suite,
     main,
+    measures,
     overestimation_table,
+    probability_of_improvement,
+    significance_table,
     stability_table,
     steps_to_threshold,
     summary_table,
@@ -93,6 +97,7 @@ def test_main_writes_plots_and_summary(suite):
         "overestimation_cheetah-run.png",
         "policy_shift_cheetah-run.png",
         "steps_to_threshold_cheetah-run.png",
+        "scores_cheetah-run.png",
     ):
         assert (out / name).stat().st_size > 1000
     summary = (out / "summary.md").read_text()
@@ -151,3 +156,46 @@ def test_runs_in_progress_are_left_out_and_listed(suite):
 def test_empty_results_dir_is_a_clear_error(tmp_path):
     with pytest.raises(FileNotFoundError, match="metrics.csv"):
         load_suite(tmp_path)
+
+
+def test_probability_of_improvement_counts_pairs_of_runs():
+    assert probability_of_improvement([3, 4], [1, 2]) == 1.0
+    assert probability_of_improvement([1, 2], [3, 4]) == 0.0
+    # 200 loses both pairs, 400 wins both; a tie counts half.
+    assert probability_of_improvement([200, 400], [375, 382.5]) == 0.5
+    assert probability_of_improvement([1.0], [1.0]) == 0.5
+
+
+def test_compare_gives_an_interval_around_the_mean_and_welch_against_the_reference():
+    worse = compare([150.0, 155.0, 152.0], ref=[375.0, 382.5, 380.0])
+    low, high = worse.ci
+    assert 150.0 <= low <= worse.values.mean() <= high <= 155.0
+    t, p = worse.welch
+    assert t < 0 and p < 0.01
+    assert worse.improvement == 0.0 and worse.improvement_ci == (0.0, 0.0)
+    # One seed: nothing to resample and no test, but the pairwise comparison exists.
+    single = compare([400.0], ref=[375.0, 382.5])
+    assert single.ci is None and single.welch is None and single.improvement == 1.0
+    # Overlapping runs: neither ahead for sure, and the interval says so.
+    mixed = compare([200.0, 400.0], ref=[375.0, 382.5])
+    assert mixed.improvement == 0.5 and mixed.improvement_ci[0] < 0.5 < mixed.improvement_ci[1]
+    assert mixed.welch[1] > 0.5
+
+
+def test_significance_table_compares_each_budget_and_the_score(suite):
+    df = load_suite(suite)
+    assert [label for label, _ in measures(df, [10_000, 20_000, 99_000])] == [
+        "return @ 10k",
+        "return @ 20k",
+        "score (mean of last 4 evals)",
+    ]  # a budget no run reached has no row
+    table = significance_table(df, budgets=[10_000])
+    rows = {tuple(line.split(" | ")[:2]): line for line in table.splitlines()}
+    # At 10k: cdpp 300 / 310, ddpg 100 / 100 (every ddpg run below every cdpp run).
+    ddpg = rows[("| return @ 10k", "ddpg")]
+    assert "| 100.0 +- 0.0 (n=2) | - |" in ddpg and ddpg.endswith("| 0.00 [0.00, 0.00] |")
+    # Scores (last 4 of 4): cdpp 375 and 382.5, ddpg 150 and 155.
+    cdpp = rows[("| score (mean of last 4 evals)", "cdpp")]
+    assert "| 378.8 +- 3.8 (n=2) | [375.0, 382.5] | - | - | - |" in cdpp
+    ddpg = rows[("| score (mean of last 4 evals)", "ddpg")]
+    assert "| 152.5 +- 2.5 (n=2) | [150.0, 155.0] |" in ddpg and "| 0.00 [0.00, 0.00] |" in ddpg

@@ -7,10 +7,11 @@ Reads ``<results>/<task>/<algo>/seed<k>/metrics.csv`` (the app's long format) an
 evaluation return per algorithm, the paper's Fig. 3 style), ``steps_to_threshold_<task>.png``
 (Fig. 4 style), ``overestimation_<task>.png`` (Fig. 11 style), ``policy_shift_<task>.png``
 (Fig. 10 style), the CDPP mechanism diagnostics (``sampling_entropy_<task>.png``,
-``mellowmax_entropy_<task>.png``, ``kl_term_<task>.png``) and ``summary.md``: the return at each
-budget, final and max, mean +- std over seeds with the number of seeds that reached it; each
-run's score (its mean over the last evaluations) with a bootstrap confidence interval over seeds
-and Welch's t-test against a reference algorithm; the largest drop of each curve below its
+``mellowmax_entropy_<task>.png``, ``kl_term_<task>.png``), ``scores_<task>.png`` (interval
+estimates) and ``summary.md``: the return at each budget, final and max, mean +- std over seeds
+with the number of seeds that reached it; the return at each budget and each run's score (its
+mean over the last evaluations) with a bootstrap confidence interval over seeds, Welch's t-test
+and the probability of improvement against a reference algorithm; the largest drop of each curve below its
 running best (stability); and the per-algorithm means of the diagnostics.
 
 Only complete runs enter the plots and tables: those whose last evaluation is at ``--frames``
@@ -21,10 +22,13 @@ in ``summary.md`` with the step they reached, so a partial suite cannot pass for
 from __future__ import annotations
 
 import argparse
+import warnings
 from pathlib import Path
 from typing import NamedTuple
 
 __all__ = [
+    "Comparison",
+    "compare",
     "complete_runs",
     "default_threshold",
     "diagnostic_table",
@@ -32,7 +36,9 @@ __all__ = [
     "load_suite",
     "markdown_table",
     "main",
+    "measures",
     "overestimation_table",
+    "probability_of_improvement",
     "run_scores",
     "significance_table",
     "stability_table",
@@ -327,47 +333,173 @@ def run_scores(df, last: int = 4):
     return table.apply(lambda run: run.dropna().iloc[-last:].mean())
 
 
-def significance_table(df, reference: str = "cdpp", last: int = 4, seed: int = 0) -> str:
-    """Markdown: run scores per algorithm, a 95% bootstrap CI over seeds, Welch's t vs reference.
+def measures(df, budgets: list[int] = (), last: int = 4) -> list[tuple[str, object]]:
+    """The per-run quantities the suite compares, as ``(label, Series indexed by (algo, seed))``.
 
-    The confidence interval is SciPy's percentile bootstrap of the mean over seeds (10,000
-    resamples); with 3 seeds it is wide and only roughly calibrated, which is the point of
-    showing it. Welch's t-test compares each algorithm's scores with ``reference``'s.
+    The evaluation return at each of ``budgets`` that the runs reached (the paper's "early and
+    middle periods of training" are such budgets), then :func:`run_scores`. A run without an
+    evaluation at a budget is NaN there.
+    """
+    table = _curves(df, "eval/return")
+    out = [(f"return @ {b / 1000:g}k", table.loc[b]) for b in budgets if b in table.index]
+    return out + [(f"score (mean of last {last} evals)", run_scores(df, last))]
+
+
+def _bootstrap_ci(samples: tuple, statistic, seed: int) -> tuple[float, float] | None:
+    """SciPy's 95% percentile bootstrap of ``statistic`` (10,000 resamples), or None.
+
+    None when a sample has a single value: there is nothing to resample.
     """
     import numpy as np
     from scipy import stats
 
-    scores = run_scores(df, last)
+    if min(len(x) for x in samples) < 2:
+        return None
+    ci = stats.bootstrap(
+        samples,
+        statistic,
+        n_resamples=10_000,
+        method="percentile",
+        vectorized=True,
+        rng=np.random.default_rng(seed),
+    ).confidence_interval
+    return float(ci.low), float(ci.high)
+
+
+def probability_of_improvement(x, y, axis: int = -1):
+    """``P(X > Y) + P(X = Y) / 2`` for a run ``X`` of one algorithm and ``Y`` of another.
+
+    The Mann-Whitney statistic over all pairs of runs, divided by their number: the
+    probability of improvement of Agarwal et al. (2021, "Deep RL at the edge of the
+    statistical precipice"). 1 when every run of ``x`` beats every run of ``y``, 0.5 when
+    neither tends to be ahead. Vectorised over leading dimensions (``axis`` is the runs').
+
+    >>> float(probability_of_improvement([200.0, 400.0], [375.0, 382.5]))
+    0.5
+    """
+    import numpy as np
+
+    x = np.moveaxis(np.asarray(x, dtype=float), axis, -1)[..., :, None]
+    y = np.moveaxis(np.asarray(y, dtype=float), axis, -1)[..., None, :]
+    return ((x > y) + 0.5 * (x == y)).mean(axis=(-2, -1))
+
+
+class Comparison(NamedTuple):
+    """One algorithm's values of one measure, and how they compare with the reference's."""
+
+    values: object  # numpy array over seeds
+    ci: tuple[float, float] | None  # 95% bootstrap CI of the mean
+    welch: tuple[float, float] | None  # Welch's (t, p) against the reference
+    improvement: float | None  # P(algo > reference)
+    improvement_ci: tuple[float, float] | None
+
+
+def compare(values, ref=None, seed: int = 0) -> Comparison:
+    """:class:`Comparison` of ``values`` (one algorithm's runs) with ``ref`` (the reference's).
+
+    Welch's t-test (SciPy) needs two runs on each side and some spread; the probability of
+    improvement and its bootstrap interval resample each side's runs independently.
+    """
+    import numpy as np
+    from scipy import stats
+
+    values = np.asarray(values, dtype=float)
+    values = values[~np.isnan(values)]
+    spread = len(values) > 1 and np.ptp(values) > 0
+    ci = _bootstrap_ci((values,), np.mean, seed) if spread else None
+    welch = improvement = improvement_ci = None
+    if ref is not None:
+        ref = np.asarray(ref, dtype=float)
+        ref = ref[~np.isnan(ref)]
+        if min(len(values), len(ref)) >= 2 and max(np.ptp(values), np.ptp(ref)) > 0:
+            with warnings.catch_warnings():
+                # One side's runs may all be equal (e.g. a return clipped at a task's bound):
+                # Welch's test is still defined, SciPy only warns about that side's moments.
+                warnings.filterwarnings("ignore", "Precision loss", RuntimeWarning)
+                test = stats.ttest_ind(values, ref, equal_var=False)
+            welch = float(test.statistic), float(test.pvalue)
+        if len(values) and len(ref):
+            improvement = float(probability_of_improvement(values, ref))
+            improvement_ci = _bootstrap_ci((values, ref), probability_of_improvement, seed)
+    return Comparison(values, ci, welch, improvement, improvement_ci)
+
+
+def significance_table(
+    df, reference: str = "cdpp", last: int = 4, seed: int = 0, budgets: list[int] = ()
+) -> str:
+    """Markdown: each of :func:`measures` per algorithm, with intervals and tests vs reference.
+
+    The columns: mean +- std over seeds; a 95% percentile bootstrap CI of the mean over seeds
+    (SciPy, 10,000 resamples; with 3 seeds it is wide and only roughly calibrated, which is the
+    point of showing it); Welch's t-test against ``reference``; and the probability of
+    improvement over ``reference`` (:func:`probability_of_improvement`) with its bootstrap CI.
+    """
     header = [
+        "measure",
         "algo",
         "seeds",
-        f"score (mean of last {last} evals)",
+        "mean +- std",
         "95% bootstrap CI",
         f"Welch t vs {reference}",
         "p",
+        f"P(algo > {reference}) [95% CI]",
     ]
     rows = []
-    algos = sorted(scores.index.get_level_values(0).unique())
-    ref = scores[reference].to_numpy() if reference in algos else None
-    for algo in algos:
-        values = scores[algo].to_numpy()
-        if len(values) > 1 and np.ptp(values) > 0:
-            ci = stats.bootstrap(
-                (values,),
-                np.mean,
-                n_resamples=10_000,
-                method="percentile",
-                rng=np.random.default_rng(seed),
-            ).confidence_interval
-            interval = f"[{ci.low:.1f}, {ci.high:.1f}]"
-        else:
-            interval = "-"
-        t_cell = p_cell = "-"
-        if ref is not None and algo != reference and len(values) > 1 and len(ref) > 1:
-            test = stats.ttest_ind(values, ref, equal_var=False)
-            t_cell, p_cell = f"{test.statistic:.2f}", f"{test.pvalue:.2f}"
-        rows.append([algo, str(len(values)), _fmt(scores[algo]), interval, t_cell, p_cell])
+    for label, per_run in measures(df, budgets, last):
+        algos = sorted(per_run.index.get_level_values(0).unique())
+        ref = per_run[reference].to_numpy() if reference in algos else None
+        for algo in algos:
+            is_ref = algo == reference
+            c = compare(per_run[algo].to_numpy(), None if is_ref else ref, seed)
+            improvement = "-"
+            if c.improvement is not None:
+                improvement = f"{c.improvement:.2f}"
+                if c.improvement_ci is not None:
+                    improvement += f" [{c.improvement_ci[0]:.2f}, {c.improvement_ci[1]:.2f}]"
+            rows.append(
+                [
+                    label,
+                    algo,
+                    str(len(c.values)),
+                    _fmt(per_run[algo]),
+                    f"[{c.ci[0]:.1f}, {c.ci[1]:.1f}]" if c.ci else "-",
+                    f"{c.welch[0]:.2f}" if c.welch else "-",
+                    f"{c.welch[1]:.3f}" if c.welch else "-",
+                    improvement,
+                ]
+            )
     return markdown_table(header, rows)
+
+
+def _plot_intervals(df, budgets, last: int, title: str, path: Path, seed: int = 0) -> None:
+    """Interval estimates (rliable's style): per measure, each algorithm's runs, mean and CI."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = measures(df, budgets, last)
+    rows = max(len(per_run.index.get_level_values(0).unique()) for _, per_run in panels)
+    fig, axes = plt.subplots(
+        1, len(panels), figsize=(3.2 * len(panels), 1.2 + 0.45 * rows), sharey=True, squeeze=False
+    )
+    for ax, (label, per_run) in zip(axes[0], panels, strict=True):
+        algos = sorted(per_run.index.get_level_values(0).unique())
+        for row, algo in enumerate(algos):
+            c = compare(per_run[algo].to_numpy(), seed=seed)
+            color = f"C{row}"
+            if c.ci:
+                ax.plot(c.ci, [row, row], color=color, lw=6, alpha=0.35, solid_capstyle="butt")
+            ax.plot([c.values.mean()], [row], "|", color=color, ms=14, mew=2)
+            ax.plot(c.values, [row] * len(c.values), "o", color=color, ms=3.5, alpha=0.8)
+        ax.set_yticks(range(len(algos)), algos)
+        ax.set_title(label, fontsize=9)
+        ax.grid(axis="x", alpha=0.3)
+    axes[0][0].invert_yaxis()
+    fig.suptitle(f"{title} (bar: 95% bootstrap CI of the mean; dots: seeds)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def summary_table(df, budgets: list[int]) -> str:
@@ -443,6 +575,9 @@ def _task_section(task: str, task_df, incomplete: dict, args, out: Path) -> list
         f"{task}: steps to return {threshold:g}",
         out / f"steps_to_threshold_{task}.png",
     )
+    _plot_intervals(
+        task_df, args.budgets, args.last, f"{task}: returns and scores", out / f"scores_{task}.png"
+    )
     complete = sorted(set(zip(task_df["algo"], task_df["seed"], strict=True)))
     sections = [
         f"## {task}",
@@ -451,10 +586,12 @@ def _task_section(task: str, task_df, incomplete: dict, args, out: Path) -> list
         "",
         summary_table(task_df, args.budgets),
         "",
-        f"Scores (each run's mean over its last {args.last} evaluations), a bootstrap "
-        f"confidence interval over seeds and Welch's t-test against `{args.reference}`:",
+        f"The return at each budget and each run's score (its mean over its last {args.last} "
+        "evaluations): a bootstrap confidence interval of the mean over seeds, Welch's t-test "
+        f"and the probability of improvement against `{args.reference}` "
+        f"(plot: `scores_{task}.png`):",
         "",
-        significance_table(task_df, args.reference, args.last),
+        significance_table(task_df, args.reference, args.last, budgets=args.budgets),
         "",
         f"Steps to the threshold {threshold:g} (the first evaluation at or above it; "
         "mean +- std over the seeds that reached it):",
