@@ -166,36 +166,77 @@ def test_probability_of_improvement_counts_pairs_of_runs():
     assert probability_of_improvement([1.0], [1.0]) == 0.5
 
 
-def test_compare_gives_an_interval_around_the_mean_and_welch_against_the_reference():
-    worse = compare([150.0, 155.0, 152.0], ref=[375.0, 382.5, 380.0])
-    low, high = worse.ci
-    assert 150.0 <= low <= worse.values.mean() <= high <= 155.0
-    t, p = worse.welch
-    assert t < 0 and p < 0.01
-    assert worse.improvement == 0.0 and worse.improvement_ci == (0.0, 0.0)
-    # One seed: nothing to resample and no test, but the pairwise comparison exists.
+def test_compare_intervals_of_the_mean():
+    values = [150.0, 155.0, 152.0, 149.0, 160.0]
+    c = compare(values)
+    mean = sum(values) / 5
+    # Five seeds: the bootstrap interval lies strictly inside the seeds' range...
+    low, high = c.bootstrap_ci
+    assert 149.0 < low < mean < high < 160.0
+    # ... and the t-interval is mean +- t(0.975, 4) * s / sqrt(5), s the sample deviation.
+    s = (sum((v - mean) ** 2 for v in values) / 4) ** 0.5
+    half = 2.7764451051977987 * s / 5**0.5
+    assert c.t_interval == pytest.approx((mean - half, mean + half))
+    # Three seeds: the percentile bootstrap is their range (documented, not hidden).
+    assert compare([1.0, 2.0, 4.0]).bootstrap_ci == (1.0, 4.0)
+    # One seed, or no spread: no interval at all, rather than a zero-width one.
+    assert compare([400.0]).bootstrap_ci is None and compare([3.0, 3.0]).t_interval is None
+
+
+def test_compare_runs_welch_not_student_and_drops_missing_runs():
+    values, ref = [150.0, 170.0, 152.0, float("nan")], [375.0, 382.5]
+    c = compare(values, ref=ref)
+    assert len(c.values) == 3  # the run without the measure is left out
+    # Welch's statistic with unequal sizes and variances (Student's pooled one differs).
+    m1, m2 = 472 / 3, 378.75
+    v1 = sum((v - m1) ** 2 for v in values[:3]) / 2
+    v2 = sum((v - m2) ** 2 for v in ref) / 1
+    t = (m1 - m2) / (v1 / 3 + v2 / 2) ** 0.5
+    assert c.welch[0] == pytest.approx(t)
+    assert c.welch[1] < 0.01
+    assert c.improvement == 0.0 and c.improvement_ci == (0.0, 0.0)
+    # Exact Mann-Whitney: 3 runs below 2 others is the least likely order, 1 in C(5, 2) = 10,
+    # twice for two sides.
+    assert c.mann_whitney_p == pytest.approx(0.2)
+
+
+def test_probability_of_improvement_interval_resamples_each_side_alone():
+    # Unequal sizes: a paired bootstrap could not run at all. Overlapping runs: the interval
+    # contains 0.5, the point estimate, on both sides.
+    c = compare([200.0, 400.0, 390.0], ref=[375.0, 382.5])
+    assert c.improvement == pytest.approx(4 / 6)
+    low, high = c.improvement_ci
+    assert low < 0.5 < c.improvement < high
+    # A side with a single run: the estimate exists but there is no interval to draw from it.
     single = compare([400.0], ref=[375.0, 382.5])
-    assert single.ci is None and single.welch is None and single.improvement == 1.0
-    # Overlapping runs: neither ahead for sure, and the interval says so.
-    mixed = compare([200.0, 400.0], ref=[375.0, 382.5])
-    assert mixed.improvement == 0.5 and mixed.improvement_ci[0] < 0.5 < mixed.improvement_ci[1]
-    assert mixed.welch[1] > 0.5
+    assert single.improvement == 1.0 and single.improvement_ci is None and single.welch is None
 
 
 def test_significance_table_compares_each_budget_and_the_score(suite):
+    # A third algorithm evaluated only every 10k, one run missing its last evaluation.
+    write_run(suite / "cheetah-run" / "td3" / "seed0", [0, 10, 0, 20], [0, 0, 0, 0])
     df = load_suite(suite)
-    assert [label for label, _ in measures(df, [10_000, 20_000, 99_000])] == [
+    df = df[~((df["algo"] == "td3") & (df["step"] % 10_000 != 0))]
+    assert [label for label, _ in measures(df, [5_000, 10_000, 99_000])] == [
+        "return @ 5k",
         "return @ 10k",
-        "return @ 20k",
         "score (mean of last 4 evals)",
     ]  # a budget no run reached has no row
-    table = significance_table(df, budgets=[10_000])
-    rows = {tuple(line.split(" | ")[:2]): line for line in table.splitlines()}
-    # At 10k: cdpp 300 / 310, ddpg 100 / 100 (every ddpg run below every cdpp run).
+    table = significance_table(df, budgets=[5_000, 10_000])
+    rows = {tuple(line.split(" | ")[:2]): line.split(" | ")[2:] for line in table.splitlines()}
+    assert rows[("| return @ 5k", "td3")][:2] == ["0", "-"]  # td3 has no evaluation at 5k
+    # At 10k: cdpp 300 / 310, ddpg 100 / 100: every ddpg run below every cdpp run.
     ddpg = rows[("| return @ 10k", "ddpg")]
-    assert "| 100.0 +- 0.0 (n=2) | - |" in ddpg and ddpg.endswith("| 0.00 [0.00, 0.00] |")
-    # Scores (last 4 of 4): cdpp 375 and 382.5, ddpg 150 and 155.
+    assert ddpg[:4] == ["2", "100.0 +- 0.0 (n=2)", "-", "-"]  # no spread, no interval
+    assert ddpg[4].startswith("-41.00 (") and ddpg[5] == "0.00 [0.00, 0.00]"
+    assert ddpg[6] == "0.333 |"  # 2 against 2 never overlapping: 2 / C(4, 2)
+    # Scores (last 4 of 4): cdpp 375 and 382.5; the reference has no test against itself.
     cdpp = rows[("| score (mean of last 4 evals)", "cdpp")]
-    assert "| 378.8 +- 3.8 (n=2) | [375.0, 382.5] | - | - | - |" in cdpp
-    ddpg = rows[("| score (mean of last 4 evals)", "ddpg")]
-    assert "| 152.5 +- 2.5 (n=2) | [150.0, 155.0] |" in ddpg and "| 0.00 [0.00, 0.00] |" in ddpg
+    assert cdpp[:3] == ["2", "378.8 +- 3.8 (n=2)", "[375.0, 382.5]"]
+    assert cdpp[4:] == ["-", "-", "- |"]
+
+
+def test_unknown_reference_is_a_clear_error_before_anything_is_written(suite):
+    with pytest.raises(ValueError, match="--reference 'cdpP'.*cdpp, ddpg"):
+        main([str(suite), "--reference", "cdpP"])
+    assert not (suite / "analysis").exists()

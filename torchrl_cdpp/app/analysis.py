@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
 from typing import NamedTuple
 
@@ -146,7 +147,7 @@ def diagnostic_table(df, key: str, after: int, digits: int = 1) -> str:
     Three columns: over all evaluations, over evaluations after step ``after``, and at the last.
     """
     table = _curves(df, key)
-    header = ["algo", "seeds", "all evaluations", f"after {after / 1000:g}k", "last evaluation"]
+    header = ["algo", "seeds", "all evaluations", f"after {_steps_label(after)}", "last evaluation"]
     rows = []
     for algo in _algos(table):
         runs = table[algo]
@@ -333,7 +334,12 @@ def run_scores(df, last: int = 4):
     return table.apply(lambda run: run.dropna().iloc[-last:].mean())
 
 
-def measures(df, budgets: list[int] = (), last: int = 4) -> list[tuple[str, object]]:
+def _steps_label(step: int) -> str:
+    """``50000`` -> ``"50k"``, ``2500`` -> ``"2.5k"``: how tables name a number of steps."""
+    return f"{step / 1000:g}k"
+
+
+def measures(df, budgets: Sequence[int] = (), last: int = 4) -> list[tuple[str, object]]:
     """The per-run quantities the suite compares, as ``(label, Series indexed by (algo, seed))``.
 
     The evaluation return at each of ``budgets`` that the runs reached (the paper's "early and
@@ -341,14 +347,22 @@ def measures(df, budgets: list[int] = (), last: int = 4) -> list[tuple[str, obje
     evaluation at a budget is NaN there.
     """
     table = _curves(df, "eval/return")
-    out = [(f"return @ {b / 1000:g}k", table.loc[b]) for b in budgets if b in table.index]
+    out = [(f"return @ {_steps_label(b)}", table.loc[b]) for b in budgets if b in table.index]
     return out + [(f"score (mean of last {last} evals)", run_scores(df, last))]
 
 
-def _bootstrap_ci(samples: tuple, statistic, seed: int) -> tuple[float, float] | None:
-    """SciPy's 95% percentile bootstrap of ``statistic`` (10,000 resamples), or None.
+# The confidence level of every interval in the analysis, and the bootstrap's resamples.
+CONFIDENCE = 0.95
+BOOTSTRAP_RESAMPLES = 10_000
 
-    None when a sample has a single value: there is nothing to resample.
+
+def _bootstrap_ci(samples: tuple, statistic, seed: int) -> tuple[float, float] | None:
+    """SciPy's percentile bootstrap of ``statistic``, each sample resampled on its own.
+
+    None when a sample has a single value: there is nothing to resample. With ``n <= 3`` values
+    the interval is the sample's range (a resample of three equal draws is more likely than
+    2.5%), which covers the mean about 75% of the time at ``n = 3``: hence the t-interval
+    beside it in the tables.
     """
     import numpy as np
     from scipy import stats
@@ -358,7 +372,8 @@ def _bootstrap_ci(samples: tuple, statistic, seed: int) -> tuple[float, float] |
     ci = stats.bootstrap(
         samples,
         statistic,
-        n_resamples=10_000,
+        n_resamples=BOOTSTRAP_RESAMPLES,
+        confidence_level=CONFIDENCE,
         method="percentile",
         vectorized=True,
         rng=np.random.default_rng(seed),
@@ -385,20 +400,31 @@ def probability_of_improvement(x, y, axis: int = -1):
 
 
 class Comparison(NamedTuple):
-    """One algorithm's values of one measure, and how they compare with the reference's."""
+    """One algorithm's values of one measure, and how they compare with the reference's.
 
-    values: object  # numpy array over seeds
-    ci: tuple[float, float] | None  # 95% bootstrap CI of the mean
+    Each field is None where it is undefined (too few runs, no spread, no reference).
+    """
+
+    values: object  # numpy array over seeds, missing runs dropped
+    bootstrap_ci: tuple[float, float] | None  # of the mean (:func:`_bootstrap_ci`)
+    t_interval: tuple[float, float] | None  # of the mean, Student's t (exact if normal)
     welch: tuple[float, float] | None  # Welch's (t, p) against the reference
-    improvement: float | None  # P(algo > reference)
-    improvement_ci: tuple[float, float] | None
+    improvement: float | None  # P(algo > reference) + P(tie) / 2
+    improvement_ci: tuple[float, float] | None  # its bootstrap interval
+    mann_whitney_p: float | None  # exact two-sided p of the same pairwise comparison
 
 
 def compare(values, ref=None, seed: int = 0) -> Comparison:
     """:class:`Comparison` of ``values`` (one algorithm's runs) with ``ref`` (the reference's).
 
-    Welch's t-test (SciPy) needs two runs on each side and some spread; the probability of
-    improvement and its bootstrap interval resample each side's runs independently.
+    NaNs (runs without the measure) are dropped. Welch's t-test (SciPy) needs two runs on each
+    side and some spread; the probability of improvement's interval resamples each side's runs
+    independently, and the exact Mann-Whitney p says what that interval cannot with few seeds
+    (3 runs against 3 that never overlap: an interval of [1, 1], yet p = 0.1).
+
+    >>> c = compare([4.0, 5.0, 6.0], ref=[1.0, 2.0, 3.0])
+    >>> c.improvement, c.improvement_ci, round(c.mann_whitney_p, 2)
+    (1.0, (1.0, 1.0), 0.1)
     """
     import numpy as np
     from scipy import stats
@@ -407,7 +433,13 @@ def compare(values, ref=None, seed: int = 0) -> Comparison:
     values = values[~np.isnan(values)]
     spread = len(values) > 1 and np.ptp(values) > 0
     ci = _bootstrap_ci((values,), np.mean, seed) if spread else None
-    welch = improvement = improvement_ci = None
+    t_interval = None
+    if spread:
+        low, high = stats.t.interval(
+            CONFIDENCE, len(values) - 1, loc=values.mean(), scale=stats.sem(values)
+        )
+        t_interval = float(low), float(high)
+    welch = improvement = improvement_ci = mann_whitney_p = None
     if ref is not None:
         ref = np.asarray(ref, dtype=float)
         ref = ref[~np.isnan(ref)]
@@ -421,18 +453,29 @@ def compare(values, ref=None, seed: int = 0) -> Comparison:
         if len(values) and len(ref):
             improvement = float(probability_of_improvement(values, ref))
             improvement_ci = _bootstrap_ci((values, ref), probability_of_improvement, seed)
-    return Comparison(values, ci, welch, improvement, improvement_ci)
+            mann_whitney_p = float(stats.mannwhitneyu(values, ref, method="exact").pvalue)
+    return Comparison(values, ci, t_interval, welch, improvement, improvement_ci, mann_whitney_p)
+
+
+def _p(value: float) -> str:
+    return "<0.001" if value < 0.001 else f"{value:.3f}"
+
+
+def _interval(ci: tuple[float, float] | None, digits: int = 1) -> str:
+    return f"[{ci[0]:.{digits}f}, {ci[1]:.{digits}f}]" if ci else "-"
 
 
 def significance_table(
-    df, reference: str = "cdpp", last: int = 4, seed: int = 0, budgets: list[int] = ()
+    df, reference: str = "cdpp", last: int = 4, seed: int = 0, budgets: Sequence[int] = ()
 ) -> str:
     """Markdown: each of :func:`measures` per algorithm, with intervals and tests vs reference.
 
-    The columns: mean +- std over seeds; a 95% percentile bootstrap CI of the mean over seeds
-    (SciPy, 10,000 resamples; with 3 seeds it is wide and only roughly calibrated, which is the
-    point of showing it); Welch's t-test against ``reference``; and the probability of
-    improvement over ``reference`` (:func:`probability_of_improvement`) with its bootstrap CI.
+    The columns: mean +- std over seeds; two 95% intervals of the mean over seeds, SciPy's
+    percentile bootstrap (10,000 resamples; with 3 seeds it is the seeds' range, see
+    :func:`_bootstrap_ci`) and Student's t; Welch's t-test against ``reference``; and the
+    probability of improvement over ``reference`` (:func:`probability_of_improvement`) with
+    its bootstrap interval and the exact Mann-Whitney p. The tests are not corrected for
+    multiple comparisons (one per algorithm and measure).
     """
     header = [
         "measure",
@@ -440,32 +483,33 @@ def significance_table(
         "seeds",
         "mean +- std",
         "95% bootstrap CI",
-        f"Welch t vs {reference}",
-        "p",
+        "95% t-interval",
+        f"Welch's t vs {reference} (p)",
         f"P(algo > {reference}) [95% CI]",
+        "Mann-Whitney p",
     ]
     rows = []
     for label, per_run in measures(df, budgets, last):
         algos = sorted(per_run.index.get_level_values(0).unique())
         ref = per_run[reference].to_numpy() if reference in algos else None
         for algo in algos:
-            is_ref = algo == reference
-            c = compare(per_run[algo].to_numpy(), None if is_ref else ref, seed)
+            c = compare(per_run[algo].to_numpy(), None if algo == reference else ref, seed)
             improvement = "-"
             if c.improvement is not None:
                 improvement = f"{c.improvement:.2f}"
-                if c.improvement_ci is not None:
-                    improvement += f" [{c.improvement_ci[0]:.2f}, {c.improvement_ci[1]:.2f}]"
+                if c.improvement_ci:
+                    improvement += f" {_interval(c.improvement_ci, 2)}"
             rows.append(
                 [
                     label,
                     algo,
                     str(len(c.values)),
                     _fmt(per_run[algo]),
-                    f"[{c.ci[0]:.1f}, {c.ci[1]:.1f}]" if c.ci else "-",
-                    f"{c.welch[0]:.2f}" if c.welch else "-",
-                    f"{c.welch[1]:.3f}" if c.welch else "-",
+                    _interval(c.bootstrap_ci),
+                    _interval(c.t_interval),
+                    f"{c.welch[0]:.2f} ({_p(c.welch[1])})" if c.welch else "-",
                     improvement,
+                    _p(c.mann_whitney_p) if c.mann_whitney_p is not None else "-",
                 ]
             )
     return markdown_table(header, rows)
@@ -479,24 +523,38 @@ def _plot_intervals(df, budgets, last: int, title: str, path: Path, seed: int = 
     import matplotlib.pyplot as plt
 
     panels = measures(df, budgets, last)
-    rows = max(len(per_run.index.get_level_values(0).unique()) for _, per_run in panels)
+    algos = _algos(_curves(df, "eval/return"))
     fig, axes = plt.subplots(
-        1, len(panels), figsize=(3.2 * len(panels), 1.2 + 0.45 * rows), sharey=True, squeeze=False
+        1,
+        len(panels),
+        figsize=(3.2 * len(panels), 1.2 + 0.45 * len(algos)),
+        sharey=True,
+        squeeze=False,
     )
     for ax, (label, per_run) in zip(axes[0], panels, strict=True):
-        algos = sorted(per_run.index.get_level_values(0).unique())
         for row, algo in enumerate(algos):
+            if algo not in per_run.index.get_level_values(0):
+                continue
             c = compare(per_run[algo].to_numpy(), seed=seed)
-            color = f"C{row}"
-            if c.ci:
-                ax.plot(c.ci, [row, row], color=color, lw=6, alpha=0.35, solid_capstyle="butt")
+            if not len(c.values):
+                continue
+            color = f"C{row}"  # the curves' colours: both plots take the algorithms sorted
+            if c.t_interval:
+                ax.plot(c.t_interval, [row, row], color=color, lw=1.2)
+            if c.bootstrap_ci:
+                ax.plot(c.bootstrap_ci, [row, row], color=color, lw=6, alpha=0.35)
             ax.plot([c.values.mean()], [row], "|", color=color, ms=14, mew=2)
             ax.plot(c.values, [row] * len(c.values), "o", color=color, ms=3.5, alpha=0.8)
-        ax.set_yticks(range(len(algos)), algos)
         ax.set_title(label, fontsize=9)
         ax.grid(axis="x", alpha=0.3)
+    seeds = _curves(df, "eval/return").T.groupby(level=0).size()
+    axes[0][0].set_yticks(range(len(algos)), [f"{a} (n={seeds[a]})" for a in algos])
     axes[0][0].invert_yaxis()
-    fig.suptitle(f"{title} (bar: 95% bootstrap CI of the mean; dots: seeds)", fontsize=9)
+    fig.suptitle(
+        f"{title}: mean (tick), seeds (dots), {CONFIDENCE:.0%} bootstrap CI (band; the seeds' "
+        "range for n <= 3) and t-interval (line)",
+        fontsize=9,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -505,7 +563,7 @@ def _plot_intervals(df, budgets, last: int, title: str, path: Path, seed: int = 
 def summary_table(df, budgets: list[int]) -> str:
     """Markdown: return at each budget and final / max, mean +- std over seeds, per algorithm."""
     table = _curves(df, "eval/return")
-    header = ["algo", "seeds"] + [f"return @ {b // 1000}k" for b in budgets] + ["final", "max"]
+    header = ["algo", "seeds"] + [f"return @ {_steps_label(b)}" for b in budgets] + ["final", "max"]
     rows = []
     for algo in _algos(table):
         runs = table[algo]
@@ -545,6 +603,12 @@ def main(argv: list[str] | None = None) -> Path:
     """Writes ``<results>/analysis/``: the plots and ``summary.md`` (see the module docstring)."""
     args = _parse_args(argv)
     df = load_suite(args.results)
+    algos = sorted(df["algo"].unique())
+    if args.reference not in algos:
+        raise ValueError(
+            f"--reference {args.reference!r}: no runs of it under {args.results}; "
+            f"the algorithms there are {', '.join(algos)}"
+        )
     out = args.results / "analysis"
     out.mkdir(parents=True, exist_ok=True)
     sections = [f"# Suite `{args.results.name}`", ""]
@@ -587,12 +651,20 @@ def _task_section(task: str, task_df, incomplete: dict, args, out: Path) -> list
         summary_table(task_df, args.budgets),
         "",
         f"The return at each budget and each run's score (its mean over its last {args.last} "
-        "evaluations): a bootstrap confidence interval of the mean over seeds, Welch's t-test "
-        f"and the probability of improvement against `{args.reference}` "
+        "evaluations), with two 95% intervals of the mean over seeds (SciPy's percentile "
+        "bootstrap, which with 3 seeds is the seeds' range and covers the mean only about 75% "
+        "of the time, and Student's t), Welch's t-test and the probability of improvement "
+        f"against `{args.reference}` with the exact Mann-Whitney p (3 runs against 3 cannot "
+        "go below p = 0.1); no correction for multiple comparisons "
         f"(plot: `scores_{task}.png`):",
         "",
         significance_table(task_df, args.reference, args.last, budgets=args.budgets),
         "",
+        *(
+            []
+            if args.reference in set(task_df["algo"])
+            else [f"(`{args.reference}` has no complete run on {task}: nothing to compare.)", ""]
+        ),
         f"Steps to the threshold {threshold:g} (the first evaluation at or above it; "
         "mean +- std over the seeds that reached it):",
         "",
