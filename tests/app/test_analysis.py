@@ -75,6 +75,14 @@ def test_threshold_table_counts_seeds_and_averages_those_that_reached(suite):
     assert "| ddpg | 0 of 2 | - |" in table
 
 
+def test_several_thresholds_get_a_pair_of_columns_each(suite):
+    table = threshold_table(load_suite(suite), [300, 550])
+    assert "| cdpp | 2 of 2 | 10000 +- 0 (n=2) | 2 of 2 | 20000 +- 0 (n=2) |" in table
+    assert "| ddpg | 0 of 2 | - | 0 of 2 | - |" in table
+    summary = (main([str(suite), "--threshold", "300", "550"]) / "summary.md").read_text()
+    assert "Steps to the thresholds 300, 550" in summary and table in summary
+
+
 def test_default_threshold_is_halfway_from_the_start_to_the_best_final(suite, tmp_path):
     # First evaluations 100, 110, 50, 60 (mean 80); best mean final: cdpp's 600.
     assert default_threshold(load_suite(suite)) == 340.0

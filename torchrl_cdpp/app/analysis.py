@@ -276,13 +276,26 @@ def steps_to_threshold(df, threshold: float):
     return out
 
 
-def threshold_table(df, threshold: float) -> str:
-    """Markdown: how many seeds reached ``threshold`` and their steps to it (mean +- std)."""
-    header = ["algo", "seeds that reached it", f"steps to return >= {threshold:g}"]
-    rows = [
-        [algo, f"{runs.notna().sum()} of {len(runs)}", _fmt(runs, digits=0)]
-        for algo, runs in _steps_by_algo(df, threshold)
-    ]
+def threshold_table(df, thresholds: float | Sequence[float]) -> str:
+    """Markdown: per threshold, how many seeds reached it and their steps to it (mean +- std).
+
+    One pair of columns per threshold: several thresholds show early and late sample
+    efficiency side by side (the paper's Fig. 4 uses one, the lower bound of its final returns).
+    """
+    if not isinstance(thresholds, Sequence):
+        thresholds = [thresholds]
+    header = ["algo"]
+    columns = []
+    for threshold in thresholds:
+        header += [f"seeds that reached {threshold:g}", f"steps to return >= {threshold:g}"]
+        columns.append(dict(iter(_steps_by_algo(df, threshold))))
+    rows = []
+    for algo in columns[0]:
+        row = [algo]
+        for steps in columns:
+            runs = steps[algo]
+            row += [f"{runs.notna().sum()} of {len(runs)}", _fmt(runs, digits=0)]
+        rows.append(row)
     return markdown_table(header, rows)
 
 
@@ -305,20 +318,22 @@ def default_threshold(df) -> float:
     return float(round(start + (best_final - start) / 2, 1))
 
 
-def _plot_threshold(df, threshold: float, title: str, path: Path) -> None:
+def _plot_threshold(df, thresholds: Sequence[float], title: str, path: Path) -> None:
+    """Fig. 4 style: per threshold, bars of the mean steps to it over the seeds that reached it."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    steps = _steps_by_algo(df, threshold)
-    labels = [f"{algo}\n{runs.notna().sum()}/{len(runs)} reached" for algo, runs in steps]
-    # Over the seeds that reached it, as in threshold_table; a bar of 0 where none did.
-    means, stds = steps.mean().fillna(0), steps.std(ddof=0).fillna(0)
-    fig, ax = plt.subplots(figsize=(6.5, 4))
-    ax.bar(labels, means, yerr=stds, capsize=4)
-    ax.set_ylabel(f"steps to eval return >= {threshold:g}")
-    ax.set_title(title)
+    fig, axes = plt.subplots(1, len(thresholds), figsize=(6.5 * len(thresholds), 4), squeeze=False)
+    for ax, threshold in zip(axes[0], thresholds, strict=True):
+        steps = _steps_by_algo(df, threshold)
+        labels = [f"{algo}\n{runs.notna().sum()}/{len(runs)} reached" for algo, runs in steps]
+        # Over the seeds that reached it, as in threshold_table; a bar of 0 where none did.
+        means, stds = steps.mean().fillna(0), steps.std(ddof=0).fillna(0)
+        ax.bar(labels, means, yerr=stds, capsize=4)
+        ax.set_ylabel(f"steps to eval return >= {threshold:g}")
+        ax.set_title(f"{title} {threshold:g}")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -584,8 +599,10 @@ def _parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument(
         "--threshold",
         type=float,
+        nargs="+",
         default=None,
-        help="default: halfway from the mean first evaluation to the best mean final return",
+        help="one or more returns (default: halfway from the mean first evaluation to the best "
+        "mean final return)",
     )
     parser.add_argument("--budgets", type=int, nargs="+", default=[25_000, 50_000, 100_000])
     parser.add_argument(
@@ -632,12 +649,9 @@ def _task_section(task: str, task_df, incomplete: dict, args, out: Path) -> list
         f"{task}: evaluation return",
         out / f"curves_{task}.png",
     )
-    threshold = default_threshold(task_df) if args.threshold is None else args.threshold
+    thresholds = [default_threshold(task_df)] if args.threshold is None else args.threshold
     _plot_threshold(
-        task_df,
-        threshold,
-        f"{task}: steps to return {threshold:g}",
-        out / f"steps_to_threshold_{task}.png",
+        task_df, thresholds, f"{task}: steps to return", out / f"steps_to_threshold_{task}.png"
     )
     _plot_intervals(
         task_df, args.budgets, args.last, f"{task}: returns and scores", out / f"scores_{task}.png"
@@ -665,10 +679,11 @@ def _task_section(task: str, task_df, incomplete: dict, args, out: Path) -> list
             if args.reference in set(task_df["algo"])
             else [f"(`{args.reference}` has no complete run on {task}: nothing to compare.)", ""]
         ),
-        f"Steps to the threshold {threshold:g} (the first evaluation at or above it; "
+        f"Steps to the threshold{'s' if len(thresholds) > 1 else ''} "
+        f"{', '.join(f'{t:g}' for t in thresholds)} (the first evaluation at or above it; "
         "mean +- std over the seeds that reached it):",
         "",
-        threshold_table(task_df, threshold),
+        threshold_table(task_df, thresholds),
         "",
     ]
     if incomplete:
