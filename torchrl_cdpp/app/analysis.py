@@ -214,8 +214,9 @@ def _last(runs):
 
 
 def _algos(table) -> list[str]:
-    """The algorithms of an ``(algo, seed)``-column table, sorted."""
-    return sorted({algo for algo, _ in table.columns})
+    """The sorted algorithms of an ``(algo, seed)``-column table or -indexed Series."""
+    keys = table.index if getattr(table, "ndim", 2) == 1 else table.columns
+    return sorted({algo for algo, _ in keys})
 
 
 def markdown_table(header: list[str], rows: list[list[str]]) -> str:
@@ -505,7 +506,7 @@ def significance_table(
     ]
     rows = []
     for label, per_run in measures(df, budgets, last):
-        algos = sorted(per_run.index.get_level_values(0).unique())
+        algos = _algos(per_run)
         ref = per_run[reference].to_numpy() if reference in algos else None
         for algo in algos:
             c = compare(per_run[algo].to_numpy(), None if algo == reference else ref, seed)
@@ -538,7 +539,9 @@ def _plot_intervals(df, budgets, last: int, title: str, path: Path, seed: int = 
     import matplotlib.pyplot as plt
 
     panels = measures(df, budgets, last)
-    algos = _algos(_curves(df, "eval/return"))
+    returns = _curves(df, "eval/return")
+    algos = _algos(returns)
+    seeds = returns.T.groupby(level=0).size()  # runs per algorithm
     fig, axes = plt.subplots(
         1,
         len(panels),
@@ -562,7 +565,6 @@ def _plot_intervals(df, budgets, last: int, title: str, path: Path, seed: int = 
             ax.plot(c.values, [row] * len(c.values), "o", color=color, ms=3.5, alpha=0.8)
         ax.set_title(label, fontsize=9)
         ax.grid(axis="x", alpha=0.3)
-    seeds = _curves(df, "eval/return").T.groupby(level=0).size()
     axes[0][0].set_yticks(range(len(algos)), [f"{a} (n={seeds[a]})" for a in algos])
     axes[0][0].invert_yaxis()
     fig.suptitle(
