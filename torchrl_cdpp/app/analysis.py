@@ -238,6 +238,10 @@ def _curves(df, key: str):
     return rows.pivot_table(index="step", columns=["algo", "seed"], values="value")
 
 
+def _n_seeds(n: int) -> str:
+    return f"{n} seed" if n == 1 else f"{n} seeds"
+
+
 def _plot_bands(df, key: str, ylabel: str, title: str, path: Path) -> None:
     import matplotlib
 
@@ -250,7 +254,7 @@ def _plot_bands(df, key: str, ylabel: str, title: str, path: Path) -> None:
         runs = table[algo]
         # The same (population) standard deviation as the tables.
         mean, std = runs.mean(axis=1), runs.std(axis=1, ddof=0).fillna(0)
-        line = ax.plot(mean.index, mean, label=f"{algo} ({runs.shape[1]} seeds)")[0]
+        line = ax.plot(mean.index, mean, label=f"{algo} ({_n_seeds(runs.shape[1])})")[0]
         ax.fill_between(mean.index, mean - std, mean + std, color=line.get_color(), alpha=0.2)
     if key.startswith("diag/"):
         ax.axhline(0, color="black", lw=0.8)
