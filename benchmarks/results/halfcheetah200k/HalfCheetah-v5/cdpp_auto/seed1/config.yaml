@@ -1,6 +1,6 @@
 seed: 1
 device: cpu
-resume: null
+resume: /work/main/benchmarks/results/halfcheetah200k/HalfCheetah-v5/cdpp_auto/seed1
 compile: true
 cudagraphs: false
 env:

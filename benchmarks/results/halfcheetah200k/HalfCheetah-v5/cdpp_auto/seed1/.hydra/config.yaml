@@ -1,10 +1,10 @@
-seed: 1
+seed: 0
 device: cpu
-resume: null
-compile: true
+resume: /work/main/benchmarks/results/halfcheetah200k/HalfCheetah-v5/cdpp_auto/seed1
+compile: false
 cudagraphs: false
 env:
-  name: HalfCheetah-v5
+  name: cheetah-run
   backend: auto
   frame_skip: 1
   max_episode_steps: null
@@ -55,6 +55,6 @@ logger:
   eval_episodes: 5
   video: false
 checkpoint:
-  interval: 5000
+  interval: 50000
   save_buffer: true
   buffer_dir: /root/.cache/torchrl_cdpp/replay/halfcheetah200k/HalfCheetah-v5/cdpp_auto/seed1
