@@ -162,11 +162,25 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args.results = args.results.expanduser().resolve()
     if args.buffer_cache is not None:
         args.buffer_cache = args.buffer_cache.expanduser().resolve()
-    presets = [a.partition("=")[2] or a for a in args.algos]
-    unknown = [p for p in presets if not (ROOT / "conf" / "algo" / f"{p}.yaml").is_file()]
+    # Each entry is PRESET or NAME=PRESET; report the whole entry, so that a Hydra override
+    # swallowed by --algos (its nargs="+" takes every word up to the next option) is recognisable.
+    unknown = [
+        a
+        for a in args.algos
+        if not (ROOT / "conf" / "algo" / f"{a.partition('=')[2] or a}.yaml").is_file()
+    ]
     if unknown:
         known = sorted(p.stem for p in (ROOT / "conf" / "algo").glob("*.yaml"))
-        parser.error(f"--algos: unknown preset(s) {unknown}; the presets are {known}")
+        hint = ""
+        if any("=" in a for a in unknown):
+            hint = (
+                "; --algos takes every word up to the next option, so put Hydra overrides"
+                " after '--' (for example: --algos cdpp ddpg -- compile=true)"
+            )
+        parser.error(
+            f"--algos: unknown preset(s) in {unknown} (an entry is PRESET or NAME=PRESET); "
+            f"the presets are {known}{hint}"
+        )
     return args
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import ast
 import dataclasses
+import importlib.util
 import re
 import shutil
 from pathlib import Path
@@ -64,14 +65,35 @@ def test_the_readme_table_lists_the_registered_algorithms() -> None:
 
 
 def test_the_suite_runner_runs_every_registered_algorithm_by_default() -> None:
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("run_suite", ROOT / "benchmarks/run_suite.py")
-    run_suite = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(run_suite)
+    run_suite = _run_suite_module()
     assert run_suite.parse_args(["--suite", "s", "--task", "t", "--frames", "1"]).algos == list(
         names()
     )
+
+
+def _run_suite_module():
+    spec = importlib.util.spec_from_file_location("run_suite", ROOT / "benchmarks/run_suite.py")
+    run_suite = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(run_suite)
+    return run_suite
+
+
+def test_run_suite_names_an_override_swallowed_by_algos(capsys):
+    # `--algos cdpp compile=true` reads compile=true as NAME=PRESET with the preset "true".
+    run_suite = _run_suite_module()
+    base = ["--suite", "s", "--task", "t"]
+    with pytest.raises(SystemExit):
+        run_suite.parse_args([*base, "--algos", "cdpp", "compile=true"])
+    err = capsys.readouterr().err
+    assert "'compile=true'" in err and "after '--'" in err
+    # The remedy the message gives works: the override reaches the runs.
+    args = run_suite.parse_args([*base, "--algos", "cdpp", "--", "compile=true"])
+    assert (args.algos, args.overrides) == (["cdpp"], ["compile=true"])
+    # A misspelt preset gets no hint about overrides.
+    with pytest.raises(SystemExit):
+        run_suite.parse_args([*base, "--algos", "cddp"])
+    err = capsys.readouterr().err
+    assert "['cddp']" in err and "after '--'" not in err
 
 
 def _module_name(path: Path) -> str:
