@@ -1,0 +1,54 @@
+"""Every relative link in the README and docs/ resolves: the file exists, and so does the heading
+an ``#anchor`` names (GitHub's heading slugs), so that renaming a section cannot strand a link."""
+
+from __future__ import annotations
+
+import re
+from collections import Counter
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)\)")
+
+
+def _prose(text: str) -> str:
+    # Fenced code blocks hold commands and output, not links or headings.
+    return re.sub(r"^```.*?^```", "", text, flags=re.MULTILINE | re.DOTALL)
+
+
+def anchors(page: Path) -> set[str]:
+    """The anchors GitHub gives a page's headings: lower case, punctuation dropped, spaces to
+    hyphens, and ``-1``, ``-2`` ... after repeats."""
+    seen: Counter[str] = Counter()
+    out = set()
+    for heading in re.findall(r"^#{1,6} (.+?)\s*$", _prose(page.read_text()), flags=re.MULTILINE):
+        slug = re.sub(r"[^\w\- ]", "", heading.lower()).replace(" ", "-")
+        out.add(f"{slug}-{seen[slug]}" if seen[slug] else slug)
+        seen[slug] += 1
+    return out
+
+
+def test_anchor_slugs_follow_github():
+    page = ROOT / "docs" / "RESULTS.md"
+    slugs = anchors(page)
+    # The page has a cheetah-run and a HalfCheetah-v5 "Were the mechanisms active?" section.
+    assert {"were-the-mechanisms-active", "were-the-mechanisms-active-1"} <= slugs
+    assert "pendulum-v1-a-second-cheap-task" in slugs
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: str(p.relative_to(ROOT)))
+def test_relative_links_resolve(page):
+    broken = []
+    for target in LINK.findall(_prose(page.read_text())):
+        if re.match(r"[a-z]+:", target):  # http(s):, mailto:
+            continue
+        path, _, anchor = target.partition("#")
+        file = (page.parent / path).resolve() if path else page
+        if not file.exists():
+            broken.append(f"{target} (no such file)")
+        elif anchor and file.suffix == ".md" and anchor not in anchors(file):
+            broken.append(f"{target} (no heading with that anchor in {file.name})")
+    assert not broken, f"{page.relative_to(ROOT)}: broken links: {broken}"
