@@ -20,6 +20,10 @@ RESULTS = Path(__file__).resolve().parents[2] / "benchmarks" / "results"
 SUITES = {
     "cheetah100k": ["--frames", "100000"],
     "pendulum15k": ["--frames", "15000", "--budgets", "5000", "10000", "15000"],
+    "halfcheetah200k": [
+        *("--frames", "200000", "--budgets", "50000", "100000", "200000"),
+        *("--threshold", "2000", "3000", "4000"),
+    ],
 }
 
 
