@@ -63,9 +63,14 @@ def _tidy_finished(run_dir: Path, cache: Path | None) -> None:
         shutil.rmtree(cache, ignore_errors=True)
 
 
+def split_entry(entry: str) -> tuple[str, str]:
+    """An ``--algos`` entry, ``PRESET`` or ``NAME=PRESET``, as ``(folder name, preset)``."""
+    name, _, preset = entry.partition("=")
+    return name, preset or name
+
+
 def run_one(args, algo: str, seed: int) -> str:
-    algo, _, preset = algo.partition("=")
-    preset = preset or algo
+    algo, preset = split_entry(algo)
     relative = Path(args.suite) / args.task / algo / f"seed{seed}"
     run_dir = args.results / relative
     cache = args.buffer_cache / relative if args.buffer_cache else None
@@ -167,7 +172,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     unknown = [
         a
         for a in args.algos
-        if not (ROOT / "conf" / "algo" / f"{a.partition('=')[2] or a}.yaml").is_file()
+        if not (ROOT / "conf" / "algo" / f"{split_entry(a)[1]}.yaml").is_file()
     ]
     if unknown:
         known = sorted(p.stem for p in (ROOT / "conf" / "algo").glob("*.yaml"))
