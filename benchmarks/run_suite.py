@@ -5,8 +5,12 @@ learning_curve.png, stdout.log, and checkpoints/last.pt while it is in progress,
 that a stopped suite resumes from a clone). ``<algo>`` is a preset of conf/algo/ (for example
 ``cdpp``, ``cdpp_auto`` or ``ddpg_cdpp_hparams``), or ``NAME=PRESET`` to run a preset under
 another folder name (``cdpp=cdpp_paper`` keeps a suite that ran the paper's values under
-``cdpp/``). Runs execute ``--jobs`` at a time, each with
-one torch thread. A run that already finished is skipped and its checkpoint removed; one that
+``cdpp/``). An entry may carry per-arm Hydra overrides after the preset, in one quoted word:
+``"cdpp_alpha0=cdpp algo.alpha=0"``. ``--arms FILE`` reads the arms from a YAML file instead
+(``benchmarks/suites/*.yaml``: each arm's preset, overrides and optionally its own seeds), so that
+a suite's definition is committed beside its results. Every arm is composed and validated
+before the first run starts, so a typo in an override fails at once. Runs execute ``--jobs`` at
+a time, each with one torch thread. A run that already finished is skipped and its checkpoint removed; one that
 was interrupted is resumed from its checkpoint, so the same command continues a suite after a
 stop.
 
@@ -34,6 +38,7 @@ import subprocess
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
@@ -63,14 +68,97 @@ def _tidy_finished(run_dir: Path, cache: Path | None) -> None:
         shutil.rmtree(cache, ignore_errors=True)
 
 
-def split_entry(entry: str) -> tuple[str, str]:
-    """An ``--algos`` entry, ``PRESET`` or ``NAME=PRESET``, as ``(folder name, preset)``."""
-    name, _, preset = entry.partition("=")
-    return name, preset or name
+@dataclass(frozen=True)
+class Arm:
+    """One arm of a suite: its folder name, the ``conf/algo`` preset, its own overrides.
+
+    ``seeds``: the arm's seeds when it runs fewer than the suite (``None``: the suite's).
+    """
+
+    name: str
+    preset: str
+    overrides: tuple[str, ...] = ()
+    seeds: tuple[int, ...] | None = None
 
 
-def run_one(args, algo: str, seed: int) -> str:
-    algo, preset = split_entry(algo)
+def split_entry(entry: str) -> Arm:
+    """An ``--algos`` entry, ``PRESET``, ``NAME=PRESET`` or ``"NAME=PRESET override ..."``.
+
+    Example:
+        >>> split_entry("cdpp_alpha0=cdpp algo.alpha=0")
+        Arm(name='cdpp_alpha0', preset='cdpp', overrides=('algo.alpha=0',), seeds=None)
+    """
+    head, *overrides = shlex.split(entry) or [""]
+    name, _, preset = head.partition("=")
+    return Arm(name, preset or name, tuple(overrides))
+
+
+def read_arms(path: Path) -> list[Arm]:
+    """The arms of a suite file: ``arms: {NAME: {preset, overrides: [...], seeds: [...]}}``.
+
+    ``preset`` defaults to the arm's name, ``overrides`` to none, ``seeds`` to the suite's.
+    """
+    import yaml
+
+    data = yaml.safe_load(path.read_text())
+    arms = data.get("arms") if isinstance(data, dict) else None
+    if not isinstance(arms, dict) or not arms:
+        raise ValueError(f"{path}: expected a mapping 'arms: {{NAME: {{preset: ...}}}}'")
+    out = []
+    allowed = {"preset", "overrides", "seeds", "isolates"}
+    for name, spec in arms.items():
+        spec = spec or {}
+        if not isinstance(spec, dict) or set(spec) - allowed:
+            raise ValueError(
+                f"{path}: arm {name!r} may have only the keys {sorted(allowed)}, got {spec!r}"
+            )
+        seeds = spec.get("seeds")
+        out.append(
+            Arm(
+                str(name),
+                str(spec.get("preset", name)),
+                tuple(str(o) for o in spec.get("overrides") or ()),
+                None if seeds is None else tuple(int(k) for k in seeds),
+            )
+        )
+    return out
+
+
+def compose_arm(args, arm: Arm) -> None:
+    """Composes and validates an arm's config as its first run would (nothing is built).
+
+    Raises:
+        ValueError: Hydra rejects an override, or the config fails validation; the message
+            names the arm.
+    """
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    from torchrl_cdpp.app.config import register_configs, validate_config
+
+    register_configs()
+    GlobalHydra.instance().clear()
+    overrides = [*_task_and_preset(args, arm), *args.overrides, *arm.overrides]
+    try:
+        with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+            validate_config(compose("config", overrides=overrides))
+    except Exception as err:  # Hydra's override and schema errors, and ConfigError
+        raise ValueError(f"arm {arm.name!r} ({shlex.join(overrides)}): {err}") from None
+    finally:
+        GlobalHydra.instance().clear()
+
+
+def _task_and_preset(args, arm: Arm) -> list[str]:
+    task = (
+        f"env={args.task}"
+        if (ROOT / "conf" / "env" / f"{args.task}.yaml").exists()
+        else f"env.name={args.task}"
+    )
+    return [task, f"algo={arm.preset}"]
+
+
+def run_one(args, arm: Arm, seed: int) -> str:
+    algo = arm.name
     relative = Path(args.suite) / args.task / algo / f"seed{seed}"
     run_dir = args.results / relative
     cache = args.buffer_cache / relative if args.buffer_cache else None
@@ -82,15 +170,13 @@ def run_one(args, algo: str, seed: int) -> str:
         cmd += [f"resume={run_dir}", f"collector.total_frames={args.frames}"]
     else:
         cmd += [
-            f"env={args.task}"
-            if (ROOT / "conf" / "env" / f"{args.task}.yaml").exists()
-            else f"env.name={args.task}",
-            f"algo={preset}",
+            *_task_and_preset(args, arm),
             f"seed={seed}",
             f"collector.total_frames={args.frames}",
             f"logger.eval_iter={args.eval_iter}",
             f"checkpoint.interval={args.checkpoint_interval}",
             *args.overrides,
+            *arm.overrides,  # the arm's own come last: they win
         ]
     if cache is not None:
         cmd += ["checkpoint.save_buffer=true", f"checkpoint.buffer_dir={cache}"]
@@ -142,7 +228,18 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     parser.add_argument("--suite", required=True)
     parser.add_argument("--task", default="cheetah-run")
-    parser.add_argument("--algos", nargs="+", default=None, help="default: every algorithm")
+    parser.add_argument(
+        "--algos",
+        nargs="+",
+        default=None,
+        help="arms: PRESET, NAME=PRESET or 'NAME=PRESET override ...' (default: every algorithm)",
+    )
+    parser.add_argument(
+        "--arms",
+        type=Path,
+        default=None,
+        help="a YAML file of arms (benchmarks/suites/*.yaml), instead of --algos",
+    )
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument("--frames", type=int, default=100_000)
     parser.add_argument("--eval-iter", type=int, default=5000)
@@ -162,17 +259,30 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     parser.add_argument("overrides", nargs="*", help="extra Hydra overrides for every run")
     args = parser.parse_args(argv)
-    if args.algos is None:
-        args.algos = registered_algorithms()
+    if args.arms is not None and args.algos is not None:
+        parser.error("--arms and --algos: give one of them")
+    if args.arms is not None:
+        try:
+            args.algos = read_arms(args.arms)
+        except (OSError, ValueError) as err:
+            parser.error(f"--arms: {err}")
+    else:
+        entries = args.algos if args.algos is not None else registered_algorithms()
+        args.algos = [split_entry(a) for a in entries]
+        args.entries = entries
     args.results = args.results.expanduser().resolve()
     if args.buffer_cache is not None:
         args.buffer_cache = args.buffer_cache.expanduser().resolve()
+    names = [arm.name for arm in args.algos]
+    if len(set(names)) != len(names):
+        parser.error(f"arms: each arm needs its own name, got {names}")
     # Each entry is PRESET or NAME=PRESET; report the whole entry, so that a Hydra override
     # swallowed by --algos (its nargs="+" takes every word up to the next option) is recognisable.
+    shown = getattr(args, "entries", None) or [arm.name for arm in args.algos]
     unknown = [
-        a
-        for a in args.algos
-        if not (ROOT / "conf" / "algo" / f"{split_entry(a)[1]}.yaml").is_file()
+        entry
+        for entry, arm in zip(shown, args.algos, strict=True)
+        if not (ROOT / "conf" / "algo" / f"{arm.preset}.yaml").is_file()
     ]
     if unknown:
         known = sorted(p.stem for p in (ROOT / "conf" / "algo").glob("*.yaml"))
@@ -189,11 +299,26 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
+def work_list(args) -> list[tuple[Arm, int]]:
+    """The runs in seed-major order: every arm gets seed 0 before any gets seed 1."""
+    seeds = sorted({*args.seeds, *(k for arm in args.algos for k in arm.seeds or ())})
+    return [
+        (arm, seed)
+        for seed in seeds
+        for arm in args.algos
+        if seed in (arm.seeds if arm.seeds is not None else args.seeds)
+    ]
+
+
 def main() -> None:
     args = parse_args()
+    for arm in args.algos:  # a typo costs seconds, not a run
+        try:
+            compose_arm(args, arm)
+        except ValueError as err:
+            sys.exit(f"run_suite: {err}")
     record_pin(args)
-    # Seed-major order: every algorithm gets seed 0 before any gets seed 1.
-    work = [(algo, seed) for seed in args.seeds for algo in args.algos]
+    work = work_list(args)
     with ThreadPoolExecutor(args.jobs) as pool:
         for line in pool.map(lambda item: run_one(args, *item), work):
             print(line, flush=True)

@@ -316,3 +316,23 @@ def test_from_loss_and_the_constructor_work_with_a_spec_less_tanh_actor():
         assert (action.abs() <= 0.25).all() and (action.abs() == 0.25).any()
     with pytest.raises(ValueError, match="TanhModule"):
         BoltzmannSamplingActor(constant_actor(), make_critic())
+
+
+def test_beta_zero_draws_every_candidate_with_probability_one_over_m_plus_one():
+    # The ablation's gate for cdpp_beta0: beta = 0 is a uniform choice among the 51 candidates,
+    # whatever the critic says; the centre (candidate 0, the unperturbed action) has 1/51.
+    spec = make_spec()
+    policy = BoltzmannSamplingActor(
+        constant_actor(),
+        quadratic_critic(scale=50.0),
+        action_spec=spec,
+        num_samples=50,
+        noise_std=0.3,
+        beta=0.0,
+    )
+    n = 102_000
+    centre = constant_actor()(obs(1))["action"][0]
+    action = policy(obs(n))["action"]
+    at_centre = (action == centre).all(-1).float().mean().item()
+    assert abs(at_centre - 1 / 51) < 4 * (1 / 51 * 50 / 51 / n) ** 0.5
+    assert policy[-1].sampling_entropy.item() == pytest.approx(1.0)

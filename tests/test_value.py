@@ -198,3 +198,82 @@ def test_hyperparameters_round_trip_through_the_constructor():
     again = make_estimator(actor, critic, **est.hyperparameters())
     assert again.hyperparameters() == est.hyperparameters()
     assert est.hyperparameters()["num_samples"] == 7 and est.hyperparameters()["eta"] == 0.2
+
+
+# -- kl_center="policy": the current-state set centred on the target actor's action ---------------
+
+
+def test_policy_centre_at_zero_noise_is_the_advantage_against_the_target_actor():
+    # noise_std -> 0: every set is its centre, so the term is alpha * (Psi^-(s,a) - Psi^-(s, mu^-(s))).
+    actor, critic = make_actor(dtype=torch.float64), make_critic(dtype=torch.float64)
+    target_actor = make_actor(dtype=torch.float64)
+    params = TensorDict({"actor": TensorDict.from_module(target_actor)}, [])
+    data = make_batch((9,), dtype=torch.float64)
+    data["next", "terminated"][::4] = True
+    est = make_estimator(actor, critic, noise_std=0.0, alpha=0.7, kl_center="policy")
+    y = est.value_estimate(data, target_params=params)
+    with torch.no_grad():
+        psi = lambda td: critic(td)["state_action_value"]  # noqa: E731
+        q_next = psi(target_actor(data["next"].select("observation").clone()))
+        psi_sa = psi(data.select("observation", "action").clone())
+        psi_mu = psi(target_actor(data.select("observation").clone()))
+    not_term = (~data["next", "terminated"]).double()
+    expected = data["next", "reward"] + 0.99 * not_term * q_next + 0.7 * (psi_sa - psi_mu)
+    torch.testing.assert_close(y, expected, rtol=1e-12, atol=1e-12)
+    _, diagnostics = est.target_and_diagnostics(data, target_params=params)
+    torch.testing.assert_close(diagnostics["kl_term"], (psi_sa - psi_mu).squeeze(-1))
+
+
+def test_policy_centre_matches_the_reference_with_the_same_noise():
+    # Eq. 19 with M(s) over A_MC(s, mu^-(s)) and Psi^-(s, a) evaluated on its own.
+    actor, critic = make_actor(dtype=torch.float64), make_critic(dtype=torch.float64)
+    data = make_batch((5,), dtype=torch.float64)
+    est = make_estimator(
+        actor, critic, eta=0.3, num_samples=M, noise_std=0.2, alpha=0.9, kl_center="policy"
+    )
+    noise = torch.randn(2, 5, M, 2, dtype=torch.float64)
+    with torch.no_grad():
+        centred = data.clone()
+        centred["action"] = actor(data.select("observation").clone())["action"]
+        # With the replayed action replaced by mu^-(s), the paper's target is the same sets.
+        ref_sets = reference_target(
+            actor, critic, centred, noise, gamma=0.99, eta=0.3, noise_std=0.2, alpha=0.9
+        )
+        psi = lambda td: critic(td)["state_action_value"]  # noqa: E731
+        shift = 0.9 * (
+            psi(data.select("observation", "action").clone())
+            - psi(centred.select("observation", "action"))
+        )
+    torch.testing.assert_close(
+        est.value_estimate(data, noise=noise), ref_sets + shift, rtol=1e-10, atol=1e-10
+    )
+
+
+def test_policy_centre_with_an_action_independent_critic_has_no_kl_term():
+    critic = TensorDictModule(
+        StateOnlyCritic(), in_keys=["observation", "action"], out_keys=["state_action_value"]
+    )
+    data = make_batch((10,), dtype=torch.float64)
+    est = make_estimator(make_actor(dtype=torch.float64), critic, noise_std=0.5, kl_center="policy")
+    y, diagnostics = est.target_and_diagnostics(data)
+    with torch.no_grad():
+        v_next = critic.module.net(data["next", "observation"])
+    torch.testing.assert_close(y, data["next", "reward"] + 0.99 * v_next)
+    torch.testing.assert_close(diagnostics["kl_term"], torch.zeros(10, dtype=torch.float64))
+
+
+def test_kl_center_is_checked_and_kept_by_a_new_estimator():
+    actor, critic = make_actor(), make_critic()
+    with pytest.raises(ValueError, match=r"kl_center must be one of \('action', 'policy'\)"):
+        make_estimator(actor, critic, kl_center="state")
+    from torchrl_cdpp import CDPPLoss
+
+    loss = CDPPLoss(actor, critic, kl_center="policy")
+    assert (
+        loss.kl_center == "policy"
+        and loss.value_estimator.hyperparameters()["kl_center"] == "policy"
+    )
+    loss.make_value_estimator(gamma=0.5)
+    assert loss.kl_center == "policy"
+    # The default is the paper's: the replayed action.
+    assert CDPPLoss(actor, critic).kl_center == "action"

@@ -86,6 +86,11 @@ class CDPPLoss(LossModule):
         num_samples: Monte Carlo samples ``m`` per set for the critic target (>= 1). Paper: 30.
         noise_std: standard deviation of the target's sampling noise (>= 0). Paper: 0.1.
         alpha: coefficient of the relative-entropy term (>= 0; 0 removes it). Paper: 1.
+        kl_center: where the current-state Monte Carlo set of the relative-entropy term is
+            centred: ``"action"`` (the paper's Algorithm 3, the replayed action) or
+            ``"policy"`` (an extension: the target actor's action ``mu^-(s)``, which makes the
+            term an advantage; with ``alpha = 1`` action gaps then grow without bound, see
+            :class:`~torchrl_cdpp.MellowmaxEstimator`).
         operator: the soft maximum of eq. 19, by the name of its estimator: ``"mellowmax"``
             (CDPP, :class:`~torchrl_cdpp.MellowmaxEstimator`) or ``"boltzmann"`` (CDPP-B,
             :class:`~torchrl_cdpp.BoltzmannEstimator`). The estimator's class is the operator;
@@ -106,7 +111,7 @@ class CDPPLoss(LossModule):
             ``True`` or ``False``.
 
     The critic target's hyperparameters (``eta``, ``eta_target_entropy``, ``num_samples``,
-    ``noise_std``, ``alpha``, ``mc_dtype``, and the discount ``gamma``, 0.99 by default) live on
+    ``noise_std``, ``alpha``, ``kl_center``, ``mc_dtype``, and the discount ``gamma``, 0.99 by default) live on
     the value estimator, built here; the loss's attributes of those names read them from it.
     ``loss.make_value_estimator(gamma=0.9)`` builds a new estimator with that change and the
     other values kept; ``loss.make_value_estimator("boltzmann")`` changes the operator.
@@ -208,6 +213,7 @@ class CDPPLoss(LossModule):
         num_samples: int = 30,
         noise_std: float = 0.1,
         alpha: float = 1.0,
+        kl_center: str = "action",
         operator: str = "mellowmax",
         mc_dtype: torch.dtype | None = None,
         delay_actor: bool = True,
@@ -253,6 +259,7 @@ class CDPPLoss(LossModule):
             num_samples=num_samples,
             noise_std=noise_std,
             alpha=alpha,
+            kl_center=kl_center,
             mc_dtype=mc_dtype,
             device=self._default_device,
         )
@@ -266,6 +273,9 @@ class CDPPLoss(LossModule):
     num_samples = _EstimatorAttribute("num_samples", "``m``, Monte Carlo samples per set")
     noise_std = _EstimatorAttribute("noise_std", "the target's sampling noise")
     alpha = _EstimatorAttribute("alpha", "the coefficient of the relative-entropy term")
+    kl_center = _EstimatorAttribute(
+        "kl_center", "``'action'`` or ``'policy'``: the current set's centre"
+    )
     operator = _EstimatorAttribute("operator", "``'mellowmax'`` or ``'boltzmann'``")
     mc_dtype = _EstimatorAttribute("mc_dtype", "the dtype of the target's hidden matmuls")
 
@@ -284,7 +294,7 @@ class CDPPLoss(LossModule):
                 operator (at construction: ``operator``).
             **hyperparams: ``gamma`` and the estimator's keyword arguments (``eta``,
                 ``eta_target_entropy``, ``num_samples``, ``noise_std``, ``alpha``,
-                ``mc_dtype``, ``differentiable``).
+                ``kl_center``, ``mc_dtype``, ``differentiable``).
         """
         if value_type is None:
             current = self._value_estimator

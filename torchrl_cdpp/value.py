@@ -7,7 +7,10 @@ with the soft maximum ``M_eta`` taken over the Monte Carlo action set of Algorit
           + alpha * (Psi^-(s, a) - M_eta[Psi^-(s, A_MC(s, a))])
 
 The next-state set is centred on the target actor's action, the current-state set on the
-replayed action, and the target critic Psi^- is used throughout. (Algorithm 3 in the paper swaps
+replayed action (``kl_center="action"``, the paper's), and the target critic Psi^- is used
+throughout. ``kl_center="policy"`` (an extension, off by default) centres the current-state set on
+the target actor's action ``mu^-(s)`` instead, so that the relative-entropy term becomes an
+advantage of ``a`` against the policy's soft value at ``s``, as in DPP and advantage learning. (Algorithm 3 in the paper swaps
 ``s_j`` and ``s_{j+1}`` in this line; that is a typo, eq. 16 and eq. 19 are followed here.)
 Truncation is not termination: only ``terminated`` stops the bootstrap.
 """
@@ -27,6 +30,7 @@ from torchrl.objectives.value import ValueEstimatorBase
 
 from torchrl_cdpp._checks import (
     AUTO,
+    check_choice,
     check_count,
     check_mc_dtype,
     check_non_negative,
@@ -50,7 +54,12 @@ from torchrl_cdpp.temperature import (
     population_spread,
 )
 
-__all__ = ["BoltzmannEstimator", "MellowmaxEstimator"]
+__all__ = ["KL_CENTERS", "BoltzmannEstimator", "MellowmaxEstimator"]
+
+#: Where the current-state Monte Carlo set of eq. 19 is centred (``kl_center``): ``"action"``,
+#: the replayed action ``a`` (the paper's Algorithm 3, ``CalMm(s_j, a_j)``), or ``"policy"``,
+#: the target actor's action ``mu^-(s)`` (an extension).
+KL_CENTERS = ("action", "policy")
 
 _DEFAULTS = {"gamma": 0.99}
 
@@ -89,6 +98,17 @@ class MellowmaxEstimator(ValueEstimatorBase):
         num_samples: ``m``, Monte Carlo samples per set (the set has ``m + 1`` actions). Paper: 30.
         noise_std: standard deviation of the sampling noise. Paper: 0.1.
         alpha: coefficient of the relative-entropy term ``Psi(s,a) - M(s)``; 0 removes it.
+        kl_center: where the current-state set ``A_MC(s, c)`` of the relative-entropy term is
+            centred: ``"action"`` (default, the paper's Algorithm 3: ``c = a``, the replayed
+            action) or ``"policy"`` (an extension: ``c = mu^-(s)``, the target actor's action).
+            With ``"policy"`` the term ``Psi^-(s, a) - M_eta[Psi^-(s, A_MC(s, mu^-(s)))]`` is an
+            advantage of ``a`` against the policy's soft value at ``s``, DPP's own reading; as
+            ``noise_std -> 0`` it is ``alpha * (Psi^-(s, a) - Psi^-(s, mu^-(s)))``, advantage
+            learning's term. Risk: with ``alpha = 1`` the target then has no fixed point
+            (``y - Psi^-(s, a)`` does not depend on ``Psi^-(s, a)``), so action gaps grow by one
+            advantage per effective target iteration, as in DPP; ``alpha < 1`` bounds them at
+            ``1 / (1 - alpha)`` advantages. The target actor then runs once on the stacked
+            ``[s; s']`` states, and ``Psi^-(s, a)`` takes its own critic call on ``B`` rows.
         differentiable: if ``False`` (default) the target is computed under ``torch.no_grad``.
         mc_dtype: ``None`` (default: the critic's dtype) or ``torch.float32``,
             ``torch.bfloat16`` or ``torch.float16``: the dtype of the hidden-to-hidden matmuls
@@ -165,6 +185,7 @@ class MellowmaxEstimator(ValueEstimatorBase):
         num_samples: int = 30,
         noise_std: float = 0.1,
         alpha: float = 1.0,
+        kl_center: str = "action",
         differentiable: bool = False,
         mc_dtype: torch.dtype | None = None,
         device: torch.device | None = None,
@@ -186,6 +207,7 @@ class MellowmaxEstimator(ValueEstimatorBase):
         num_samples = check_count(num_samples)
         noise_std = check_non_negative(noise_std, "noise_std")
         alpha = check_non_negative(alpha, "alpha")
+        kl_center = check_choice(kl_center, "kl_center", KL_CENTERS)
         mc_dtype = check_mc_dtype(mc_dtype)
         _check_reduced_precision(mc_dtype, value_network, differentiable)
         if low is None or high is None:
@@ -203,6 +225,7 @@ class MellowmaxEstimator(ValueEstimatorBase):
         self.num_samples = num_samples
         self.noise_std = noise_std
         self.alpha = alpha
+        self.kl_center = kl_center
         self.mc_dtype = mc_dtype
         # Stored outside the module tree: the loss owns (and checkpoints) the networks.
         self.__dict__["actor_network"] = actor_network
@@ -231,7 +254,8 @@ class MellowmaxEstimator(ValueEstimatorBase):
             >>> est = MellowmaxEstimator(gamma=0.9, actor_network=actor, value_network=critic, action_spec=spec, eta="auto")
             >>> est.hyperparameters()  # doctest: +NORMALIZE_WHITESPACE
             {'gamma': 0.9, 'eta': 'auto', 'eta_target_entropy': 0.9, 'num_samples': 30,
-             'noise_std': 0.1, 'alpha': 1.0, 'mc_dtype': None, 'differentiable': False}
+             'noise_std': 0.1, 'alpha': 1.0, 'kl_center': 'action', 'mc_dtype': None,
+             'differentiable': False}
         """
         return {
             "gamma": self.gamma,
@@ -240,6 +264,7 @@ class MellowmaxEstimator(ValueEstimatorBase):
             "num_samples": self.num_samples,
             "noise_std": self.noise_std,
             "alpha": self.alpha,
+            "kl_center": self.kl_center,
             "mc_dtype": self.mc_dtype,
             "differentiable": self.differentiable,
         }
@@ -337,8 +362,10 @@ class MellowmaxEstimator(ValueEstimatorBase):
             ``(y, diagnostics)``; the diagnostics are detached, one value per transition
             (``[*B]``) except ``eta`` (0-dim):
 
-            * ``kl_term``: ``Psi^-(s, a) - M_eta[Psi^-(s, A_MC(s, a))]``, the relative-entropy
-              term before ``alpha``;
+            * ``kl_term``: ``Psi^-(s, a) - M_eta[Psi^-(s, A_MC(s, c))]``, the relative-entropy
+              term before ``alpha`` (``c = a``, or ``mu^-(s)`` with ``kl_center="policy"``);
+              logged whatever ``alpha`` is, so with ``alpha = 0`` it measures the term that
+              was switched off;
             * ``mellowmax_entropy``: the entropy of ``softmax(eta * Psi^-)`` over the next-state
               set divided by ``log(m + 1)``: 1 when the soft maximum is the mean, 0 when it is
               the max;
@@ -358,10 +385,17 @@ class MellowmaxEstimator(ValueEstimatorBase):
         next_td = tensordict.get("next")
         state_keys = self._state_keys()
 
-        # Centre of the next-state set: the target actor's action mu^-(s').
-        centre_next = _call(actor, actor_params, next_td.select(*actor.in_keys)).get(keys.action)
-        centres = torch.stack([tensordict.get(keys.action), centre_next])
         states = {key: torch.stack([tensordict.get(key), next_td.get(key)]) for key in state_keys}
+        if self.kl_center == "action":
+            # Centre of the next-state set: the target actor's action mu^-(s').
+            centre_next = _call(actor, actor_params, next_td.select(*actor.in_keys))
+            centres = torch.stack([tensordict.get(keys.action), centre_next.get(keys.action)])
+        else:
+            # Both sets centred on the target actor: one actor call on the stacked [s; s'].
+            actor_in = torch.stack(
+                [tensordict.select(*actor.in_keys), next_td.select(*actor.in_keys)]
+            )
+            centres = _call(actor, actor_params, actor_in).get(keys.action)
         # One Monte Carlo set per row: [2, *B, m + 1, action_dim].
         candidates = monte_carlo_actions(
             centres, self.num_samples, self.noise_std, self.low, self.high, noise=noise
@@ -375,12 +409,24 @@ class MellowmaxEstimator(ValueEstimatorBase):
                 value_key=keys.value,
                 mc_dtype=self.mc_dtype,
             )
+            if self.kl_center == "policy":
+                # Psi^-(s, a) is no candidate of the policy-centred set: its own B rows.
+                replayed = tensordict.get(keys.action).unsqueeze(-2)
+                psi_sa = critic_on_candidates(
+                    critic,
+                    {key: states[key][0] for key in state_keys},
+                    replayed,
+                    action_key=keys.action,
+                    value_key=keys.value,
+                )[..., 0]
         tuner = self.eta_tuner
         psi_next = psi[1].detach()
         eta = self.eta if tuner is None else tuner.temperature(psi_next)
         soft = OPERATORS[self.operator](psi, eta, dim=-1)
-        # Candidate 0 of the current-state set is the replayed action: Psi^-(s, a) for free.
-        psi_sa, soft_s, soft_next = psi[0, ..., 0], soft[0], soft[1]
+        soft_s, soft_next = soft[0], soft[1]
+        if self.kl_center == "action":
+            # Candidate 0 of the current-state set is the replayed action: Psi^-(s, a) for free.
+            psi_sa = psi[0, ..., 0]
 
         reward = tensordict.get(("next", keys.reward))
         terminated = tensordict.get(("next", keys.terminated))

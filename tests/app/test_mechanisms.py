@@ -47,6 +47,7 @@ def test_the_inert_warning_fires_once_only_when_both_entropies_are_near_one():
     assert check.observe(5, torch.tensor(0.999), torch.tensor(0.999)) is None
     message = check.observe(5, torch.tensor(0.998), torch.tensor(0.9995))
     assert "inert" in message and "algo.eta=auto" in message and "env.reward_scale" in message
+    assert "is DDPG with CDPP's learning rates" in message  # nothing else of CDPP is on
     assert check.observe(5, torch.tensor(1.0), torch.tensor(1.0)) is None  # once
     active = InertMechanismWarning(window=10)
     assert active.observe(10, torch.tensor(0.999), torch.tensor(0.9)) is None
@@ -86,7 +87,7 @@ def test_reward_scale_leaves_returns_in_task_units(tmp_path):
 def test_the_run_logs_the_mechanisms_and_warns_when_they_are_inert(tmp_path):
     run_dir, proc = train(tmp_path, "env=Pendulum-v1", "algo=cdpp_paper", "env.reward_scale=0.001")
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert proc.stdout.count("mechanisms are inert") == 1
+    assert proc.stdout.count("softmaxes are inert") == 1
     keys = set(metrics(run_dir)["key"])
     expected = {
         "train/kl_term",
@@ -99,7 +100,29 @@ def test_the_run_logs_the_mechanisms_and_warns_when_they_are_inert(tmp_path):
     assert expected <= keys
     run_dir, proc = train(tmp_path, "env=Pendulum-v1", "algo=cdpp_auto", run_dir=tmp_path / "auto")
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert "mechanisms are inert" not in proc.stdout
+    assert "softmaxes are inert" not in proc.stdout
     df = metrics(run_dir)
     entropy = df[df["key"] == "train/sampling_entropy"]["value"]
     assert entropy.iloc[-1] < 0.95
+
+
+def test_the_inert_warning_names_what_stays_active_for_the_runs_config():
+    from types import SimpleNamespace
+
+    from torchrl_cdpp.app.diagnostics import active_when_inert
+
+    paper = SimpleNamespace(alpha=1.0, noise_std=0.1, policy_use_target=True)
+    assert len(active_when_inert(paper)) == 3
+    check = InertMechanismWarning(window=1, active=active_when_inert(paper))
+    message = check.observe(1, torch.tensor(1.0), torch.tensor(1.0))
+    assert "still differs from DDPG" in message and "is DDPG with" not in message
+    for part in ("algo.alpha=1.0", "algo.noise_std=0.1", "algo.policy_use_target=true"):
+        assert part in message
+    # Each switch removes its own part, and only that one.
+    off = {"alpha": 0.0, "noise_std": 0.0, "policy_use_target": False}
+    for key, value in off.items():
+        parts = active_when_inert(SimpleNamespace(**{**vars(paper), key: value}))
+        assert len(parts) == 2 and not any(f"algo.{key}=" in p for p in parts)
+    assert active_when_inert(SimpleNamespace(**off)) == []
+    # The baselines have none of these keys.
+    assert active_when_inert(SimpleNamespace(tau=0.005)) == []

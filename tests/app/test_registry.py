@@ -11,6 +11,7 @@ import dataclasses
 import importlib.util
 import re
 import shutil
+import sys
 from pathlib import Path
 
 import pytest
@@ -66,14 +67,16 @@ def test_the_readme_table_lists_the_registered_algorithms() -> None:
 
 def test_the_suite_runner_runs_every_registered_algorithm_by_default() -> None:
     run_suite = _run_suite_module()
-    assert run_suite.parse_args(["--suite", "s", "--task", "t", "--frames", "1"]).algos == list(
-        names()
-    )
+    arms = run_suite.parse_args(["--suite", "s", "--task", "t", "--frames", "1"]).algos
+    assert [(arm.name, arm.preset, arm.overrides) for arm in arms] == [
+        (name, name, ()) for name in names()
+    ]
 
 
 def _run_suite_module():
     spec = importlib.util.spec_from_file_location("run_suite", ROOT / "benchmarks/run_suite.py")
     run_suite = importlib.util.module_from_spec(spec)
+    sys.modules["run_suite"] = run_suite  # its dataclasses look their module up there
     spec.loader.exec_module(run_suite)
     return run_suite
 
@@ -88,12 +91,54 @@ def test_run_suite_names_an_override_swallowed_by_algos(capsys):
     assert "'compile=true'" in err and "after '--'" in err
     # The remedy the message gives works: the override reaches the runs.
     args = run_suite.parse_args([*base, "--algos", "cdpp", "--", "compile=true"])
-    assert (args.algos, args.overrides) == (["cdpp"], ["compile=true"])
+    assert ([a.name for a in args.algos], args.overrides) == (["cdpp"], ["compile=true"])
     # A misspelt preset gets no hint about overrides.
     with pytest.raises(SystemExit):
         run_suite.parse_args([*base, "--algos", "cddp"])
     err = capsys.readouterr().err
     assert "['cddp']" in err and "after '--'" not in err
+
+
+def test_run_suite_arms_carry_their_own_overrides_and_seeds(tmp_path):
+    run_suite = _run_suite_module()
+    base = ["--suite", "s", "--task", "HalfCheetah-v5", "--seeds", "0", "1", "2"]
+    args = run_suite.parse_args(
+        [*base, "--algos", "cdpp", "a0=cdpp algo.alpha=0", "--", "compile=true"]
+    )
+    arm = args.algos[1]
+    assert (arm.name, arm.preset, arm.overrides) == ("a0", "cdpp", ("algo.alpha=0",))
+    # The ablation's suite file: every arm by name, the null arm on seeds 0 and 1 only.
+    suite = ROOT / "benchmarks" / "suites" / "ablation60k.yaml"
+    args = run_suite.parse_args([*base, "--seeds", "0", "1", "2", "3", "4", "--arms", str(suite)])
+    by_name = {arm.name: arm for arm in args.algos}
+    assert list(by_name) == [
+        "cdpp",
+        "control",
+        "cdpp_alpha0",
+        "cdpp_noise0",
+        "cdpp_beta0",
+        "cdpp_online",
+        "cdpp_klpolicy",
+        "cdpp_klpolicy09",
+        "null",
+    ]
+    assert by_name["control"].preset == "ddpg_cdpp_hparams"
+    assert by_name["cdpp_klpolicy09"].overrides == ("algo.kl_center=policy", "algo.alpha=0.9")
+    work = run_suite.work_list(args)
+    assert len(work) == 8 * 5 + 2
+    assert [seed for arm, seed in work if arm.name == "null"] == [0, 1]
+    assert [seed for _, seed in work] == sorted(seed for _, seed in work)  # seed-major
+    # Every arm composes and validates; a typo in an arm's override is named before any run.
+    for arm in args.algos:
+        run_suite.compose_arm(args, arm)
+    bad = run_suite.split_entry("typo=cdpp algo.alpah=0")
+    with pytest.raises(ValueError, match=r"arm 'typo'.*alpah"):
+        run_suite.compose_arm(args, bad)
+    # A malformed suite file is refused with its path.
+    broken = tmp_path / "broken.yaml"
+    broken.write_text("arms:\n  x: {preset: cdpp, overides: []}\n")
+    with pytest.raises(SystemExit):
+        run_suite.parse_args([*base, "--arms", str(broken)])
 
 
 def _module_name(path: Path) -> str:

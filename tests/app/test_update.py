@@ -222,3 +222,35 @@ def test_the_actor_step_uses_the_updated_critic(name):
     new, old = psi_of_actor(agent.critic_params), psi_of_actor(critic_before)
     torch.testing.assert_close(out["loss_actor"], new)
     assert not torch.allclose(out["loss_actor"], old)
+
+
+def test_cdpp_without_noise_updates_as_the_control_does():
+    # The ablation's gate: with noise_std=0 every Monte Carlo set is its centre, so CDPP's target
+    # is DDPG's and the alpha term is 0; CDPP's update through the app is then the control's
+    # (DDPG with CDPP's learning rates and tau) on the same networks and batches.
+    def build(name: str, **algo) -> Agent:
+        cfg = config_with_current_defaults(OmegaConf.create({"algo": {"name": name, **algo}}))
+        cfg.network.hidden_sizes = [16]
+        torch.manual_seed(7)
+        return make_agent(cfg, N_OBS, SPEC, torch.device("cpu"))
+
+    cdpp = build("cdpp", noise_std=0.0, eta=0.05, beta=1.0)
+    control = build("ddpg", tau=5e-3, actor_lr=5e-5, critic_lr=5e-4)
+    for a, b in zip(
+        cdpp.critic_params.values(True, True), control.critic_params.values(True, True), strict=True
+    ):
+        assert torch.equal(a, b)  # the same networks to start from
+    for _ in range(5):
+        batch = make_batch()
+        out_c, out_d = cdpp.update(batch.clone()), control.update(batch.clone())
+        torch.testing.assert_close(out_c["target_value"], out_d["target_value"].mean())
+        torch.testing.assert_close(out_c["loss_value"], out_d["loss_value"])
+        assert float(out_c["kl_term"].abs()) < 1e-6
+    pairs = [
+        (cdpp.critic_params, control.critic_params),
+        (cdpp.loss.actor_network_params, control.loss.actor_network_params),
+        (cdpp.loss.target_value_network_params, control.loss.target_value_network_params),
+    ]
+    for mine, theirs in pairs:
+        for a, b in zip(mine.values(True, True), theirs.values(True, True), strict=True):
+            torch.testing.assert_close(a, b)

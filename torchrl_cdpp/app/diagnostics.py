@@ -10,10 +10,17 @@
   are positive, downwards where they are negative (Pendulum's are <= 0).
 * ``diag/policy_shift`` (Fig. 10): mean L2 distance between the deterministic actions mu(s) of
   two consecutive evaluations on a fixed set of replay states (drawn at the first evaluation).
-* :class:`InertMechanismWarning`: CDPP's two mechanisms (the Mellowmax target and the
+* ``diag/action_grad_norm`` and ``diag/local_curvature``: the action landscape that the actor
+  follows, on the same fixed replay states, the same for every algorithm (the control's critic
+  included), so that arms compare on one quantity whatever their losses log
+  (:func:`action_landscape`): the mean norm of ``dPsi/da`` at ``mu(s)`` (online critic), and
+  ``Psi(s, mu(s))`` minus its mean over fixed perturbations ``mu(s) + e``, ``e ~ N(0, 0.1^2 I)``
+  (clamped to the action bounds; positive where mu(s) sits on a local peak of Psi).
+* :class:`InertMechanismWarning`: CDPP's two softmaxes (the Mellowmax target and the
   Boltzmann sampling) do nothing when their normalised entropies are close to 1, which is what
   the paper's fixed temperatures give at small reward scales; the trainer warns once when the
-  first updates look like that (docs/MECHANISMS.md).
+  first updates look like that, and says what of CDPP still acts for the run's config
+  (:func:`active_when_inert`; docs/MECHANISMS.md).
 """
 
 from __future__ import annotations
@@ -21,9 +28,25 @@ from __future__ import annotations
 import math
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 
-__all__ = ["InertMechanismWarning", "discounted_returns", "overestimation", "policy_shift"]
+__all__ = [
+    "LANDSCAPE_NOISE_STD",
+    "LANDSCAPE_NUM_DRAWS",
+    "InertMechanismWarning",
+    "action_landscape",
+    "active_when_inert",
+    "discounted_returns",
+    "landscape_noise",
+    "overestimation",
+    "policy_shift",
+]
+
+#: The landscape probe's perturbations of mu(s): their standard deviation (the paper's sampling
+#: noise, so that the curvature is measured at the scale CDPP's Monte Carlo sets smooth over) and
+#: how many fixed draws per probe state.
+LANDSCAPE_NOISE_STD = 0.1
+LANDSCAPE_NUM_DRAWS = 16
 
 
 def discounted_returns(rewards: torch.Tensor, gamma: float) -> torch.Tensor:
@@ -81,24 +104,117 @@ def policy_shift(
     return float((actions - previous).norm(dim=-1).mean()), actions
 
 
+def landscape_noise(
+    num_states: int, action_dim: int, seed: int, device: torch.device | str = "cpu"
+) -> torch.Tensor:
+    """The probe's fixed perturbations ``e``, ``[LANDSCAPE_NUM_DRAWS, num_states, action_dim]``.
+
+    Drawn from a generator of their own, seeded by the run's seed, so that the probe leaves the
+    training's random streams untouched and a resumed run draws the same ones.
+
+    Example:
+        >>> landscape_noise(4, 2, seed=0).shape
+        torch.Size([16, 4, 2])
+        >>> bool((landscape_noise(4, 2, seed=0) == landscape_noise(4, 2, seed=0)).all())
+        True
+    """
+    generator = torch.Generator().manual_seed(seed)
+    draws = torch.randn(LANDSCAPE_NUM_DRAWS, num_states, action_dim, generator=generator)
+    return (draws * LANDSCAPE_NOISE_STD).to(device)
+
+
+def action_landscape(
+    agent,
+    probe: TensorDictBase,
+    actions: torch.Tensor,
+    noise: torch.Tensor,
+    low: torch.Tensor,
+    high: torch.Tensor,
+    value_scale: float = 1.0,
+) -> tuple[float, float]:
+    """``(action_grad_norm, local_curvature)`` of the online critic on the probe states.
+
+    ``action_grad_norm`` is the mean over the states of ``||dPsi/da||`` at ``a = mu(s)``;
+    ``local_curvature`` the mean of ``Psi(s, mu(s)) - mean_e Psi(s, clamp(mu(s) + e))`` over the
+    fixed draws ``noise`` (``[K, N, action_dim]``). Both are divided by ``value_scale``
+    (``env.reward_scale``), so that they are in the task's units like ``train/pred_value``.
+    The critic is the agent's ``value_predictor``, the online one (the first Q-network for TD3
+    and SAC), called directly for the gradient (``Agent.predict_value`` runs under no_grad). The
+    gradient is taken with :func:`torch.autograd.grad` on the action alone: no parameter's
+    ``.grad`` is touched.
+    """
+    obs = probe.get("observation")
+    action = actions.detach().clone().requires_grad_(True)
+    batch = obs.shape[:-1]
+    with torch.enable_grad():
+        td = TensorDict({"observation": obs, "action": action}, batch)
+        psi = agent.value_predictor(agent.loss, td)
+        (grad,) = torch.autograd.grad(psi.sum(), action)
+    with torch.no_grad():
+        draws = noise.shape[0]
+        perturbed = (action.detach().unsqueeze(0) + noise).clamp(low, high)
+        states = obs.unsqueeze(0).expand(draws, *obs.shape)
+        noisy = agent.predict_value(
+            TensorDict({"observation": states, "action": perturbed}, [draws, *batch])
+        )
+        curvature = psi.detach() - noisy.mean(0)
+    return float(grad.norm(dim=-1).mean()) / value_scale, float(curvature.mean()) / value_scale
+
+
+def active_when_inert(algo) -> list[str]:
+    """What of CDPP still acts when its two softmaxes are inert, for a run's ``algo`` config.
+
+    Inert temperatures make Mellowmax the mean and the Boltzmann sampling uniform, but three
+    parts of CDPP do not depend on them: the relative-entropy term (unless ``alpha = 0``), the
+    target smoothed over noisy actions (unless ``noise_std = 0``) and exploration around the
+    target networks (``policy_use_target``). Empty when none of them is on.
+
+    Example:
+        >>> from types import SimpleNamespace
+        >>> algo = SimpleNamespace(alpha=0.0, noise_std=0.1, policy_use_target=False)
+        >>> active_when_inert(algo)  # doctest: +ELLIPSIS
+        ['the critic target smoothed over noisy actions (algo.noise_std=0.1...']
+    """
+    active = []
+    if getattr(algo, "alpha", 0.0) > 0:
+        active.append(
+            f"the relative-entropy term (algo.alpha={algo.alpha}, logged before alpha as "
+            "train/kl_term; it is small in the first updates and grows with training)"
+        )
+    if getattr(algo, "noise_std", 0.0) > 0:
+        active.append(
+            f"the critic target smoothed over noisy actions (algo.noise_std={algo.noise_std}: "
+            "the mean of Psi^- over the Monte Carlo set, not Psi^- at the centre)"
+        )
+    if getattr(algo, "policy_use_target", False):
+        active.append(
+            "exploration around the target actor and critic (algo.policy_use_target=true)"
+        )
+    return active
+
+
 class InertMechanismWarning:
-    """Warns once if CDPP's mechanisms were inert over the first ``window`` updates.
+    """Warns once if CDPP's softmaxes were inert over the first ``window`` updates.
 
     Both normalised entropies (``train/mellowmax_entropy`` and ``train/sampling_entropy``)
-    above ``threshold`` on average mean that Mellowmax is the mean and the sampling is uniform:
-    CDPP is then DDPG with CDPP's learning rates and tau. Fed each logging step's means (tensors:
-    nothing is read on the host before the window closes).
+    above ``threshold`` on average mean that Mellowmax is the mean and the sampling is uniform.
+    That does not make the run DDPG: ``active`` names what still differs from DDPG with CDPP's
+    learning rates and tau (:func:`active_when_inert` of the run's config). Fed each logging
+    step's means (tensors: nothing is read on the host before the window closes).
 
     Example:
         >>> import torch
-        >>> check = InertMechanismWarning(window=2)
+        >>> check = InertMechanismWarning(window=2, active=["the relative-entropy term"])
         >>> check.observe(1, torch.tensor(0.999), torch.tensor(0.998))
         >>> print(check.observe(1, torch.tensor(0.999), torch.tensor(0.997)))  # doctest: +ELLIPSIS
-        warning: CDPP's mechanisms are inert at this reward scale...
+        warning: CDPP's softmaxes are inert at this reward scale...Still active: the relative-entropy term...
     """
 
-    def __init__(self, window: int = 1000, threshold: float = 0.99) -> None:
+    def __init__(
+        self, window: int = 1000, threshold: float = 0.99, active: list[str] | None = None
+    ) -> None:
         self.window, self.threshold = window, threshold
+        self.active = list(active or ())
         self.updates = 0
         self.sums = None
         self.done = False
@@ -122,13 +238,23 @@ class InertMechanismWarning:
         mellowmax, sampling = (self.sums / self.updates).cpu().tolist()  # the one host read
         if min(mellowmax, sampling) <= self.threshold:
             return None
+        if self.active:
+            rest = (
+                "; ".join(self.active)
+                + ". So the run still differs from DDPG with CDPP's learning rates and tau"
+            )
+        else:
+            rest = (
+                "nothing else of CDPP (alpha = 0, noise_std = 0, online exploration): the run "
+                "is DDPG with CDPP's learning rates and tau, exploring with Gaussian-like noise"
+            )
         return (
-            f"warning: CDPP's mechanisms are inert at this reward scale: over the first "
+            f"warning: CDPP's softmaxes are inert at this reward scale: over the first "
             f"{self.updates} updates the normalised Mellowmax entropy was {mellowmax:.4f} and the "
             f"sampling entropy {sampling:.4f} (1 means no effect; both are above "
-            f"{self.threshold}). Mellowmax is then the mean and the Boltzmann sampling uniform, so "
-            "this run is DDPG with CDPP's learning rates and tau. Remedies: algo.eta=auto "
-            "algo.beta=auto (temperatures that adapt to the reward scale), env.reward_scale=C "
-            "(rescales the rewards the loss sees, for every algorithm), or larger algo.eta and "
-            "algo.beta. See docs/MECHANISMS.md#two-remedies."
+            f"{self.threshold}), so Mellowmax is the mean and the Boltzmann sampling uniform. "
+            f"Still active: {rest}. To make the softmaxes act: algo.eta=auto algo.beta=auto "
+            "(temperatures that adapt to the reward scale), env.reward_scale=C (rescales the "
+            "rewards the loss sees, for every algorithm), or larger algo.eta and algo.beta. "
+            "See docs/MECHANISMS.md#two-remedies."
         )

@@ -36,10 +36,18 @@ from torchrl_cdpp.app.checkpoint import (
 )
 from torchrl_cdpp.app.collectors import make_collector
 from torchrl_cdpp.app.devices import resolve_device, seed_everything
-from torchrl_cdpp.app.diagnostics import InertMechanismWarning, overestimation, policy_shift
+from torchrl_cdpp.app.diagnostics import (
+    InertMechanismWarning,
+    action_landscape,
+    active_when_inert,
+    landscape_noise,
+    overestimation,
+    policy_shift,
+)
 from torchrl_cdpp.app.envs import env_from_config
 from torchrl_cdpp.app.faults import NonFiniteError, first_non_finite
 from torchrl_cdpp.app.metrics import MetricsWriter, make_torchrl_logger
+from torchrl_cdpp.sampling import action_bounds
 
 __all__ = [
     "CHECKPOINT_VERSION",
@@ -95,6 +103,7 @@ class Run:
     last_eval: float = math.nan
     probe: TensorDictBase | None = None  # fixed replay states for diag/policy_shift
     probe_actions: torch.Tensor | None = None
+    probe_noise: torch.Tensor | None = None  # the landscape probe's fixed perturbations
     status: str = "finished"
     start: float = 0.0  # time.perf_counter() when the loop began
     tic: float = 0.0  # when, and at which frame, the last time/fps was measured
@@ -153,6 +162,7 @@ def restore(cfg, run_dir: Path, config_dict: dict) -> Run:
     buffer = make_replay_buffer(cfg, device)
     learning_starts = cfg.collector.init_random_frames
     run = Run(cfg, run_dir, config_dict, device, eval_env, agent, buffer, learning_starts)
+    run.inert_check = InertMechanismWarning(active=active_when_inert(cfg.algo))
     if checkpoint is not None:
         _load(run, checkpoint)
     if cfg.compile:
@@ -340,8 +350,9 @@ def evaluate(run: Run) -> dict:
     """The ``eval/`` and ``diag/`` log of an evaluation (when :func:`evaluation_due`).
 
     Deterministic episodes on the evaluation env; once learning has started, also the
-    diagnostics: overestimation on those episodes, and the policy's shift on fixed replay
-    states drawn at the first evaluation.
+    diagnostics: overestimation on those episodes, and, on fixed replay states drawn at the
+    first evaluation, the policy's shift and the action landscape of the online critic
+    (``diag/action_grad_norm``, ``diag/local_curvature``; every algorithm logs them).
     """
     cfg = run.cfg
     run.next_eval += cfg.logger.eval_iter
@@ -361,6 +372,21 @@ def evaluate(run: Run) -> dict:
         shift, run.probe_actions = policy_shift(run.agent.eval_policy, run.probe, run.probe_actions)
         if not math.isnan(shift):
             eval_log["diag/policy_shift"] = shift
+        if run.probe_noise is None:
+            num_states, action_dim = run.probe_actions.shape
+            run.probe_noise = landscape_noise(num_states, action_dim, cfg.seed, run.device)
+        low, high = action_bounds(run.eval_env.action_spec)
+        grad_norm, curvature = action_landscape(
+            run.agent,
+            run.probe,
+            run.probe_actions,
+            run.probe_noise,
+            low.to(run.device),
+            high.to(run.device),
+            value_scale=float(cfg.env.reward_scale),
+        )
+        eval_log["diag/action_grad_norm"] = grad_norm
+        eval_log["diag/local_curvature"] = curvature
     return eval_log
 
 

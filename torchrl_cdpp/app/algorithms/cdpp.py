@@ -21,6 +21,7 @@ from torchrl_cdpp.temperature import (
     PAPER_BETA,
     PAPER_ETA,
 )
+from torchrl_cdpp.value import KL_CENTERS
 
 __all__ = ["CDPP", "CDPPConfig", "MC_DTYPES", "OPERATORS", "resolve_cdpp_temperatures"]
 
@@ -44,6 +45,10 @@ class CDPPConfig(AlgoConfig):
     num_samples: int = setting(30, ge=1)  # Monte Carlo samples for the critic target
     noise_std: float = setting(0.1, ge=0)  # sampling noise of the critic-target actions
     alpha: float = setting(1.0, ge=0)  # KL term coefficient
+    # Centre of the current-state Monte Carlo set of the KL term: "action" (the replayed action,
+    # the paper's Algorithm 3) or "policy" (the target actor's action: an extension, off by
+    # default; with alpha = 1 its action gaps grow without bound, docs/MECHANISMS.md).
+    kl_center: str = setting("action", choices=KL_CENTERS)
     operator: str = setting("mellowmax", choices=OPERATORS)
     # Dtype of the target critic's hidden-to-hidden matmuls on the Monte Carlo sets (CDPPLoss's
     # mc_dtype): float32, bfloat16, or auto (bfloat16 where the device has bfloat16 matrix
@@ -117,6 +122,7 @@ class CDPP(Algorithm):
             num_samples=algo.num_samples,
             noise_std=algo.noise_std,
             alpha=algo.alpha,
+            kl_center=algo.kl_center,
             operator=algo.operator,
             mc_dtype=mc_dtype,
         )
