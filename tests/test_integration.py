@@ -88,7 +88,7 @@ def _readme_block(section: str) -> str:
 def test_readme_pipeline_example_is_the_example_file_and_runs(capsys):
     example = ROOT / "examples" / "own_pipeline.py"
     code = example.read_text()
-    assert _readme_block("Use CDPP in your own TorchRL pipeline").strip() in code
+    assert _readme_block("Drop-in swap into your own TorchRL loop").strip() in code
     runpy.run_path(str(example), run_name="__main__")
     lines = [
         line for line in capsys.readouterr().out.splitlines() if line.startswith("loss_value=")

@@ -352,12 +352,17 @@ def test_every_run_of_the_sweep_composes_with_its_values_and_validates() -> None
                 assert OmegaConf.select(cfg, key) == yaml.safe_load(value), override
 
 
-def test_the_readme_multirun_is_the_same_study_as_the_sweep() -> None:
-    # The README's Sweeps section gives the paper's eta study twice: as this W&B sweep and as a
-    # Hydra multirun.
-    section = (ROOT / "README.md").read_text().split("### Sweeps", 1)[1].split("\n## ", 1)[0]
-    (line,) = [line for line in section.splitlines() if "examples/cdpp.py -m" in line]
-    multirun = dict(arg.split("=", 1) for arg in line.split("-m", 1)[1].split())
+@pytest.mark.parametrize("page", ["README.md", "docs/APP.md"])
+def test_the_docs_multirun_is_the_same_study_as_the_sweep(page) -> None:
+    # The README's app commands and docs/APP.md's Sweeps section give the paper's eta study as a
+    # Hydra multirun; APP.md gives it as this W&B sweep too.
+    lines = [
+        line.split("#", 1)[0]  # the shell comment after the command
+        for line in (ROOT / page).read_text().splitlines()
+        if line.startswith("python examples/cdpp.py -m algo.eta=")
+    ]
+    assert len(lines) == 1, lines
+    multirun = dict(arg.split("=", 1) for arg in lines[0].split("-m", 1)[1].split())
     expected = {
         key: ",".join(str(v) for v in spec["values"]) if "values" in spec else str(spec["value"])
         for key, spec in _sweep()["parameters"].items()

@@ -58,9 +58,9 @@ def test_the_config_validation_allows_exactly_the_registered_names() -> None:
         get_algorithm("ppo")
 
 
-def test_the_readme_table_lists_the_registered_algorithms() -> None:
-    readme = (ROOT / "README.md").read_text()
-    section = readme.split("### Algorithms", 1)[1].split("\n#", 1)[0]
+def test_the_app_page_table_lists_the_registered_algorithms() -> None:
+    page = (ROOT / "docs" / "APP.md").read_text()
+    section = page.split("\n## Algorithms\n", 1)[1].split("\n#", 1)[0]
     rows = re.findall(r"^\| `([a-z0-9_]+)` \|", section, flags=re.MULTILINE)
     assert rows == list(names())
 
