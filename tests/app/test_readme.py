@@ -115,3 +115,18 @@ def test_each_python_block_of_the_readme_is_a_runnable_example_file():
     assert blocks
     for block in blocks:
         assert any(block.strip() in code for code in examples), block[:200]
+
+
+def test_each_number_of_the_readme_results_is_on_the_results_pages():
+    # The front page copies its results; it computes none. Every number with a decimal point or
+    # of three digits or more is in docs/RESULTS.md or a committed summary.md.
+    section = README.split("\n## Results at a glance\n", 1)[1].split("\n## ", 1)[0]
+    sources = [ROOT / "docs" / "RESULTS.md"]
+    sources += sorted((ROOT / "benchmarks" / "results").glob("*/analysis/summary.md"))
+    text = "\n".join(path.read_text() for path in sources)
+    numbers = {
+        n for n in re.findall(r"(?:(?<![\w.])-)?\d+(?:\.\d+)?", section) if "." in n or len(n) >= 3
+    }
+    assert len(numbers) > 50, numbers  # the tables were found
+    missing = sorted(n for n in numbers if not re.search(rf"(?<![\d.]){re.escape(n)}(?!\d)", text))
+    assert not missing, f"README results not on the results pages: {missing}"
