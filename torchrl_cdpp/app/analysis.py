@@ -106,6 +106,25 @@ _DIAGNOSTICS = (
         "alpha), per run mean, then mean +- std over seeds:",
         3,
     ),
+    _Diagnostic(
+        "diag/action_grad_norm",
+        "action_grad_norm",
+        "||dPsi/da|| at mu(s), online critic",
+        "action-gradient norm on fixed replay states",
+        "Action-gradient norm of the online critic at the actor's action (`diag/action_grad_norm`, "
+        "fixed replay states), per run mean, then mean +- std over seeds:",
+        3,
+    ),
+    _Diagnostic(
+        "diag/local_curvature",
+        "local_curvature",
+        "Psi(s, mu(s)) - mean_e Psi(s, mu(s) + e)",
+        "local curvature of the critic around mu(s)",
+        "Local curvature of the online critic (`diag/local_curvature`: Psi(s, mu(s)) minus its "
+        "mean over fixed noise of std 0.1 around mu(s)), per run mean, then mean +- std over "
+        "seeds:",
+        3,
+    ),
 )
 
 
@@ -359,20 +378,43 @@ def _steps_label(step: int) -> str:
     return f"{step / 1000:g}k"
 
 
-def measures(df, budgets: Sequence[int] = (), last: int = 4) -> list[tuple[str, object]]:
+def measures(
+    df, budgets: Sequence[int] = (), last: int = 4, area: tuple[int, int] | None = None
+) -> list[tuple[str, object]]:
     """The per-run quantities the suite compares, as ``(label, Series indexed by (algo, seed))``.
 
     The evaluation return at each of ``budgets`` that the runs reached (the paper's "early and
-    middle periods of training" are such budgets), then :func:`run_scores`. A run without an
-    evaluation at a budget is NaN there.
+    middle periods of training" are such budgets), then :func:`area_scores` over ``area`` when
+    given, then :func:`run_scores`. A run without an evaluation at a budget is NaN there.
     """
     table = _curves(df, "eval/return")
     out = [(f"return @ {_steps_label(b)}", table.loc[b]) for b in budgets if b in table.index]
+    if area is not None:
+        out.append((area_label(area), area_scores(df, *area)))
     return out + [(f"score (mean of last {last} evals)", run_scores(df, last))]
+
+
+def area_label(area: tuple[int, int]) -> str:
+    """How the tables name the area measure over ``area = (start, end)``."""
+    return f"area (mean of evals {_steps_label(area[0])}-{_steps_label(area[1])})"
+
+
+def area_scores(df, start: int, end: int):
+    """Each run's area measure: the mean of its ``eval/return`` from ``start`` to ``end``.
+
+    Both ends inclusive. Returns a Series indexed by ``(algo, seed)``; NaN for a run whose last
+    evaluation is before ``end`` (it did not cover the window) or with no evaluation in it.
+    """
+    table = _curves(df, "eval/return")
+    window = table.loc[(table.index >= start) & (table.index <= end)]
+    # A run with no evaluation at all has a NaN last step, which is not >= end.
+    covered = table.apply(lambda run: run.dropna().index.max() >= end)
+    return window.mean().where(covered)
 
 
 # The confidence level of every interval in the analysis, and the bootstrap's resamples.
 CONFIDENCE = 0.95
+CONFIDENCE_ALPHA = round(1 - CONFIDENCE, 12)  # the tests' level: 0.05
 BOOTSTRAP_RESAMPLES = 10_000
 
 
@@ -432,6 +474,8 @@ class Comparison(NamedTuple):
     improvement: float | None  # P(algo > reference) + P(tie) / 2
     improvement_ci: tuple[float, float] | None  # its bootstrap interval
     mann_whitney_p: float | None  # exact two-sided p of the same pairwise comparison
+    # Welch's interval of mean(values) - mean(ref) (Welch-Satterthwaite degrees of freedom).
+    difference_ci: tuple[float, float] | None = None
 
 
 def compare(values, ref=None, seed: int = 0) -> Comparison:
@@ -459,7 +503,7 @@ def compare(values, ref=None, seed: int = 0) -> Comparison:
             CONFIDENCE, len(values) - 1, loc=values.mean(), scale=stats.sem(values)
         )
         t_interval = float(low), float(high)
-    welch = improvement = improvement_ci = mann_whitney_p = None
+    welch = improvement = improvement_ci = mann_whitney_p = difference_ci = None
     if ref is not None:
         ref = np.asarray(ref, dtype=float)
         ref = ref[~np.isnan(ref)]
@@ -469,12 +513,16 @@ def compare(values, ref=None, seed: int = 0) -> Comparison:
                 # Welch's test is still defined, SciPy only warns about that side's moments.
                 warnings.filterwarnings("ignore", "Precision loss", RuntimeWarning)
                 test = stats.ttest_ind(values, ref, equal_var=False)
+                low, high = test.confidence_interval(CONFIDENCE)
             welch = float(test.statistic), float(test.pvalue)
+            difference_ci = float(low), float(high)
         if len(values) and len(ref):
             improvement = float(probability_of_improvement(values, ref))
             improvement_ci = _bootstrap_ci((values, ref), probability_of_improvement, seed)
             mann_whitney_p = float(stats.mannwhitneyu(values, ref, method="exact").pvalue)
-    return Comparison(values, ci, t_interval, welch, improvement, improvement_ci, mann_whitney_p)
+    return Comparison(
+        values, ci, t_interval, welch, improvement, improvement_ci, mann_whitney_p, difference_ci
+    )
 
 
 def _p(value: float) -> str:
@@ -486,7 +534,12 @@ def _interval(ci: tuple[float, float] | None, digits: int = 1) -> str:
 
 
 def significance_table(
-    df, reference: str = "cdpp", last: int = 4, seed: int = 0, budgets: Sequence[int] = ()
+    df,
+    reference: str = "cdpp",
+    last: int = 4,
+    seed: int = 0,
+    budgets: Sequence[int] = (),
+    area: tuple[int, int] | None = None,
 ) -> str:
     """Markdown: each of :func:`measures` per algorithm, with intervals and tests vs reference.
 
@@ -495,7 +548,8 @@ def significance_table(
     :func:`_bootstrap_ci`) and Student's t; Welch's t-test against ``reference``; and the
     probability of improvement over ``reference`` (:func:`probability_of_improvement`) with
     its bootstrap interval and the exact Mann-Whitney p. The tests are not corrected for
-    multiple comparisons (one per algorithm and measure).
+    multiple comparisons (one per algorithm and measure): :func:`area_tests_table` applies
+    Holm's correction to a declared family.
     """
     header = [
         "measure",
@@ -509,7 +563,7 @@ def significance_table(
         "Mann-Whitney p",
     ]
     rows = []
-    for label, per_run in measures(df, budgets, last):
+    for label, per_run in measures(df, budgets, last, area):
         algos = _algos(per_run)
         ref = per_run[reference].to_numpy() if reference in algos else None
         for algo in algos:
@@ -535,14 +589,16 @@ def significance_table(
     return markdown_table(header, rows)
 
 
-def _plot_intervals(df, budgets, last: int, title: str, path: Path, seed: int = 0) -> None:
+def _plot_intervals(
+    df, budgets, last: int, title: str, path: Path, seed: int = 0, area=None
+) -> None:
     """Interval estimates (rliable's style): per measure, each algorithm's runs, mean and CI."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    panels = measures(df, budgets, last)
+    panels = measures(df, budgets, last, area)
     returns = _curves(df, "eval/return")
     algos = _algos(returns)
     seeds = returns.T.groupby(level=0).size()  # runs per algorithm
@@ -581,6 +637,310 @@ def _plot_intervals(df, budgets, last: int, title: str, path: Path, seed: int = 
     plt.close(fig)
 
 
+def holm(pvalues: Sequence[float | None]) -> list[float | None]:
+    """Holm's step-down adjusted p-values of one family of tests, in the input's order.
+
+    The i-th smallest of the m p-values becomes ``max_{j <= i} min(1, (m - j + 1) p_(j))``. A
+    test that could not run (None) keeps its place in the family as p = 1, so that the family
+    keeps the size it was declared with, and its adjusted p stays None.
+
+    >>> holm([0.01, 0.04, 0.03])
+    [0.03, 0.06, 0.06]
+    """
+    import numpy as np
+
+    p = np.array([1.0 if v is None else v for v in pvalues], dtype=float)
+    m = len(p)
+    order = np.argsort(p, kind="stable")
+    steps = np.minimum(1.0, np.maximum.accumulate((m - np.arange(m)) * p[order]))
+    adjusted = np.empty(m)
+    adjusted[order] = steps
+    return [
+        None if v is None else round(float(a), 12) for v, a in zip(pvalues, adjusted, strict=True)
+    ]
+
+
+def detectable_difference(sd: float, n: int, alpha: float, power: float = 0.8) -> float:
+    """The difference of means that a two-sided test at ``alpha`` finds with ``power``.
+
+    For two arms of ``n`` seeds each with seed standard deviation ``sd``, by the usual
+    t-approximation ``(t_{1 - alpha/2} + t_{power}) * sd * sqrt(2 / n)`` on ``2n - 2`` degrees
+    of freedom. A guide to what a family of tests can resolve, not a test.
+    """
+    from scipy import stats
+
+    df = 2 * n - 2
+    return float((stats.t.ppf(1 - alpha / 2, df) + stats.t.ppf(power, df)) * sd * (2 / n) ** 0.5)
+
+
+# The app's message when a loss or weight goes non-finite (steps._check_finite); launch.main
+# then exits with status 3, and run_suite sends the message into the run's stdout.log.
+DIVERGED_MESSAGE = "is not finite at frame"
+NONFINITE_CHECKPOINT = Path("checkpoints") / "nonfinite.pt"
+
+
+class LeftOut(NamedTuple):
+    """A run that is not in the tables, and why."""
+
+    status: str  # "diverged" (a non-finite stop) or "unfinished" (ended before the budget)
+    last_eval: int | None  # its last eval/return step (None: no evaluation yet)
+    detail: str  # the non-finite message or marker of a diverged run, else ""
+
+
+def left_out_runs(task_dir: Path, complete: set, last_evals: dict) -> dict:
+    """Every run directory ``<task_dir>/<algo>/seed<k>/`` not in ``complete``, as a LeftOut.
+
+    ``complete`` holds the ``(algo, seed)`` pairs in the tables, ``last_evals`` the last
+    evaluation step of the others (:func:`complete_runs`). A run is "diverged" when its
+    stdout.log has the non-finite stop's message or it has a ``checkpoints/nonfinite.pt``;
+    every other one is "unfinished" (in progress, stopped, or not started: no metrics.csv).
+    """
+    import re
+
+    out = {}
+    for seed_dir in sorted(Path(task_dir).glob("*/seed*")):
+        if not seed_dir.is_dir():
+            continue
+        run = (seed_dir.parent.name, int(seed_dir.name.removeprefix("seed")))
+        if run in complete:
+            continue
+        detail = ""
+        log = seed_dir / "stdout.log"
+        if log.is_file():
+            found = re.search(rf"(\S+) {DIVERGED_MESSAGE} (\d+)", log.read_text(errors="replace"))
+            if found:
+                detail = f"{found.group(1)} not finite at frame {found.group(2)}"
+        if not detail and (seed_dir / NONFINITE_CHECKPOINT).is_file():
+            detail = str(NONFINITE_CHECKPOINT)
+        status = "diverged" if detail else "unfinished"
+        out[run] = LeftOut(status, last_evals.get(run), detail)
+    return out
+
+
+def _left_out_lines(left_out: dict) -> list[str]:
+    """The summary's sentences listing the runs that are not in the tables."""
+    lines = []
+    for status, why in (
+        ("unfinished", "their last evaluation is before the final budget: in progress or stopped"),
+        ("diverged", "a non-finite stop, exit 3"),
+    ):
+        runs = [
+            f"{algo} seed{k} at "
+            + ("no evaluation" if r.last_eval is None else f"{r.last_eval}")
+            + (f" ({r.detail})" if r.detail else "")
+            for (algo, k), r in sorted(left_out.items())
+            if r.status == status
+        ]
+        if runs:
+            lines += [f"Not included, {status} ({why}): " + ", ".join(runs) + ".", ""]
+    return lines
+
+
+def runs_table(complete: set, left_out: dict) -> str:
+    """Markdown: per algorithm, its runs, and which seeds finished, are unfinished or diverged."""
+    algos = sorted({a for a, _ in complete} | {a for a, _ in left_out})
+    header = ["algo", "runs", "finished", "unfinished", "diverged"]
+    rows = []
+    for algo in algos:
+        finished = sorted(k for a, k in complete if a == algo)
+        cells = [algo, "", _seed_list([f"seed{k}" for k in finished])]
+        for status in ("unfinished", "diverged"):
+            runs = sorted(
+                (k, r) for (a, k), r in left_out.items() if a == algo and r.status == status
+            )
+            cells.append(
+                _seed_list(
+                    [
+                        f"seed{k} at " + ("no eval" if r.last_eval is None else f"{r.last_eval}")
+                        for k, r in runs
+                    ]
+                )
+            )
+        cells[1] = str(len(finished) + sum(1 for a, _ in left_out if a == algo))
+        rows.append(cells)
+    return markdown_table(header, rows)
+
+
+def _seed_list(items: list[str]) -> str:
+    return f"{len(items)} ({', '.join(items)})" if items else "0"
+
+
+def _runs_per_algo(complete: set, left_out: dict) -> dict:
+    """Each algorithm's number of runs, finished or not (what the tables' "k of n" count)."""
+    runs = list(complete) + list(left_out)
+    return {algo: sum(1 for a, _ in runs if a == algo) for algo in {a for a, _ in runs}}
+
+
+def area_table(per_run, runs: dict, seed: int = 0) -> str:
+    """Markdown: per algorithm, the area measure's mean, 95% t-interval and bootstrap interval.
+
+    ``per_run``: :func:`area_scores`; ``runs``: each algorithm's runs, finished or not, so that
+    the seeds column says on how many of them the statistics rest.
+    """
+    header = ["algo", "seeds", "mean +- std", "95% t-interval", "95% bootstrap CI"]
+    rows = []
+    present = set(_algos(per_run))
+    for algo in sorted(runs):
+        values = per_run[algo] if algo in present else per_run.iloc[:0]
+        c = compare(values.to_numpy(), seed=seed)
+        rows.append(
+            [
+                algo,
+                f"{len(c.values)} of {runs[algo]}",
+                _fmt(values),
+                _interval(c.t_interval),
+                _interval(c.bootstrap_ci),
+            ]
+        )
+    return markdown_table(header, rows)
+
+
+class Test(NamedTuple):
+    """One comparison of the area measure: ``arm`` against ``reference``."""
+
+    arm: str
+    reference: str
+    comparison: Comparison  # compare(arm's values, reference's values)
+    ref_values: object  # numpy array, the reference's runs with the measure
+    holm_p: float | None  # None outside the family, or where the test could not run
+    in_family: bool
+
+
+def _compare_arms(per_run, arm: str, reference: str, seed: int) -> tuple[Comparison, object]:
+    """:func:`compare` of two algorithms' runs in ``per_run``; and the reference's values."""
+    import numpy as np
+
+    def values(algo):
+        present = algo in per_run.index.get_level_values(0)
+        runs = per_run[algo].to_numpy(dtype=float) if present else np.array([])
+        return runs[~np.isnan(runs)]
+
+    ref = values(reference)
+    return compare(values(arm), ref, seed), ref
+
+
+def area_tests(
+    per_run, references: Sequence[str], family: Sequence[tuple[str, str]] = (), seed: int = 0
+) -> list[Test]:
+    """Welch's test of each ``family`` pair ``(arm, reference)``, then of every other
+    algorithm against each of ``references``; Holm's correction over the family only.
+
+    A pair whose reverse is already tested is not tested again (the same test, sign flipped).
+    """
+    family = list(dict.fromkeys(family))
+    pairs = family + [(a, ref) for ref in references for a in _algos(per_run) if a != ref]
+    seen, tests = set(), []
+    for arm, ref in pairs:
+        if (arm, ref) in seen or (ref, arm) in seen:
+            continue
+        seen.add((arm, ref))
+        comparison, ref_values = _compare_arms(per_run, arm, ref, seed)
+        tests.append(Test(arm, ref, comparison, ref_values, None, False))
+    n = len(family)
+    adjusted = holm([t.comparison.welch[1] if t.comparison.welch else None for t in tests[:n]])
+    tests[:n] = [t._replace(holm_p=p, in_family=True) for t, p in zip(tests, adjusted, strict=True)]
+    return tests
+
+
+def _holm_of(tests: Sequence[Test], arm: str, reference: str) -> tuple[bool, float | None]:
+    """Whether ``arm`` vs ``reference`` (either way round) is in the family, and its Holm p."""
+    for t in tests:
+        if t.in_family and {t.arm, t.reference} == {arm, reference}:
+            return True, t.holm_p
+    return False, None
+
+
+def _test_cells(comparison: Comparison, ref_values, in_family: bool, holm_p, n_family: int):
+    """The cells a comparison shares in the tests and the decomposition tables."""
+    c = comparison
+    difference = "-"
+    if len(c.values) and len(ref_values):
+        difference = f"{c.values.mean() - ref_values.mean():.1f}"
+    return [
+        f"{len(c.values)}, {len(ref_values)}",
+        difference,
+        _interval(c.difference_ci),
+        f"{c.welch[0]:.2f}" if c.welch else "-",
+        _p(c.welch[1]) if c.welch else "-",
+        _p(holm_p) if holm_p is not None else "-",
+        f"Holm family ({n_family} tests)" if in_family else "exploratory",
+    ]
+
+
+_TEST_HEADER = [
+    "seeds",
+    "difference of means",
+    "95% Welch CI",
+    "Welch's t",
+    "p",
+    "Holm p",
+    "status",
+]
+
+
+def area_tests_table(tests: Sequence[Test]) -> str:
+    """Markdown: each :func:`area_tests` comparison, its difference of means with Welch's 95%
+    interval, t and p, and Holm's adjusted p for the family (the rest: exploratory)."""
+    n_family = sum(t.in_family for t in tests)
+    rows = [
+        [f"{t.arm} - {t.reference}"]
+        + _test_cells(t.comparison, t.ref_values, t.in_family, t.holm_p, n_family)
+        for t in tests
+    ]
+    return markdown_table(["comparison", *_TEST_HEADER], rows)
+
+
+def decomposition_table(
+    per_run, effects: Sequence[tuple[str, str, str]], tests: Sequence[Test] = (), seed: int = 0
+) -> str:
+    """Markdown: per effect ``(name, arm A, arm B)``, mean(A) - mean(B) of ``per_run`` (the area
+    measure) with Welch's 95% interval and p; Holm's p where the pair is in the family of
+    ``tests`` (:func:`area_tests`), otherwise labelled exploratory."""
+    n_family = sum(t.in_family for t in tests)
+    rows = []
+    for name, arm, other in effects:
+        comparison, ref_values = _compare_arms(per_run, arm, other, seed)
+        in_family, holm_p = _holm_of(tests, arm, other)
+        rows.append(
+            [name, f"{arm} - {other}"]
+            + _test_cells(comparison, ref_values, in_family, holm_p, n_family)
+        )
+    return markdown_table(["effect", "arms", *_TEST_HEADER], rows)
+
+
+# The action landscape the actor follows (every algorithm logs the diag/ probe; train/ keys
+# where the algorithm has them), with the digits of each column.
+LANDSCAPE = {
+    "diag/action_grad_norm": 3,
+    "diag/local_curvature": 3,
+    "train/kl_term": 3,
+    "train/psi_spread": 3,
+    "diag/overestimation": 1,
+}
+
+
+def landscape_table(df, after: int | None = None, at: Sequence[int] | None = None) -> str:
+    """Markdown: per algorithm, each :data:`LANDSCAPE` metric the runs logged, per run mean over
+    the steps after ``after`` (or at the steps ``at``), then mean +- std over seeds."""
+    returns = _curves(df, "eval/return")
+    keys = [key for key in LANDSCAPE if (df["key"] == key).any()]
+    tables = {key: _curves(df, key) for key in keys}
+    header = ["algo", "seeds", *(f"`{key}`" for key in keys)]
+    rows = []
+    for algo in _algos(returns):
+        cells = [algo, str(returns[algo].shape[1])]
+        for key in keys:
+            table = tables[key]
+            if algo not in set(_algos(table)):
+                cells.append("-")
+                continue
+            runs = table[algo]
+            window = runs.loc[runs.index.isin(at)] if at else runs.loc[runs.index > after]
+            cells.append(_fmt(window.mean(), LANDSCAPE[key]))
+        rows.append(cells)
+    return markdown_table(header, rows)
+
+
 def summary_table(df, budgets: list[int]) -> str:
     """Markdown: return at each budget and final / max, mean +- std over seeds, per algorithm."""
     table = _curves(df, "eval/return")
@@ -617,36 +977,157 @@ def _parse_args(argv: list[str] | None) -> argparse.Namespace:
         default=None,
         help="a run is complete when it was evaluated at this step (default: the latest step)",
     )
-    parser.add_argument("--reference", default="cdpp", help="the algorithm the t-tests compare to")
+    parser.add_argument(
+        "--reference",
+        nargs="+",
+        default=["cdpp"],
+        help="the algorithms the t-tests compare every other one to",
+    )
     parser.add_argument("--last", type=int, default=4, help="evaluations in a run's score")
+    parser.add_argument(
+        "--area",
+        type=int,
+        nargs=2,
+        metavar=("START", "END"),
+        default=None,
+        help="the area measure: each run's mean evaluation return from START to END inclusive",
+    )
+    parser.add_argument(
+        "--family",
+        nargs="+",
+        default=[],
+        metavar="ARM:REF",
+        help="the comparisons of the area measure that Holm's correction covers (the rest are "
+        "exploratory)",
+    )
+    parser.add_argument(
+        "--effect",
+        nargs="+",
+        action="extend",
+        default=[],
+        metavar="NAME=A:B",
+        help="a row of the decomposition table: the area of arm A minus that of arm B",
+    )
+    parser.add_argument(
+        "--effects-file",
+        type=Path,
+        default=None,
+        help="decomposition rows from a YAML or JSON mapping, effect name: [arm A, arm B]",
+    )
+    window = parser.add_mutually_exclusive_group()
+    window.add_argument(
+        "--landscape-after",
+        type=int,
+        default=None,
+        help="the landscape table averages each run's values after this step (default: half the "
+        "largest budget, as the diagnostic tables)",
+    )
+    window.add_argument(
+        "--landscape-at",
+        type=int,
+        nargs="+",
+        default=None,
+        help="the landscape table averages each run's values at these steps instead",
+    )
     return parser.parse_args(argv)
+
+
+def _arm_pair(text: str, option: str) -> tuple[str, str]:
+    """``"A:B"`` -> ``("A", "B")``; a clear error naming ``option`` otherwise."""
+    arm, sep, other = text.partition(":")
+    if not sep or not arm or not other or ":" in other:
+        raise ValueError(f"{option} {text!r}: expected two arms as A:B")
+    return arm, other
+
+
+def _effects(args) -> list[tuple[str, str, str]]:
+    """The decomposition rows ``(name, arm A, arm B)`` of ``--effect`` and ``--effects-file``."""
+    effects = []
+    for text in args.effect:
+        name, sep, pair = text.rpartition("=")
+        if not sep or not name:
+            raise ValueError(f"--effect {text!r}: expected NAME=A:B")
+        effects.append((name, *_arm_pair(pair, f"--effect {name!r}:")))
+    if args.effects_file is not None:
+        import yaml
+
+        path = args.effects_file
+        if not path.is_file():
+            raise FileNotFoundError(f"--effects-file {path}: no such file")
+        try:
+            spec = yaml.safe_load(path.read_text())
+        except yaml.YAMLError as err:
+            raise ValueError(f"--effects-file {path}: not YAML or JSON ({err})") from None
+        if not isinstance(spec, dict):
+            raise ValueError(f"--effects-file {path}: expected a mapping of effect name: [A, B]")
+        for name, arms in spec.items():
+            if not (
+                isinstance(arms, list) and len(arms) == 2 and all(isinstance(a, str) for a in arms)
+            ):
+                raise ValueError(
+                    f"--effects-file {path}: effect {name!r} must be a list of two arm names, "
+                    f"got {arms!r}"
+                )
+            effects.append((str(name), *arms))
+    return effects
+
+
+def _check_args(args, algos: list[str]) -> tuple[list, list]:
+    """Every option's arms exist in the suite and the area is a window; the family's pairs and
+    the decomposition's rows. Raises before anything is written."""
+    known = ", ".join(algos)
+    for ref in args.reference:
+        if ref not in algos:
+            raise ValueError(
+                f"--reference {ref!r}: no runs of it under {args.results}; "
+                f"the algorithms there are {known}"
+            )
+    if args.area is not None and args.area[0] > args.area[1]:
+        raise ValueError(f"--area {args.area[0]} {args.area[1]}: START must not be after END")
+    family = [_arm_pair(text, "--family") for text in args.family]
+    effects = _effects(args)
+    if (family or effects) and args.area is None:
+        raise ValueError("--family and --effect compare the area measure: give --area START END")
+    named = [("--family", f"{a}:{b}", (a, b)) for a, b in family]
+    named += [("effect", repr(name), (a, b)) for name, a, b in effects]
+    for option, entry, arms in named:
+        for arm in arms:
+            if arm not in algos:
+                raise ValueError(
+                    f"{option} {entry}: no runs of {arm!r} under {args.results}; "
+                    f"the algorithms there are {known}"
+                )
+    return family, effects
+
+
+def _suite_algos(results: Path, df) -> list[str]:
+    """The algorithms with a run directory or a metrics.csv in the suite."""
+    dirs = {path.parent.name for path in Path(results).glob("*/*/seed*") if path.is_dir()}
+    return sorted(dirs | set(df["algo"]))
 
 
 def main(argv: list[str] | None = None) -> Path:
     """Writes ``<results>/analysis/``: the plots and ``summary.md`` (see the module docstring)."""
     args = _parse_args(argv)
     df = load_suite(args.results)
-    algos = sorted(df["algo"].unique())
-    if args.reference not in algos:
-        raise ValueError(
-            f"--reference {args.reference!r}: no runs of it under {args.results}; "
-            f"the algorithms there are {', '.join(algos)}"
-        )
+    args.family_pairs, args.effects = _check_args(args, _suite_algos(args.results, df))
     out = args.results / "analysis"
     out.mkdir(parents=True, exist_ok=True)
     sections = [f"# Suite `{args.results.name}`", ""]
     for task, task_df in df.groupby("task"):
         task_df, incomplete = complete_runs(task_df, args.frames)
+        complete = set(zip(task_df["algo"], task_df["seed"], strict=True))
+        left_out = left_out_runs(args.results / task, complete, incomplete)
         if task_df.empty:
-            sections += [f"## {task}", "", "No complete run yet.", ""]
+            sections += [f"## {task}", "", "No complete run yet.", "", *_left_out_lines(left_out)]
             continue
-        sections += _task_section(task, task_df, incomplete, args, out)
+        sections += _task_section(task, task_df, left_out, args, out)
     (out / "summary.md").write_text("\n".join(sections))
     print(f"wrote {out}")
     return out
 
 
-def _task_section(task: str, task_df, incomplete: dict, args, out: Path) -> list[str]:
+def _task_section(task: str, task_df, left_out: dict, args, out: Path) -> list[str]:
     """One task's plots (written to ``out``) and its section of ``summary.md``."""
     _plot_bands(
         task_df,
@@ -660,7 +1141,12 @@ def _task_section(task: str, task_df, incomplete: dict, args, out: Path) -> list
         task_df, thresholds, f"{task}: steps to return", out / f"steps_to_threshold_{task}.png"
     )
     _plot_intervals(
-        task_df, args.budgets, args.last, f"{task}: returns and scores", out / f"scores_{task}.png"
+        task_df,
+        args.budgets,
+        args.last,
+        f"{task}: returns and scores",
+        out / f"scores_{task}.png",
+        area=args.area,
     )
     complete = sorted(set(zip(task_df["algo"], task_df["seed"], strict=True)))
     sections = [
@@ -668,23 +1154,21 @@ def _task_section(task: str, task_df, incomplete: dict, args, out: Path) -> list
         "",
         "Complete runs: " + ", ".join(f"{a} seed{k}" for a, k in complete) + ".",
         "",
-        summary_table(task_df, args.budgets),
-        "",
-        f"The return at each budget and each run's score (its mean over its last {args.last} "
-        "evaluations), with two 95% intervals of the mean over seeds (SciPy's percentile "
-        "bootstrap, which with 3 seeds is the seeds' range and covers the mean only about 75% "
-        "of the time, and Student's t), Welch's t-test and the probability of improvement "
-        f"against `{args.reference}` with the exact Mann-Whitney p (3 runs against 3 cannot "
-        "go below p = 0.1); no correction for multiple comparisons "
-        f"(plot: `scores_{task}.png`):",
-        "",
-        significance_table(task_df, args.reference, args.last, budgets=args.budgets),
-        "",
-        *(
-            []
-            if args.reference in set(task_df["algo"])
-            else [f"(`{args.reference}` has no complete run on {task}: nothing to compare.)", ""]
-        ),
+    ]
+    if left_out or args.area is not None:
+        sections += [
+            "Runs per algorithm (the tables rest on the finished ones only; the seeds columns "
+            "say how many):",
+            "",
+            runs_table(set(complete), left_out),
+            "",
+        ]
+    sections += [summary_table(task_df, args.budgets), ""]
+    if args.area is not None:
+        sections += _area_sections(task_df, set(complete), left_out, args)
+    for reference in args.reference:
+        sections += _significance_section(task, task_df, reference, args)
+    sections += [
         f"Steps to the threshold{'s' if len(thresholds) > 1 else ''} "
         f"{', '.join(f'{t:g}' for t in thresholds)} (the first evaluation at or above it; "
         "mean +- std over the seeds that reached it):",
@@ -692,20 +1176,134 @@ def _task_section(task: str, task_df, incomplete: dict, args, out: Path) -> list
         threshold_table(task_df, thresholds),
         "",
     ]
-    if incomplete:
-        sections += [
-            "Not included (in progress): "
-            + ", ".join(f"{a} seed{k} at {step}" for (a, k), step in sorted(incomplete.items()))
-            + ".",
-            "",
-        ]
+    sections += _left_out_lines(left_out)
     sections += [
         "Stability of the learning curves (per run, then mean +- std over seeds):",
         "",
         stability_table(task_df),
         "",
     ]
-    return sections + _diagnostic_sections(task, task_df, max(args.budgets) // 2, out)
+    after = max(args.budgets) // 2
+    if any((task_df["key"] == key).any() for key in _PROBE):
+        sections += _landscape_section(task_df, args, after)
+    return sections + _diagnostic_sections(task, task_df, after, out)
+
+
+# The landscape probe's metrics (every algorithm logs them at each evaluation).
+_PROBE = ("diag/action_grad_norm", "diag/local_curvature")
+
+
+def _significance_section(task: str, task_df, reference: str, args) -> list[str]:
+    """The summary's significance table against one reference, with its explanation."""
+    return [
+        f"The return at each budget and each run's score (its mean over its last {args.last} "
+        "evaluations), with two 95% intervals of the mean over seeds (SciPy's percentile "
+        "bootstrap, which with 3 seeds is the seeds' range and covers the mean only about 75% "
+        "of the time, and Student's t), Welch's t-test and the probability of improvement "
+        f"against `{reference}` with the exact Mann-Whitney p (3 runs against 3 cannot "
+        "go below p = 0.1); no correction for multiple comparisons "
+        f"(plot: `scores_{task}.png`):",
+        "",
+        significance_table(task_df, reference, args.last, budgets=args.budgets, area=args.area),
+        "",
+        *(
+            []
+            if reference in set(task_df["algo"])
+            else [f"(`{reference}` has no complete run on {task}: nothing to compare.)", ""]
+        ),
+    ]
+
+
+def _area_sections(task_df, complete: set, left_out: dict, args) -> list[str]:
+    """The primary endpoint: the area measure per algorithm, its tests (Holm over the family)
+    and the decomposition table."""
+    start, end = args.area
+    per_run = area_scores(task_df, start, end)
+    tests = area_tests(per_run, args.reference, args.family_pairs)
+    family = [t for t in tests if t.in_family]
+    sections = [
+        f"Primary endpoint, the area measure: each run's mean evaluation return from "
+        f"{_steps_label(start)} to {_steps_label(end)} inclusive. Per algorithm, the seeds "
+        "with it out of all its runs, mean +- std over them, a 95% Student's t-interval and a "
+        "95% percentile bootstrap interval of the mean:",
+        "",
+        area_table(per_run, _runs_per_algo(complete, left_out)),
+        "",
+        "Welch's tests of the area measure"
+        + (
+            f"; Holm's correction over the declared family ({len(family)} tests: "
+            + ", ".join(f"{t.arm} - {t.reference}" for t in family)
+            + ")"
+            if family
+            else ""
+        )
+        + ". Every other test is uncorrected and exploratory:",
+        "",
+        area_tests_table(tests),
+        "",
+    ]
+    if family:
+        sections += _detectable_lines(per_run, family)
+    if args.effects:
+        sections += [
+            "Decomposition: the difference in the area measure between the two arms of each "
+            "effect, with Welch's 95% interval and p (Holm's p where the pair is in the family):",
+            "",
+            decomposition_table(per_run, args.effects, tests),
+            "",
+        ]
+    return sections
+
+
+def _detectable_lines(per_run, family: Sequence[Test]) -> list[str]:
+    """What the family can resolve: the difference a test at Holm's first step finds with 80%
+    power, for the family's typical seeds and pooled seed SD; and the differences below it."""
+    import numpy as np
+
+    arms = sorted({name for t in family for name in (t.arm, t.reference)})
+    samples = [per_run[a].dropna().to_numpy() for a in arms if a in set(_algos(per_run))]
+    samples = [x for x in samples if len(x) >= 2]
+    if not samples:
+        return []
+    sd = float(np.sqrt(np.mean([x.var(ddof=1) for x in samples])))
+    n = int(np.median([len(x) for x in samples]))
+    strict = detectable_difference(sd, n, CONFIDENCE_ALPHA / len(family))
+    loose = detectable_difference(sd, n, CONFIDENCE_ALPHA)
+    below = [
+        f"{t.arm} - {t.reference} ({t.comparison.values.mean() - t.ref_values.mean():.1f})"
+        for t in family
+        if len(t.comparison.values)
+        and len(t.ref_values)
+        and abs(t.comparison.values.mean() - t.ref_values.mean()) < strict
+    ]
+    return [
+        f"With {n} seeds per arm and a pooled seed SD of the area of {sd:.1f}, a two-sided test "
+        f"at Holm's first step ({CONFIDENCE_ALPHA:g} / {len(family)}) has 80% power for a "
+        f"difference of about {strict:.0f} ({loose:.0f} at {CONFIDENCE_ALPHA:g} uncorrected; "
+        "t-approximation). Family differences below "
+        f"{strict:.0f}: " + (", ".join(below) if below else "none") + ".",
+        "",
+    ]
+
+
+def _landscape_section(task_df, args, after: int) -> list[str]:
+    """The landscape diagnostics table, over the late evaluations or at given steps."""
+    if args.landscape_at:
+        where = "at steps " + ", ".join(str(step) for step in args.landscape_at)
+        table = landscape_table(task_df, at=args.landscape_at)
+    else:
+        after = after if args.landscape_after is None else args.landscape_after
+        where = f"after {_steps_label(after)}"
+        table = landscape_table(task_df, after=after)
+    return [
+        "The action landscape the actor follows: the probe on fixed replay states "
+        "(`diag/action_grad_norm`, `diag/local_curvature`), the relative-entropy term and the "
+        "spread of Psi where the algorithm has them, and the overestimation; per run the mean "
+        f"of its values {where}, then mean +- std over seeds:",
+        "",
+        table,
+        "",
+    ]
 
 
 def _diagnostic_sections(task: str, task_df, after: int, out: Path) -> list[str]:
