@@ -248,3 +248,290 @@ def test_unknown_reference_is_a_clear_error_before_anything_is_written(suite):
     with pytest.raises(ValueError, match="--reference 'cdpP'.*cdpp, ddpg"):
         main([str(suite), "--reference", "cdpP"])
     assert not (suite / "analysis").exists()
+
+
+# An ablation-like suite: four arms, three finished seeds each, evaluations every 5k to 30k.
+# Each run's evaluations in the 10k-20k window are v - 10, v, v + 10 (area: v); outside it they
+# are far off, so a window that is one evaluation too wide or too narrow changes the area.
+AREAS = {
+    "cdpp": [100.0, 110.0, 120.0],
+    "control": [200.0, 230.0, 260.0],
+    "cdpp_alpha0": [110.0, 130.0, 150.0],
+    "cdpp_noise0": [100.0, 105.0, 125.0],
+}
+TASK = "HalfCheetah-v5"
+
+
+def write_metrics(path: Path, rows: list[tuple[int, str, float]]) -> None:
+    path.mkdir(parents=True, exist_ok=True)
+    with open(path / "metrics.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["step", "key", "value"])
+        writer.writerows(rows)
+
+
+def ablation_rows(v: float, arm: str, seed: int, last: int = 30_000) -> list:
+    returns = {5000: -1000.0, 10000: v - 10, 15000: v, 20000: v + 10, 25000: 5000.0, 30000: 9000.0}
+    rows = []
+    for step, ret in returns.items():
+        if step > last:
+            break
+        rows.append((step, "eval/return", ret))
+        # The probe: grad norm 1 + seed / 10 + step / 1e5, curvature 0.01 * step / 5000.
+        rows.append((step, "diag/action_grad_norm", 1 + seed / 10 + step / 1e5))
+        rows.append((step, "diag/local_curvature", 0.01 * step / 5000))
+        rows.append((step, "diag/overestimation", 2.0 * seed))
+        if arm.startswith("cdpp"):
+            # A train/ key, logged between evaluations too.
+            rows.append((step - 100, "train/kl_term", 99.0))
+            rows.append((step, "train/kl_term", step / 1e4))
+    return rows
+
+
+@pytest.fixture
+def ablation(tmp_path: Path) -> Path:
+    root = tmp_path / "ablation"
+    for arm, areas in AREAS.items():
+        for seed, v in enumerate(areas):
+            write_metrics(root / TASK / arm / f"seed{seed}", ablation_rows(v, arm, seed))
+    return root
+
+
+def add_left_out_runs(root: Path) -> None:
+    """Seed 3 of each arm, none finished: stopped, diverged (two markers), not started."""
+    write_metrics(root / TASK / "cdpp" / "seed3", ablation_rows(0.0, "cdpp", 3, last=15_000))
+    diverged = root / TASK / "cdpp_alpha0" / "seed3"
+    write_metrics(diverged, ablation_rows(0.0, "cdpp_alpha0", 3, last=20_000))
+    # What run_suite's stdout.log holds after launch.main's exit 3 (steps._check_finite's text).
+    (diverged / "stdout.log").write_text(
+        "frames=20000 eval/return=10.0 fps=30\n"
+        "error: train/loss_value is not finite at frame 21300 (a diagnostic checkpoint is in "
+        f"{diverged}/checkpoints/nonfinite.pt; consider optim.max_grad_norm or smaller learning "
+        "rates)\n"
+    )
+    marked = root / TASK / "cdpp_noise0" / "seed3"
+    write_metrics(marked, ablation_rows(0.0, "cdpp_noise0", 3, last=10_000))
+    (marked / "checkpoints").mkdir()
+    (marked / "checkpoints" / "nonfinite.pt").write_bytes(b"")
+    (root / TASK / "control" / "seed3").mkdir()  # started, nothing logged yet
+
+
+FAMILY = ["control:cdpp", "cdpp_alpha0:cdpp", "cdpp_noise0:cdpp"]
+
+
+def ablation_args(root: Path, *extra: str) -> list[str]:
+    return [
+        str(root),
+        *("--frames", "30000", "--budgets", "15000", "30000", "--threshold", "100", "200"),
+        *("--area", "10000", "20000", "--reference", "cdpp", "control"),
+        *("--family", *FAMILY),
+        *extra,
+    ]
+
+
+def table_rows(summary: str, first_cell: str) -> list[list[str]]:
+    """The cells of every markdown row whose first cell is ``first_cell``."""
+    return [
+        [cell.strip() for cell in line.strip("|").split("|")]
+        for line in summary.splitlines()
+        if line.startswith(f"| {first_cell} |")
+    ]
+
+
+def area_row(summary: str, arm: str) -> list[str]:
+    """The arm's row of the per-arm area table (seeds "k of n", then intervals in brackets)."""
+    (row,) = [
+        row
+        for row in table_rows(summary, arm)
+        if len(row) == 5 and " of " in row[1] and row[3].startswith("[")
+    ]
+    return row
+
+
+def welch(a: list[float], b: list[float]) -> tuple[float, float, float, float]:
+    """Welch's difference, its 95% interval and p, by hand (Welch-Satterthwaite df)."""
+    from scipy import stats
+
+    def mean_var(x):
+        m = sum(x) / len(x)
+        return m, sum((v - m) ** 2 for v in x) / (len(x) - 1)
+
+    (ma, va), (mb, vb) = mean_var(a), mean_var(b)
+    qa, qb = va / len(a), vb / len(b)
+    se = (qa + qb) ** 0.5
+    df = (qa + qb) ** 2 / (qa**2 / (len(a) - 1) + qb**2 / (len(b) - 1))
+    half = stats.t.ppf(0.975, df) * se
+    diff = ma - mb
+    return diff, diff - half, diff + half, 2 * stats.t.sf(abs(diff / se), df)
+
+
+def test_area_scores_average_the_window_inclusively(ablation):
+    from torchrl_cdpp.app.analysis import area_scores
+
+    df = load_suite(ablation)
+    area = area_scores(df, 10_000, 20_000)
+    for arm, values in AREAS.items():
+        assert list(area[arm]) == values
+    # A run that stopped before the window's end has no area, even with evaluations inside it.
+    write_metrics(ablation / TASK / "cdpp" / "seed3", ablation_rows(0.0, "cdpp", 3, last=15_000))
+    assert area_scores(load_suite(ablation), 10_000, 20_000)[("cdpp", 3)] != area[("cdpp", 0)]
+    assert pd_isnan(area_scores(load_suite(ablation), 10_000, 20_000)[("cdpp", 3)])
+
+
+def pd_isnan(value) -> bool:
+    return value != value
+
+
+def test_holm_steps_down_and_keeps_the_family_size():
+    from torchrl_cdpp.app.analysis import holm
+
+    # Sorted 0.01, 0.03, 0.04: x3, x2, x1 = 0.03, 0.06, 0.04 -> running max 0.03, 0.06, 0.06.
+    assert holm([0.01, 0.04, 0.03]) == pytest.approx([0.03, 0.06, 0.06])
+    assert holm([0.9, 0.2]) == pytest.approx([0.9, 0.4])  # 0.2 x 2, then 0.9 x 1
+    assert holm([0.6, 0.7]) == [1.0, 1.0]  # 0.6 x 2 capped at 1; 0.7 never below it
+    # A test that could not run counts as p = 1: the other is still multiplied by 2.
+    assert holm([0.02, None]) == [0.04, None]
+
+
+def test_area_tests_apply_holm_to_the_family_only(ablation):
+    from scipy import stats
+
+    summary = (main(ablation_args(ablation)) / "summary.md").read_text()
+    # Raw Welch p of each family comparison, then Holm by hand over the 3 of them.
+    raw = {
+        arm: stats.ttest_ind(AREAS[arm], AREAS["cdpp"], equal_var=False).pvalue
+        for arm in ("control", "cdpp_alpha0", "cdpp_noise0")
+    }
+    order = sorted(raw, key=raw.get)
+    running, adjusted = 0.0, {}
+    for i, arm in enumerate(order):
+        running = max(running, min(1.0, (3 - i) * raw[arm]))
+        adjusted[arm] = running
+    for arm in raw:
+        (row,) = table_rows(summary, f"{arm} - cdpp")
+        diff = sum(AREAS[arm]) / 3 - 110.0
+        assert row[1:3] == ["3, 3", f"{diff:.1f}"]
+        assert row[5:] == [f"{raw[arm]:.3f}", f"{adjusted[arm]:.3f}", "Holm family (3 tests)"]
+    # Against the second reference: uncorrected and labelled exploratory; cdpp - control is the
+    # family's control - cdpp test, not tested twice.
+    (row,) = table_rows(summary, "cdpp_alpha0 - control")
+    expected = stats.ttest_ind(AREAS["cdpp_alpha0"], AREAS["control"], equal_var=False).pvalue
+    assert row[5:] == [f"{expected:.3f}", "-", "exploratory"]
+    assert not table_rows(summary, "cdpp - control")
+    # The per-arm table: mean, t-interval and bootstrap of the area over seeds.
+    row = area_row(summary, "control")
+    assert row[:3] == ["control", "3 of 3", "230.0 +- 24.5 (n=3)"]
+    half = stats.t.ppf(0.975, 2) * 30 / 3**0.5
+    assert row[3] == f"[{230 - half:.1f}, {230 + half:.1f}]" and row[4] == "[200.0, 260.0]"
+    # The area is also a measure of the significance tables, one per reference.
+    assert summary.count("| area (mean of evals 10k-20k) | cdpp_noise0 |") == 2
+    assert "against `control` with the exact Mann-Whitney p" in summary
+    assert "a two-sided test at Holm's first step (0.05 / 3)" in summary
+
+
+def test_decomposition_differences_intervals_and_p(ablation):
+    effects = ablation / "effects.yaml"
+    effects.write_text('smoothing: [cdpp_noise0, cdpp_alpha0]\n"kl_center": [cdpp, cdpp_alpha0]\n')
+    args = ablation_args(ablation, "--effect", "alpha term=cdpp_alpha0:cdpp")
+    summary = (main([*args, "--effects-file", str(effects)]) / "summary.md").read_text()
+    family_p = table_rows(summary, "cdpp_alpha0 - cdpp")[0][6]
+    for name, a, b, status in (
+        ("alpha term", "cdpp_alpha0", "cdpp", "Holm family (3 tests)"),
+        ("smoothing", "cdpp_noise0", "cdpp_alpha0", "exploratory"),
+        ("kl_center", "cdpp", "cdpp_alpha0", "Holm family (3 tests)"),  # the family pair reversed
+    ):
+        diff, low, high, p = welch(AREAS[a], AREAS[b])
+        (row,) = table_rows(summary, name)
+        assert row[1:5] == [f"{a} - {b}", "3, 3", f"{diff:.1f}", f"[{low:.1f}, {high:.1f}]"]
+        assert row[6] == f"{p:.3f}" and row[8] == status
+        assert row[7] == (family_p if status != "exploratory" else "-")
+    # alpha term: 130 - 110 = 20, smoothing: 110 - 130 = -20.
+    assert table_rows(summary, "alpha term")[0][3] == "20.0"
+    assert table_rows(summary, "smoothing")[0][3] == "-20.0"
+
+
+def test_unfinished_and_diverged_runs_are_listed_per_arm(ablation):
+    add_left_out_runs(ablation)
+    summary = (main(ablation_args(ablation)) / "summary.md").read_text()
+    assert table_rows(summary, "cdpp")[0] == [
+        "cdpp",
+        "4",
+        "3 (seed0, seed1, seed2)",
+        "1 (seed3 at 15000)",
+        "0",
+    ]
+    assert table_rows(summary, "cdpp_alpha0")[0][3:] == ["0", "1 (seed3 at 20000)"]
+    assert table_rows(summary, "cdpp_noise0")[0][3:] == ["0", "1 (seed3 at 10000)"]
+    assert table_rows(summary, "control")[0][3:] == ["1 (seed3 at no eval)", "0"]
+    assert (
+        "Not included, unfinished (their last evaluation is before the final budget: in "
+        "progress or stopped): cdpp seed3 at 15000, control seed3 at no evaluation." in summary
+    )
+    assert (
+        "Not included, diverged (a non-finite stop, exit 3): cdpp_alpha0 seed3 at 20000 "
+        "(train/loss_value not finite at frame 21300), cdpp_noise0 seed3 at 10000 "
+        "(checkpoints/nonfinite.pt)." in summary
+    )
+    # The statistics say on how many of each arm's runs they rest, and leave the others out.
+    assert area_row(summary, "cdpp")[1:3] == ["3 of 4", "110.0 +- 8.2 (n=3)"]
+    assert area_row(summary, "control")[1] == "3 of 4"  # the run with no metrics.csv counts
+
+
+def test_the_diverged_message_is_the_apps():
+    import inspect
+
+    from torchrl_cdpp.app import steps
+    from torchrl_cdpp.app.analysis import DIVERGED_MESSAGE, NONFINITE_CHECKPOINT
+
+    source = inspect.getsource(steps._check_finite)
+    assert DIVERGED_MESSAGE in source and NONFINITE_CHECKPOINT.name in source
+
+
+def test_landscape_table_late_evaluations_or_given_steps(ablation):
+    from torchrl_cdpp.app.analysis import landscape_table
+
+    df = load_suite(ablation)
+    late = landscape_table(df, after=20_000)  # the evaluations at 25k and 30k
+    assert "`diag/action_grad_norm` | `diag/local_curvature` | `train/kl_term`" in late
+    # Grad norms 1 + seed / 10 + 0.275 on average over 25k and 30k: 1.375 +- 0.082 over seeds;
+    # curvature 0.055. A train/ key averages every row after 20k: 99 at 24.9k and 29.9k too.
+    cdpp = table_rows(late, "cdpp")[0]
+    assert cdpp[:4] == ["cdpp", "3", "1.375 +- 0.082 (n=3)", "0.055 +- 0.000 (n=3)"]
+    assert cdpp[4] == f"{(99 + 2.5 + 99 + 3.0) / 4:.3f} +- 0.000 (n=3)"
+    assert cdpp[5] == "2.0 +- 1.6 (n=3)"  # overestimation 0, 2, 4
+    control = table_rows(late, "control")[0]
+    assert control[4] == "-"  # the control logs no kl_term
+    at = landscape_table(df, at=[10_000, 30_000])
+    cdpp = table_rows(at, "cdpp")[0]
+    assert cdpp[2:5] == ["1.300 +- 0.082 (n=3)", "0.040 +- 0.000 (n=3)", "2.000 +- 0.000 (n=3)"]
+    # The CLI writes it (and the probe's plots) whenever the runs logged the probe.
+    out = main(ablation_args(ablation, "--landscape-at", "10000", "30000"))
+    assert at in (out / "summary.md").read_text()
+    assert (out / "action_grad_norm_HalfCheetah-v5.png").stat().st_size > 1000
+
+
+@pytest.mark.parametrize(
+    ("extra", "match"),
+    [
+        (["--family", "cdpp_beta0:cdpp"], r"--family cdpp_beta0:cdpp: no runs of 'cdpp_beta0'"),
+        (["--family", "control-cdpp"], r"--family 'control-cdpp': expected two arms as A:B"),
+        (["--effect", "alpha=cdpp_alpha0:cdpP"], r"effect 'alpha': no runs of 'cdpP'.*cdpp, "),
+        (["--effect", "cdpp_alpha0:cdpp"], r"--effect 'cdpp_alpha0:cdpp': expected NAME=A:B"),
+        (["--area", "20000", "10000"], r"--area 20000 10000: START must not be after END"),
+        (["--effects-file", "missing.yaml"], r"--effects-file missing.yaml: no such file"),
+    ],
+)
+def test_bad_analysis_options_fail_before_anything_is_written(ablation, extra, match):
+    with pytest.raises((ValueError, FileNotFoundError), match=match):
+        main(ablation_args(ablation, *extra))
+    assert not (ablation / "analysis").exists()
+
+
+def test_effects_file_entries_are_checked(ablation, tmp_path):
+    bad = tmp_path / "effects.yaml"
+    bad.write_text("alpha term: cdpp_alpha0\n")
+    with pytest.raises(ValueError, match=r"effect 'alpha term' must be a list of two arm names"):
+        main(ablation_args(ablation, "--effects-file", str(bad)))
+    with pytest.raises(ValueError, match=r"--family and --effect compare the area measure"):
+        main([str(ablation), "--family", "control:cdpp"])
+    assert not (ablation / "analysis").exists()

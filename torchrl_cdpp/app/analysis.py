@@ -827,7 +827,12 @@ def area_tests(
 
     A pair whose reverse is already tested is not tested again (the same test, sign flipped).
     """
-    family = list(dict.fromkeys(family))
+    # A pair named twice, either way round, is one test of the family.
+    unique = []
+    for pair in family:
+        if not any(set(pair) == set(kept) for kept in unique):
+            unique.append(tuple(pair))
+    family = unique
     pairs = family + [(a, ref) for ref in references for a in _algos(per_run) if a != ref]
     seen, tests = set(), []
     for arm, ref in pairs:
@@ -838,7 +843,9 @@ def area_tests(
         tests.append(Test(arm, ref, comparison, ref_values, None, False))
     n = len(family)
     adjusted = holm([t.comparison.welch[1] if t.comparison.welch else None for t in tests[:n]])
-    tests[:n] = [t._replace(holm_p=p, in_family=True) for t, p in zip(tests, adjusted, strict=True)]
+    tests[:n] = [
+        t._replace(holm_p=p, in_family=True) for t, p in zip(tests[:n], adjusted, strict=True)
+    ]
     return tests
 
 
