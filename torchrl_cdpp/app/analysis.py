@@ -15,8 +15,35 @@ and the probability of improvement against a reference algorithm; the largest dr
 running best (stability); and the per-algorithm means of the diagnostics.
 
 Only complete runs enter the plots and tables: those whose last evaluation is at ``--frames``
-(default: the latest evaluation step of any run of the task). Runs still in progress are listed
-in ``summary.md`` with the step they reached, so a partial suite cannot pass for a finished one.
+(default: the latest evaluation step of any run of the task). Every other run directory is
+listed in ``summary.md`` with the step it reached, as "unfinished" (in progress or stopped) or
+"diverged" (its stdout.log has the app's non-finite stop, exit 3, or it has a
+``checkpoints/nonfinite.pt``), with a table of each algorithm's finished, unfinished and
+diverged seeds, so a partial suite cannot pass for a finished one.
+
+A suite with a primary endpoint, such as the HalfCheetah-v5 ablation, adds:
+
+- ``--reference A B ...``: several references; each gets a significance table.
+- ``--area START END``: the area measure, each run's mean evaluation return from START to END
+  inclusive, per algorithm with a t-interval and a bootstrap interval (out of how many runs),
+  and Welch's test against each reference.
+- ``--family ARM:REF ...``: the comparisons of the area measure that Holm's correction covers;
+  every other test is reported uncorrected and labelled exploratory.
+- ``--effect "NAME=A:B" ...`` and/or ``--effects-file FILE`` (YAML or JSON, ``name: [A, B]``):
+  the decomposition table, the area of arm A minus that of arm B with Welch's interval and p.
+- the landscape table, whenever the runs logged the probe (``diag/action_grad_norm``,
+  ``diag/local_curvature``): those, ``train/kl_term``, ``train/psi_spread`` and
+  ``diag/overestimation`` per run after ``--landscape-after`` (default: half the largest
+  budget) or at ``--landscape-at`` steps, then mean +- std over seeds.
+
+    python -m torchrl_cdpp.app.analysis benchmarks/results/ablation60k --frames 60000 \
+        --budgets 30000 45000 60000 --threshold 1000 2000 --area 20000 60000 \
+        --reference cdpp control --family control:cdpp cdpp_alpha0:cdpp cdpp_noise0:cdpp \
+        cdpp_beta0:cdpp cdpp_online:cdpp cdpp_klpolicy:cdpp cdpp_klpolicy09:cdpp \
+        --effect "target-actor exploration=cdpp_online:cdpp" \
+        "critic-guided choice=cdpp_beta0:cdpp" "alpha term=cdpp_alpha0:cdpp" \
+        "smoothing=cdpp_noise0:cdpp_alpha0" "kl_center policy=cdpp_klpolicy:cdpp" \
+        "kl_center policy, alpha 0.9=cdpp_klpolicy09:cdpp"
 """
 
 from __future__ import annotations
@@ -29,11 +56,22 @@ from typing import NamedTuple
 
 __all__ = [
     "Comparison",
+    "LeftOut",
+    "AreaTest",
+    "area_scores",
+    "area_table",
+    "area_tests",
+    "area_tests_table",
     "compare",
     "complete_runs",
+    "decomposition_table",
     "default_threshold",
+    "detectable_difference",
     "diagnostic_table",
+    "holm",
+    "landscape_table",
     "largest_drop",
+    "left_out_runs",
     "load_suite",
     "markdown_table",
     "main",
@@ -41,6 +79,7 @@ __all__ = [
     "overestimation_table",
     "probability_of_improvement",
     "run_scores",
+    "runs_table",
     "significance_table",
     "stability_table",
     "summary_table",
@@ -795,7 +834,7 @@ def area_table(per_run, runs: dict, seed: int = 0) -> str:
     return markdown_table(header, rows)
 
 
-class Test(NamedTuple):
+class AreaTest(NamedTuple):
     """One comparison of the area measure: ``arm`` against ``reference``."""
 
     arm: str
@@ -821,7 +860,7 @@ def _compare_arms(per_run, arm: str, reference: str, seed: int) -> tuple[Compari
 
 def area_tests(
     per_run, references: Sequence[str], family: Sequence[tuple[str, str]] = (), seed: int = 0
-) -> list[Test]:
+) -> list[AreaTest]:
     """Welch's test of each ``family`` pair ``(arm, reference)``, then of every other
     algorithm against each of ``references``; Holm's correction over the family only.
 
@@ -840,7 +879,7 @@ def area_tests(
             continue
         seen.add((arm, ref))
         comparison, ref_values = _compare_arms(per_run, arm, ref, seed)
-        tests.append(Test(arm, ref, comparison, ref_values, None, False))
+        tests.append(AreaTest(arm, ref, comparison, ref_values, None, False))
     n = len(family)
     adjusted = holm([t.comparison.welch[1] if t.comparison.welch else None for t in tests[:n]])
     tests[:n] = [
@@ -849,7 +888,7 @@ def area_tests(
     return tests
 
 
-def _holm_of(tests: Sequence[Test], arm: str, reference: str) -> tuple[bool, float | None]:
+def _holm_of(tests: Sequence[AreaTest], arm: str, reference: str) -> tuple[bool, float | None]:
     """Whether ``arm`` vs ``reference`` (either way round) is in the family, and its Holm p."""
     for t in tests:
         if t.in_family and {t.arm, t.reference} == {arm, reference}:
@@ -885,7 +924,7 @@ _TEST_HEADER = [
 ]
 
 
-def area_tests_table(tests: Sequence[Test]) -> str:
+def area_tests_table(tests: Sequence[AreaTest]) -> str:
     """Markdown: each :func:`area_tests` comparison, its difference of means with Welch's 95%
     interval, t and p, and Holm's adjusted p for the family (the rest: exploratory)."""
     n_family = sum(t.in_family for t in tests)
@@ -898,7 +937,7 @@ def area_tests_table(tests: Sequence[Test]) -> str:
 
 
 def decomposition_table(
-    per_run, effects: Sequence[tuple[str, str, str]], tests: Sequence[Test] = (), seed: int = 0
+    per_run, effects: Sequence[tuple[str, str, str]], tests: Sequence[AreaTest] = (), seed: int = 0
 ) -> str:
     """Markdown: per effect ``(name, arm A, arm B)``, mean(A) - mean(B) of ``per_run`` (the area
     measure) with Welch's 95% interval and p; Holm's p where the pair is in the family of
@@ -1262,7 +1301,7 @@ def _area_sections(task_df, complete: set, left_out: dict, args) -> list[str]:
     return sections
 
 
-def _detectable_lines(per_run, family: Sequence[Test]) -> list[str]:
+def _detectable_lines(per_run, family: Sequence[AreaTest]) -> list[str]:
     """What the family can resolve: the difference a test at Holm's first step finds with 80%
     power, for the family's typical seeds and pooled seed SD; and the differences below it."""
     import numpy as np
