@@ -535,3 +535,18 @@ def test_effects_file_entries_are_checked(ablation, tmp_path):
     with pytest.raises(ValueError, match=r"--family and --effect compare the area measure"):
         main([str(ablation), "--family", "control:cdpp"])
     assert not (ablation / "analysis").exists()
+
+
+def test_detectable_difference_has_the_power_it_claims():
+    from scipy import stats
+
+    from torchrl_cdpp.app.analysis import detectable_difference
+
+    # The example: 5 seeds, seed SD 130, Holm's first step over 7 tests: about 400.
+    diff = detectable_difference(130.0, 5, 0.05 / 7)
+    assert 350 < diff < 400
+    # The exact power of the two-sided two-sample t-test at that difference (noncentral t).
+    df, crit = 8, stats.t.ppf(1 - 0.05 / 14, 8)
+    shift = diff / (130.0 * (2 / 5) ** 0.5)
+    power = stats.nct.sf(crit, df, shift) + stats.nct.cdf(-crit, df, shift)
+    assert power == pytest.approx(0.8, abs=0.03)

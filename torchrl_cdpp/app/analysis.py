@@ -160,7 +160,7 @@ _DIAGNOSTICS = (
         "Psi(s, mu(s)) - mean_e Psi(s, mu(s) + e)",
         "local curvature of the critic around mu(s)",
         "Local curvature of the online critic (`diag/local_curvature`: Psi(s, mu(s)) minus its "
-        "mean over fixed noise of std 0.1 around mu(s)), per run mean, then mean +- std over "
+        "mean over fixed noise of std 0.1 around mu(s), clamped to the action bounds), per run mean, then mean +- std over "
         "seeds:",
         3,
     ),
