@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from torchrl_cdpp.app import checkpoint as ckpt_module
-from torchrl_cdpp.app.checkpoint import load_checkpoint, save_checkpoint
+from torchrl_cdpp.app.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 
 ROOT = Path(__file__).resolve().parents[2]
 TRAIN = ROOT / "examples" / "cdpp.py"
@@ -186,7 +186,7 @@ def test_a_crash_while_saving_keeps_the_previous_checkpoint(tmp_path, monkeypatc
         raise OSError("disk full")
 
     monkeypatch.setattr(ckpt_module.torch, "save", torn_save)
-    with pytest.raises(OSError, match="disk full"):
+    with pytest.raises(CheckpointError, match="disk full"):
         save_checkpoint({"frames": 2, "w": torch.ones(3)}, path)
     monkeypatch.undo()
     assert load_checkpoint(path)["frames"] == 1

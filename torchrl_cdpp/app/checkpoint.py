@@ -16,7 +16,20 @@ from typing import Any
 import numpy as np
 import torch
 
-__all__ = ["CheckpointError", "load_checkpoint", "rng_state", "save_checkpoint", "set_rng_state"]
+from torchrl_cdpp.app.atomic import replace_file
+
+__all__ = [
+    "CHECKPOINT_VERSION",
+    "CheckpointError",
+    "load_checkpoint",
+    "rng_state",
+    "save_checkpoint",
+    "set_rng_state",
+]
+
+
+#: The version of the checkpoints written now (``steps.save``); version 1 is read as written.
+CHECKPOINT_VERSION = 1
 
 
 class CheckpointError(RuntimeError):
@@ -27,25 +40,26 @@ def save_checkpoint(state: dict[str, Any], path: str | os.PathLike) -> Path:
     """Writes ``state`` to ``path`` atomically: temporary file, fsync, rename, fsync of the folder.
 
     A crash at any point leaves either the previous file or the new one, never a torn file.
+
+    Raises:
+        CheckpointError: the file could not be written (a full disk, a read-only folder, a
+            file-size limit); the previous checkpoint is left as it was.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
-        with open(tmp, "wb") as f:
-            torch.save(state, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    dir_fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
-    return path
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return replace_file(path, lambda f: torch.save(state, f))
+    except (OSError, RuntimeError) as err:
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} could not be written: {_reason(err)}; the previous "
+            "checkpoint, if any, is unchanged"
+        ) from err
+
+
+def _reason(err: BaseException) -> str:
+    """The first line of an error (torch's zip writer wraps the OS error in a long message)."""
+    text = str(err).strip().splitlines()
+    return f"{type(err).__name__}: {text[0] if text else ''}"
 
 
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:

@@ -11,8 +11,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from omegaconf.errors import OmegaConfBaseException
 
-from torchrl_cdpp.app.checkpoint import CheckpointError, load_checkpoint
+from torchrl_cdpp.app.checkpoint import CHECKPOINT_VERSION, CheckpointError, load_checkpoint
 from torchrl_cdpp.app.config import ConfigError, validate_evaluate_config
 
 __all__ = ["evaluate", "evaluate_checkpoint", "main"]
@@ -50,13 +51,24 @@ def evaluate_checkpoint(
     from torchrl_cdpp.app.devices import resolve_device
     from torchrl_cdpp.app.envs import env_from_config
     from torchrl_cdpp.app.launch import config_with_current_defaults
+    from torchrl_cdpp.app.rundir import agent_layout, check_agent_state, check_checkpoint
 
-    state = load_checkpoint(checkpoint_path)
-    # A checkpoint of an older version lacks the keys added since: they take their defaults.
-    cfg = config_with_current_defaults(state["config"])
+    path = Path(checkpoint_path)
+    # The checks of a resume: entries, types, finite values, then the agent's shapes.
+    state = check_checkpoint(load_checkpoint(path), path, CHECKPOINT_VERSION)
+    try:
+        # A checkpoint of an older version lacks the keys added since: they take their defaults.
+        cfg = config_with_current_defaults(state["config"])
+    except (ConfigError, OmegaConfBaseException) as err:
+        first = str(err).strip().splitlines()[0]
+        raise CheckpointError(
+            f"checkpoint {str(path)!r}: its 'config' is invalid: {first}"
+        ) from err
     env = env_from_config(cfg, seed)
     n_obs = env.observation_spec["observation"].shape[-1]
     agent = make_agent(cfg, n_obs, env.action_spec, resolve_device(device))
+    hint = f"algo.name={cfg.algo.name}, network.hidden_sizes={list(cfg.network.hidden_sizes)}"
+    check_agent_state(agent_layout(agent), state["agent"], path, hint)
     agent.load_state_dict(state["agent"])
     returns = evaluate(env, agent.eval_policy, episodes)
     video = None

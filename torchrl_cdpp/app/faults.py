@@ -1,8 +1,9 @@
 """Stopping safely: pre-emption signals and non-finite values.
 
 A run that receives SIGTERM (a scheduler pre-empting it) or SIGINT (Ctrl-C) finishes the
-current collection batch, writes a checkpoint, flushes its logs and exits with status 0, so
-that ``resume=<run dir>`` continues it. A second SIGINT interrupts at once.
+update under way (the flag is polled between the updates of a batch), writes a checkpoint that
+carries the batch's remaining updates, flushes its logs and exits with status 0, so that
+``resume=<run dir>`` continues it. A second SIGINT interrupts at once.
 """
 
 from __future__ import annotations

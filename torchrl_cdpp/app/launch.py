@@ -11,7 +11,10 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_cdpp.app.algorithms import resolve_defaults, schemas
+from torchrl_cdpp.app.atomic import write_text
+from torchrl_cdpp.app.bufferdump import buffer_dir, check_writable
 from torchrl_cdpp.app.config import ConfigError, validate_config
+from torchrl_cdpp.app.rundir import check_run_path
 
 __all__ = ["RESUMABLE_KEYS", "config_with_current_defaults", "main", "prepare_run"]
 
@@ -65,7 +68,8 @@ def prepare_run(
                 f"resume={cfg.resume!r} is invalid: expected a run directory with config.yaml and "
                 "checkpoints/last.pt"
             )
-        saved = config_with_current_defaults(OmegaConf.load(saved_path))
+        check_run_path(run_dir, "resume")
+        saved = _load_saved_config(saved_path)
         _resolve_auto_mc_dtype(cfg)  # the saved config records what ``auto`` picked
         for key in _override_keys(overrides):
             same = OmegaConf.select(cfg, key) == OmegaConf.select(saved, key)
@@ -82,13 +86,54 @@ def prepare_run(
         cfg = merged
     else:
         run_dir = Path(output_dir)
-    validate_config(cfg)
+    try:
+        validate_config(cfg)
+    except ConfigError as err:
+        if not cfg.resume:
+            raise
+        # The resumed run's config: config.yaml with the overrides applied.
+        raise ConfigError(f"resume: {str(run_dir / 'config.yaml')!r}: {err}") from err
     # config.yaml records the values the run uses (a resume on another machine keeps them).
     resolve_defaults(cfg)  # the algorithm's (CDPP: eta and beta left at null)
     _resolve_auto_mc_dtype(cfg)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
+    if cfg.checkpoint.save_buffer:
+        check_writable(buffer_dir(cfg, run_dir), "checkpoint.buffer_dir")
+    if not cfg.resume:
+        check_run_path(run_dir, "hydra.run.dir")
+        run_dir.mkdir(parents=True, exist_ok=True)
+        write_text(run_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
+    # A resume writes config.yaml only once the checkpoint has passed its checks (steps.restore).
     return cfg, run_dir
+
+
+def _load_saved_config(path: Path) -> DictConfig:
+    """A run's ``config.yaml`` on today's schema (its values are checked once merged).
+
+    Raises:
+        ConfigError: naming the file (YAML that does not parse or is not a mapping, an unknown
+            key, a value of the wrong type).
+    """
+    from omegaconf.errors import OmegaConfBaseException
+    from yaml import YAMLError
+
+    try:
+        loaded = OmegaConf.load(path)
+    except (YAMLError, UnicodeDecodeError, OmegaConfBaseException, ValueError) as err:
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise ConfigError(f"resume: {str(path)!r} is not valid YAML: {first}") from err
+    if not isinstance(loaded, DictConfig):
+        raise ConfigError(
+            f"resume: {str(path)!r} is invalid: it holds a {type(loaded).__name__}, not the "
+            "mapping of a run's config"
+        )
+    try:
+        saved = config_with_current_defaults(loaded)
+    except ConfigError as err:
+        raise ConfigError(f"resume: {str(path)!r}: {err}") from err
+    except OmegaConfBaseException as err:
+        first = str(err).strip().splitlines()[0]
+        raise ConfigError(f"resume: {str(path)!r} is invalid: {first}") from err
+    return saved
 
 
 def _resolve_auto_mc_dtype(cfg: DictConfig) -> None:

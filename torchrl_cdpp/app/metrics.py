@@ -8,11 +8,14 @@ TorchRL's loggers: ``wandb`` or ``tensorboard`` (``csv`` adds nothing, ``none`` 
 from __future__ import annotations
 
 import csv
+import io
 import math
 import os
 import warnings
 from collections.abc import Mapping
 from pathlib import Path
+
+from torchrl_cdpp.app.atomic import write_text
 
 __all__ = ["MetricsWriter", "make_torchrl_logger"]
 
@@ -79,14 +82,11 @@ class MetricsWriter:
             rows = list(csv.reader(f))
         body = [row for row in rows[1:] if row and int(row[0]) <= max_step]
         dropped = len(rows) - 1 - len(body)
-        tmp = path.with_suffix(".csv.tmp")
-        with open(tmp, "w", newline="") as f:
-            writer = csv.writer(f)
-            writer.writerow(HEADER)
-            writer.writerows(body)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
+        text = io.StringIO(newline="")
+        writer = csv.writer(text)
+        writer.writerow(HEADER)
+        writer.writerows(body)
+        write_text(path, text.getvalue())
         return dropped
 
 

@@ -11,7 +11,6 @@ The order of the work, and so of the random numbers drawn, is the one a run has 
 from __future__ import annotations
 
 import math
-import shutil
 import sys
 import time
 from collections.abc import Iterator
@@ -21,6 +20,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from omegaconf import OmegaConf
 from tensordict import TensorDict, TensorDictBase
 from torchrl import timeit
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
@@ -28,7 +28,9 @@ from torchrl.envs import EnvBase, RewardScaling
 
 from torchrl_cdpp.app import evaluation
 from torchrl_cdpp.app.agents import Agent, make_agent
+from torchrl_cdpp.app.bufferdump import buffer_dir, check_dump, load_buffer, save_buffer
 from torchrl_cdpp.app.checkpoint import (
+    CHECKPOINT_VERSION,
     load_checkpoint,
     rng_state,
     save_checkpoint,
@@ -47,6 +49,14 @@ from torchrl_cdpp.app.diagnostics import (
 from torchrl_cdpp.app.envs import env_from_config
 from torchrl_cdpp.app.faults import NonFiniteError, first_non_finite
 from torchrl_cdpp.app.metrics import MetricsWriter, make_torchrl_logger
+from torchrl_cdpp.app.rundir import (
+    agent_layout,
+    check_agent_state,
+    check_checkpoint,
+    check_metrics,
+    check_saved_config,
+    commit_resume,
+)
 from torchrl_cdpp.sampling import action_bounds
 
 __all__ = [
@@ -70,12 +80,8 @@ __all__ = [
     "update",
 ]
 
-CHECKPOINT_VERSION = 1
-
 #: The phases timed with TorchRL's ``timeit`` and logged as ``time/<phase>``.
 PHASES = ("restore", "collect", "update", "evaluate", "log", "checkpoint")
-
-_BUFFER_FRAMES = "frames.txt"  # in a buffer dump: the frame count of the checkpoint it matches
 
 
 @dataclass
@@ -99,7 +105,10 @@ class Run:
     bar: Any = None
     next_eval: int = 0
     next_ckpt: int = 0
-    pending_updates: float = 0.0  # fractional updates carried over (utd_ratio < 1)
+    # Updates owed and not yet run: the fraction of one (utd_ratio < 1), plus, after a stop
+    # between two updates, the batch's remaining ones (saved in the checkpoint).
+    pending_updates: float = 0.0
+    stop: Any = None  # truthy once the run is asked to stop (faults.GracefulStop)
     last_eval: float = math.nan
     probe: TensorDictBase | None = None  # fixed replay states for diag/policy_shift
     probe_actions: torch.Tensor | None = None
@@ -119,7 +128,7 @@ class Run:
 
     @property
     def buffer_dir(self) -> Path:
-        return Path(self.cfg.checkpoint.buffer_dir or self.ckpt_path.parent / "buffer").expanduser()
+        return buffer_dir(self.cfg, self.run_dir)
 
 
 @dataclass
@@ -152,9 +161,14 @@ def restore(cfg, run_dir: Path, config_dict: dict) -> Run:
     Seeds, the evaluation env (which also gives the specs), the agent and the replay buffer;
     then, when resuming, the checkpoint's state (:func:`_load`); then compilation, the
     collector, the loggers and the progress bar.
+
+    A resume checks the run directory first (:func:`_check_resume`: the checkpoint, the metrics,
+    the buffer dump), then the checkpoint's agent against the agent built from the config, and
+    loads the buffer dump; only then does it write (``metrics.csv`` trimmed, ``config.yaml``
+    updated). A refused resume raises :class:`CheckpointError` with the run directory unchanged.
     """
     device = resolve_device(cfg.device)
-    checkpoint = load_checkpoint(run_dir / "checkpoints" / "last.pt") if cfg.resume else None
+    checkpoint, missing = _check_resume(cfg, run_dir) if cfg.resume else (None, None)
     seed_everything(cfg.seed)
     eval_env = env_from_config(cfg, seed=cfg.seed + 10_000)
     n_obs = eval_env.observation_spec["observation"].shape[-1]
@@ -164,7 +178,15 @@ def restore(cfg, run_dir: Path, config_dict: dict) -> Run:
     run = Run(cfg, run_dir, config_dict, device, eval_env, agent, buffer, learning_starts)
     run.inert_check = InertMechanismWarning(active=active_when_inert(cfg.algo))
     if checkpoint is not None:
-        _load(run, checkpoint)
+        hint = (
+            f"algo.name={cfg.algo.name}, env.name={cfg.env.name}, "
+            f"network.hidden_sizes={list(cfg.network.hidden_sizes)}"
+        )
+        check_agent_state(agent_layout(agent), checkpoint["agent"], run.ckpt_path, hint)
+        if missing is None:
+            load_buffer(run.buffer, run.buffer_dir)
+        commit_resume(run_dir, OmegaConf.to_yaml(cfg, resolve=True), checkpoint["frames"])
+        _load(run, checkpoint, missing)
     if cfg.compile:
         agent.compile(cudagraphs=cfg.cudagraphs)
     run.collector = make_collector(
@@ -185,11 +207,33 @@ def restore(cfg, run_dir: Path, config_dict: dict) -> Run:
     return run
 
 
-def _load(run: Run, checkpoint: dict) -> None:
-    """The checkpoint's agent, frames and RNG states; metrics after it are dropped.
+def _check_resume(cfg, run_dir: Path) -> tuple[dict, str | None]:
+    """The checked checkpoint of the run to resume, and why its buffer dump is not restored.
 
-    The replay buffer comes back from its dump when the checkpoint saved one; otherwise
-    learning waits until the current policy has refilled part of it.
+    Reads only: ``checkpoints/last.pt`` (entries, types, RNG states, finite values; the task and
+    algorithm it trained on against ``config.yaml``'s), ``metrics.csv`` and the buffer dump
+    (refused by name if it is in TorchRL's pickling format). ``None`` for the reason: the dump
+    is the checkpoint's own and is restored.
+
+    Raises:
+        CheckpointError: the first problem, naming the file and the entry.
+    """
+    path = run_dir / "checkpoints" / "last.pt"
+    checkpoint = check_checkpoint(load_checkpoint(path), path, CHECKPOINT_VERSION)
+    check_saved_config(checkpoint["config"], cfg, path)
+    check_metrics(run_dir / "metrics.csv")
+    if not checkpoint.get("buffer_saved"):
+        return checkpoint, "the replay buffer was not saved (checkpoint.save_buffer=false)"
+    if not cfg.checkpoint.save_buffer:  # the way around a dump that cannot be restored
+        return checkpoint, "the buffer dump is not restored (checkpoint.save_buffer=false)"
+    return checkpoint, check_dump(buffer_dir(cfg, run_dir), checkpoint["frames"])
+
+
+def _load(run: Run, checkpoint: dict, missing: str | None) -> None:
+    """The checkpoint's agent, frames, RNG states and pending updates (the buffer is restored).
+
+    ``missing``: why the replay buffer was not restored (``None``: it was); learning then waits
+    until the current policy has refilled part of it.
     """
     cfg = run.cfg
     run.agent.load_state_dict(checkpoint["agent"])
@@ -197,14 +241,8 @@ def _load(run: Run, checkpoint: dict) -> None:
     set_rng_state(checkpoint["rng"])
     run.wandb_id = checkpoint.get("wandb_id")
     run.inert_check.done = bool(checkpoint.get("inert_check_done"))  # once per run
-    MetricsWriter.truncate(run.run_dir / "metrics.csv", run.frames)
-    missing = (
-        _buffer_dump_matches(run.buffer_dir, run.frames)
-        if checkpoint.get("buffer_saved")
-        else "the replay buffer was not saved (checkpoint.save_buffer=false)"
-    )
+    run.pending_updates = float(checkpoint.get("pending_updates", 0.0))
     if missing is None:
-        run.buffer.loads(run.buffer_dir)
         return
     run.learning_starts = run.frames + min(cfg.collector.init_random_frames, run.frames)
     print(
@@ -288,7 +326,12 @@ def update(run: Run, batch: Batch) -> dict:
     if run.frames > run.learning_starts and len(run.buffer) >= cfg.optim.batch_size:
         run.pending_updates += cfg.optim.utd_ratio * batch.data.numel()
         n_updates, run.pending_updates = int(run.pending_updates), run.pending_updates % 1
-        losses = [run.agent.update(run.buffer.sample()) for _ in range(n_updates)]
+        losses = []
+        for _ in range(n_updates):
+            if run.stop:  # a stop request: the rest are saved with the checkpoint
+                run.pending_updates += n_updates - len(losses)
+                break
+            losses.append(run.agent.update(run.buffer.sample()))
         if losses:
             # Workers of the multi-process kinds get the new weights (a no-op in-process).
             run.collector.update_policy_weights_()
@@ -430,7 +473,7 @@ def save(run: Run, path: Path | None = None) -> None:
     path = run.ckpt_path if path is None else path
     buffer_saved = bool(run.cfg.checkpoint.save_buffer) and path == run.ckpt_path
     if buffer_saved:
-        _save_buffer(run.buffer, run.buffer_dir, run.frames)
+        save_buffer(run.buffer, run.buffer_dir, run.frames)
     save_checkpoint(
         {
             "version": CHECKPOINT_VERSION,
@@ -441,34 +484,10 @@ def save(run: Run, path: Path | None = None) -> None:
             "buffer_saved": buffer_saved,
             "wandb_id": getattr(getattr(run.logger, "experiment", None), "id", None),
             "inert_check_done": run.inert_check.done,
+            "pending_updates": run.pending_updates,
         },
         path,
     )
-
-
-def _save_buffer(buffer: TensorDictReplayBuffer, directory: Path, frames: int) -> None:
-    """Dumps the replay buffer with TorchRL's storage checkpointer, replacing the old dump whole."""
-    tmp = directory.with_name(directory.name + ".tmp")
-    old = directory.with_name(directory.name + ".old")
-    shutil.rmtree(tmp, ignore_errors=True)
-    directory.parent.mkdir(parents=True, exist_ok=True)
-    buffer.dumps(tmp)
-    (tmp / _BUFFER_FRAMES).write_text(str(frames))
-    if directory.exists():
-        directory.rename(old)
-    tmp.rename(directory)
-    shutil.rmtree(old, ignore_errors=True)
-
-
-def _buffer_dump_matches(directory: Path, frames: int) -> str | None:
-    """Why the dump in ``directory`` cannot restore the checkpoint at ``frames`` (None: it can)."""
-    if not directory.is_dir():
-        return f"no buffer dump in {directory}"
-    marker = directory / _BUFFER_FRAMES
-    # Dumps written before the marker existed were always the checkpoint's own.
-    if marker.is_file() and marker.read_text().strip() != str(frames):
-        return f"the dump in {directory} is of frame {marker.read_text().strip()}, not {frames}"
-    return None
 
 
 def finish_inert_check(run: Run) -> None:

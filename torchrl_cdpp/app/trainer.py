@@ -29,8 +29,8 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
     too when ``checkpoint.save_buffer`` was on; otherwise it is refilled by the current policy
     before learning resumes.
 
-    SIGTERM / SIGINT stop the run after the current batch with a checkpoint (status
-    ``"stopped"``); a NaN or infinite loss or parameter raises :class:`NonFiniteError` after
+    SIGTERM / SIGINT stop the run after the update under way with a checkpoint (status
+    ``"stopped"``) that carries the batch's remaining updates (they run first on resume); a NaN or infinite loss or parameter raises :class:`NonFiniteError` after
     writing ``checkpoints/nonfinite.pt``. ``time/<phase>`` in the metrics is the time spent in
     each step (:data:`~torchrl_cdpp.app.steps.PHASES`), measured with TorchRL's ``timeit``.
 
@@ -42,6 +42,7 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
         run = steps.restore(cfg, Path(run_dir), config_dict or {})
     try:
         with GracefulStop() as stop:
+            run.stop = stop  # steps.update polls it between updates
             batches = iter(run.collector)
             while True:
                 with timeit("collect"):

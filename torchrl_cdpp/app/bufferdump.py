@@ -1,0 +1,235 @@
+"""The replay buffer on disk: tensors and JSON only, so that loading a dump runs no code.
+
+A dump is a folder with two files:
+
+- ``tensors.pt``: the storage's tensors, a flat ``{"0": tensor, "1": tensor, ...}`` dict written
+  with ``torch.save`` and read with ``torch.load(weights_only=True, mmap=True)``;
+- ``buffer.json``: the format version, the frame count of the checkpoint the dump belongs to,
+  the storage's capacity and length, the writer's cursor and write count, and the TensorDict
+  key of each tensor.
+
+TorchRL's own ``dumps`` / ``loads`` are not used: they pickle part of the state
+(``prefetch.pkl``), and ``pickle.load`` of a planted file would execute it. A folder in that
+older format is refused by name, never read; the resume then goes on without it after deleting
+it, or with ``checkpoint.save_buffer=false`` (the replay buffer is refilled by the current
+policy).
+"""
+
+from __future__ import annotations
+
+import json
+import pickle
+import shutil
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDict
+from torchrl.data import TensorDictReplayBuffer
+
+from torchrl_cdpp.app.atomic import fsync_dir, replace_file, write_text
+from torchrl_cdpp.app.checkpoint import CheckpointError
+
+__all__ = [
+    "DUMP_VERSION",
+    "buffer_dir",
+    "check_dump",
+    "check_writable",
+    "load_buffer",
+    "save_buffer",
+]
+
+DUMP_VERSION = 1
+_META = "buffer.json"
+_TENSORS = "tensors.pt"
+# What TorchRL's storage checkpointer writes at a dump's top level (never read here).
+_TORCHRL_MARKERS = ("buffer_metadata.json", "prefetch.pkl", "storage", "writer", "sampler")
+_REFILL = (
+    "delete that folder, or resume with checkpoint.save_buffer=false, to resume without it "
+    "(the replay buffer is then refilled by the current policy)"
+)
+
+
+def buffer_dir(cfg: Any, run_dir: Path) -> Path:
+    """Where the run's dump goes: ``checkpoint.buffer_dir``, else ``<run>/checkpoints/buffer``."""
+    return Path(cfg.checkpoint.buffer_dir or Path(run_dir) / "checkpoints" / "buffer").expanduser()
+
+
+def check_writable(directory: Path, key: str) -> None:
+    """Refuses a dump folder that would displace something that is not a dump.
+
+    Raises:
+        CheckpointError: ``directory`` is an existing file, or a folder holding other files.
+    """
+    if directory.exists() and not directory.is_dir():
+        raise CheckpointError(
+            f"{key}={str(directory)!r} is invalid: it is an existing file; the buffer dump needs "
+            "a folder of its own (a new path, or a previous dump)"
+        )
+    if directory.is_dir() and not _is_dump(directory) and any(directory.iterdir()):
+        raise CheckpointError(
+            f"{key}={str(directory)!r} is invalid: it is a folder that holds files other than a "
+            "buffer dump, which saving would replace; pick an empty or new folder"
+        )
+
+
+def _is_dump(directory: Path) -> bool:
+    return any((directory / name).exists() for name in (_META, *_TORCHRL_MARKERS))
+
+
+def save_buffer(buffer: TensorDictReplayBuffer, directory: Path, frames: int) -> None:
+    """Writes the dump of ``buffer`` for the checkpoint at ``frames``, replacing the old one whole.
+
+    The new dump is written beside the old one and swapped in by renames, so a crash leaves the
+    old dump or the new one.
+    """
+    check_writable(directory, "checkpoint.buffer_dir")
+    storage = buffer.storage
+    data = storage._storage  # the TensorDict TorchRL allocates on the first write
+    keys = [] if data is None else list(data.keys(include_nested=True, leaves_only=True))
+    tensors = {str(i): data.get(key) for i, key in enumerate(keys)}
+    for key, value in zip(keys, tensors.values(), strict=True):
+        if not isinstance(value, torch.Tensor):
+            raise CheckpointError(
+                f"the replay buffer entry {key!r} is a {type(value).__name__}, not a tensor: "
+                "it cannot be dumped (checkpoint.save_buffer=false avoids the dump)"
+            )
+    writer = buffer.writer.state_dict()
+    meta = {
+        "version": DUMP_VERSION,
+        "frames": int(frames),
+        "max_size": int(storage.max_size),
+        "len": len(storage),
+        "cursor": int(writer["_cursor"]),
+        "write_count": int(writer["_write_count"]),
+        "keys": [[key] if isinstance(key, str) else list(key) for key in keys],
+    }
+    tmp = directory.with_name(directory.name + ".tmp")
+    old = directory.with_name(directory.name + ".old")
+    shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        tmp.mkdir(parents=True)
+        # Whole tensors, on the CPU: the storage's capacity, as TorchRL's own dump holds it.
+        replace_file(
+            tmp / _TENSORS, lambda f: torch.save({k: v.cpu() for k, v in tensors.items()}, f)
+        )
+        write_text(tmp / _META, json.dumps(meta))
+        if directory.exists():
+            directory.rename(old)
+        tmp.rename(directory)
+        fsync_dir(directory.parent)
+    except (OSError, RuntimeError) as err:
+        shutil.rmtree(tmp, ignore_errors=True)
+        first = str(err).strip().splitlines()[0] if str(err).strip() else ""
+        raise CheckpointError(
+            f"buffer dump {str(directory)!r} could not be written: {type(err).__name__}: {first}"
+        ) from err
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def check_dump(directory: Path, frames: int) -> str | None:
+    """Why the dump in ``directory`` cannot restore the checkpoint at ``frames`` (None: it can).
+
+    A missing dump, or one of another frame, is a reason to refill (the returned note).
+
+    Raises:
+        CheckpointError: the folder holds TorchRL's pickling format, or a ``.pkl`` file, or its
+            ``buffer.json`` is unreadable or inconsistent.
+    """
+    if not directory.exists():
+        return f"no buffer dump in {directory}"
+    if not directory.is_dir():
+        raise CheckpointError(f"buffer dump {str(directory)!r} is a file, not a dump folder")
+    pickles = sorted(str(p.relative_to(directory)) for p in directory.rglob("*.pkl"))
+    if pickles or not (directory / _META).is_file():
+        found = f"it holds {', '.join(pickles)}" if pickles else f"it has no {_META}"
+        raise CheckpointError(
+            f"buffer dump {str(directory)!r} was refused: {found} (TorchRL's pickling format, "
+            f"or not a dump), and loading it could execute code; {_REFILL}"
+        )
+    meta = _read_meta(directory)
+    if meta["frames"] != frames:
+        return f"the dump in {directory} is of frame {meta['frames']}, not {frames}"
+    return None
+
+
+def _read_meta(directory: Path) -> dict:
+    path = directory / _META
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise CheckpointError(f"buffer dump {str(path)!r} is unreadable: {err}; {_REFILL}") from err
+    ints = ("version", "frames", "max_size", "len", "cursor", "write_count")
+    if not isinstance(meta, dict):
+        raise CheckpointError(f"buffer dump {str(path)!r} is not a JSON object; {_REFILL}")
+    for key in ints:
+        value = meta.get(key)
+        if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+            raise CheckpointError(
+                f"buffer dump {str(path)!r}: {key}={value!r} is invalid: must be an int >= 0; "
+                f"{_REFILL}"
+            )
+    if meta["version"] != DUMP_VERSION:
+        raise CheckpointError(
+            f"buffer dump {str(path)!r}: version={meta['version']} is invalid: this version "
+            f"reads {DUMP_VERSION}; {_REFILL}"
+        )
+    keys = meta.get("keys")
+    if not isinstance(keys, list) or not all(
+        isinstance(k, list) and k and all(isinstance(p, str) for p in k) for k in keys
+    ):
+        raise CheckpointError(
+            f"buffer dump {str(path)!r}: keys is invalid: must be a list of key paths; {_REFILL}"
+        )
+    return meta
+
+
+def load_buffer(buffer: TensorDictReplayBuffer, directory: Path) -> None:
+    """Restores ``buffer`` from the dump in ``directory`` (checked by :func:`check_dump` first).
+
+    The storage gets the dump's tensors and length, the writer its cursor and write count: the
+    buffer samples as the one that was dumped.
+
+    Raises:
+        CheckpointError: the tensors are unreadable, hold pickled objects, or do not match
+            ``buffer.json`` or the buffer's capacity.
+    """
+    meta = _read_meta(directory)
+    path = directory / _TENSORS
+    storage = buffer.storage
+    try:
+        tensors = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+    except pickle.UnpicklingError as err:
+        raise CheckpointError(
+            f"buffer dump {str(path)!r} was refused: it holds objects other than tensors, and "
+            f"loading it could execute code; {_REFILL}"
+        ) from err
+    except (RuntimeError, EOFError, OSError) as err:
+        raise CheckpointError(f"buffer dump {str(path)!r} is unreadable: {err}; {_REFILL}") from err
+
+    def refuse(what: str) -> CheckpointError:
+        return CheckpointError(f"buffer dump {str(path)!r}: {what}; {_REFILL}")
+
+    if meta["max_size"] != storage.max_size:
+        raise refuse(
+            f"its capacity {meta['max_size']} is not replay_buffer.size={storage.max_size}"
+        )
+    if meta["len"] > meta["max_size"] or meta["cursor"] >= max(meta["max_size"], 1):
+        raise refuse(f"len={meta['len']} or cursor={meta['cursor']} is out of range")
+    names = [str(i) for i in range(len(meta["keys"]))]
+    if not isinstance(tensors, dict) or sorted(tensors) != sorted(names):
+        raise refuse(f"it must hold the tensors {names} named in {_META}")
+    for name in names:
+        value = tensors[name]
+        if not isinstance(value, torch.Tensor) or value.shape[:1] != (meta["max_size"],):
+            raise refuse(f"tensor {name} must be a tensor of {meta['max_size']} rows")
+    if not names:  # an empty buffer: nothing was ever written
+        return
+    data = TensorDict(
+        {tuple(key): tensors[name] for key, name in zip(meta["keys"], names, strict=True)},
+        batch_size=[meta["max_size"]],
+    )
+    storage.load_state_dict(
+        {"_storage": data.to(storage.device).state_dict(), "initialized": True, "_len": meta["len"]}
+    )
+    buffer.writer.load_state_dict({"_cursor": meta["cursor"], "_write_count": meta["write_count"]})

@@ -1,0 +1,349 @@
+"""The checks of a run directory before it is resumed or evaluated, and the resume's writes.
+
+A resume reads four things: ``config.yaml``, ``checkpoints/last.pt``, the replay-buffer dump
+and ``metrics.csv``. Each is checked before anything is built or written, and each problem is
+one :class:`~torchrl_cdpp.app.checkpoint.CheckpointError` naming the file and the entry. The
+two writes of a resume (the trimmed ``metrics.csv``, the updated ``config.yaml``) come after
+every check has passed (:func:`commit_resume`), each atomically: a refused resume leaves the
+run directory as it was.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from torchrl_cdpp.app.atomic import write_text
+from torchrl_cdpp.app.checkpoint import CheckpointError
+
+__all__ = [
+    "check_agent_state",
+    "check_checkpoint",
+    "check_metrics",
+    "check_run_path",
+    "check_saved_config",
+    "commit_resume",
+]
+
+#: The keys of a run's config that a checkpoint's networks are built from.
+_IDENTITY = ("algo.name", "env.name", "network.hidden_sizes")
+
+#: Entries of a checkpoint (``steps.save``) and the types each must have.
+_ENTRIES = {"version": int, "frames": int, "agent": dict, "rng": dict, "config": dict}
+#: Entries added after version 1's first checkpoints: absent means their default.
+_OPTIONAL = {
+    "buffer_saved": bool,
+    "inert_check_done": bool,
+    "wandb_id": (str, type(None)),
+    "pending_updates": (int, float),
+}
+#: Entries of the agent's state that older checkpoints lack (``Agent.load_state_dict``).
+_AGENT_OPTIONAL = ("num_updates", "policy_temperatures")
+
+
+def _is(value: Any, kind: Any) -> bool:
+    kinds = kind if isinstance(kind, tuple) else (kind,)
+    # bool is an int in Python; a frame count of True is not one.
+    return isinstance(value, kinds) and (bool in kinds or not isinstance(value, bool))
+
+
+def check_checkpoint(state: Any, path: Path, version: int) -> dict:
+    """Checks a loaded checkpoint's entries and types, its RNG states, and that it is finite.
+
+    Args:
+        state: what ``load_checkpoint`` returned.
+        path: the file, for the messages.
+        version: the newest checkpoint version this code writes (newer ones are refused).
+
+    Returns:
+        ``state``, checked.
+
+    Raises:
+        CheckpointError: naming ``path`` and the first bad entry.
+    """
+
+    def refuse(what: str) -> CheckpointError:
+        return CheckpointError(f"checkpoint {str(path)!r} is invalid: {what}")
+
+    if not isinstance(state, dict):
+        raise refuse(f"it holds a {type(state).__name__}, not the dict a run saves")
+    for key, kind in _ENTRIES.items():
+        if key not in state:
+            raise refuse(f"it has no {key!r} entry")
+        if not _is(state[key], kind):
+            raise refuse(f"{key!r} is a {type(state[key]).__name__}, not a {kind.__name__}")
+    for key, kind in _OPTIONAL.items():
+        if key in state and not _is(state[key], kind):
+            raise refuse(f"{key!r} is a {type(state[key]).__name__}: {state[key]!r}")
+    if not 1 <= state["version"] <= version:
+        raise refuse(f"version={state['version']} is not one this code reads (1 to {version})")
+    if state["frames"] < 0:
+        raise refuse(f"frames={state['frames']} is negative")
+    pending = state.get("pending_updates", 0)
+    if not (math.isfinite(pending) and pending >= 0):
+        raise refuse(f"pending_updates={pending!r} must be a finite number >= 0")
+    _check_rng(state["rng"], refuse)
+    bad = _first_non_finite(state["agent"], "agent")
+    if bad is not None:
+        raise refuse(f"{bad} is not finite (NaN or inf)")
+    return state
+
+
+def _check_rng(rng: dict, refuse) -> None:
+    torch_state = rng.get("torch")
+    if not (isinstance(torch_state, torch.Tensor) and torch_state.dtype == torch.uint8):
+        raise refuse("rng.torch must be torch's RNG state (a uint8 tensor)")
+    numpy = rng.get("numpy")
+    if not isinstance(numpy, dict):
+        raise refuse("rng.numpy must be NumPy's RNG state (a dict)")
+    keys = numpy.get("keys")
+    if not (
+        isinstance(keys, torch.Tensor) and keys.shape == (624,) and not keys.is_floating_point()
+    ):
+        raise refuse("rng.numpy.keys must be 624 integers (MT19937's state)")
+    pos = numpy.get("pos")
+    if not (_is(pos, int) and 0 <= pos <= 624):
+        raise refuse(f"rng.numpy.pos={pos!r} must be an int in [0, 624]")
+    if not _is(numpy.get("has_gauss"), int) or not _is(numpy.get("cached_gaussian"), (int, float)):
+        raise refuse("rng.numpy.has_gauss and rng.numpy.cached_gaussian must be numbers")
+    python = rng.get("python")
+    if not (
+        isinstance(python, list)
+        and len(python) == 3
+        and _is(python[0], int)
+        and isinstance(python[1], list)
+        and len(python[1]) == 625
+        and all(_is(v, int) for v in python[1])
+        and (python[2] is None or _is(python[2], (int, float)))
+    ):
+        raise refuse("rng.python must be Python's random.getstate() as lists")
+
+
+def _first_non_finite(value: Any, name: str) -> str | None:
+    if isinstance(value, torch.Tensor):
+        finite = not value.is_floating_point() or bool(torch.isfinite(value).all())
+        return None if finite else name
+    if isinstance(value, float):
+        return None if math.isfinite(value) else name
+    if isinstance(value, dict):
+        items = value.items()
+    elif isinstance(value, list | tuple):
+        items = enumerate(value)
+    else:
+        return None
+    for key, item in items:
+        bad = _first_non_finite(item, f"{name}.{key}")
+        if bad is not None:
+            return bad
+    return None
+
+
+def check_agent_state(expected: dict, saved: dict, path: Path, hint: str) -> None:
+    """Checks a checkpoint's ``agent`` entry against a freshly built agent's ``state_dict()``.
+
+    The same entries, types and tensor shapes (optimiser moments: those of their parameters),
+    so that loading it neither fails half-way nor trains networks of another shape.
+
+    Args:
+        hint: the config keys that decide the shapes, for the message.
+
+    Raises:
+        CheckpointError: naming ``path`` and the first entry that differs.
+    """
+
+    def refuse(what: str) -> CheckpointError:
+        return CheckpointError(
+            f"checkpoint {str(path)!r} does not match the run's config.yaml: {what} ({hint})"
+        )
+
+    for key in expected:
+        if key not in saved and key not in _AGENT_OPTIONAL:
+            raise refuse(f"agent.{key} is missing")
+    extra = sorted(set(saved) - set(expected))
+    if extra:
+        raise refuse(f"agent.{extra[0]} is not an entry of this algorithm's agent")
+    _same_tree(expected["loss"], saved["loss"], "agent.loss", refuse)
+    optimizers = saved["optimizers"]
+    if not isinstance(optimizers, dict) or sorted(optimizers) != sorted(expected["optimizers"]):
+        raise refuse(f"agent.optimizers must be {sorted(expected['optimizers'])}")
+    for name, fresh in expected["optimizers"].items():
+        _same_optimizer(fresh, optimizers[name], f"agent.optimizers.{name}", refuse)
+    if "num_updates" in saved and not (
+        _is(saved["num_updates"], int) and saved["num_updates"] >= 0
+    ):
+        raise refuse("agent.num_updates must be an int >= 0")
+    temps = saved.get("policy_temperatures", {})
+    if not isinstance(temps, dict):
+        raise refuse("agent.policy_temperatures must be a dict")
+    for name, value in temps.items():
+        if name not in expected["policy_temperatures"]:
+            raise refuse(f"agent.policy_temperatures.{name} is not a module of this policy")
+        _same_tree(
+            expected["policy_temperatures"][name],
+            value,
+            f"agent.policy_temperatures.{name}",
+            refuse,
+        )
+
+
+def _same_tree(expected: Any, saved: Any, name: str, refuse) -> None:
+    if isinstance(expected, torch.Tensor):
+        if not isinstance(saved, torch.Tensor):
+            raise refuse(f"{name} is a {type(saved).__name__}, not a tensor")
+        if saved.shape != expected.shape or saved.dtype != expected.dtype:
+            raise refuse(
+                f"{name} is {saved.dtype} of shape {tuple(saved.shape)}, expected "
+                f"{expected.dtype} of shape {tuple(expected.shape)}"
+            )
+        return
+    if isinstance(expected, dict):
+        if not isinstance(saved, dict):
+            raise refuse(f"{name} is a {type(saved).__name__}, not a dict")
+        missing = [k for k in expected if k not in saved]
+        extra = [k for k in saved if k not in expected]
+        if missing or extra:
+            which = (
+                f"{name}.{missing[0]} is missing" if missing else f"{name}.{extra[0]} is unknown"
+            )
+            raise refuse(which)
+        for key in expected:
+            _same_tree(expected[key], saved[key], f"{name}.{key}", refuse)
+        return
+    if type(saved) is not type(expected) and not (
+        _is(saved, (int, float)) and _is(expected, (int, float))
+    ):
+        raise refuse(f"{name} is a {type(saved).__name__}, expected a {type(expected).__name__}")
+
+
+def _same_optimizer(fresh: dict, saved: Any, name: str, refuse) -> None:
+    """An optimiser's state: its parameter groups' sizes, and each moment the shape of its parameter."""
+    if not (isinstance(saved, dict) and isinstance(saved.get("param_groups"), list)):
+        raise refuse(f"{name} must be an optimiser state (param_groups and state)")
+    if not isinstance(saved.get("state"), dict):
+        raise refuse(f"{name}.state must be a dict")
+    groups = saved["param_groups"]
+    if len(groups) != len(fresh["param_groups"]):
+        raise refuse(
+            f"{name} has {len(groups)} parameter groups, expected {len(fresh['param_groups'])}"
+        )
+    shapes = {}
+    for i, (group, expected) in enumerate(zip(groups, fresh["param_groups"], strict=True)):
+        ids = group.get("params") if isinstance(group, dict) else None
+        if not isinstance(ids, list) or len(ids) != len(expected["params"]):
+            raise refuse(f"{name}.param_groups.{i} must list {len(expected['params'])} parameters")
+        for key in ("lr", "betas", "eps", "weight_decay"):
+            if key in expected and key not in group:
+                raise refuse(f"{name}.param_groups.{i}.{key} is missing")
+        shapes.update(zip(ids, expected["shapes"], strict=True))
+    for pid, entry in saved["state"].items():
+        if pid not in shapes or not isinstance(entry, dict):
+            raise refuse(f"{name}.state.{pid} is not the state of one of its parameters")
+        for key, value in entry.items():
+            if not isinstance(value, torch.Tensor):
+                raise refuse(f"{name}.state.{pid}.{key} is a {type(value).__name__}, not a tensor")
+            want = () if key == "step" else shapes[pid]
+            if tuple(value.shape) != tuple(want):
+                raise refuse(
+                    f"{name}.state.{pid}.{key} has shape {tuple(value.shape)}, expected {tuple(want)}"
+                )
+
+
+def agent_layout(agent) -> dict:
+    """What :func:`check_agent_state` compares with: the agent's state, with parameter shapes."""
+    state = agent.state_dict()
+    state["optimizers"] = {name: optimizer_layout(o) for name, o in agent.optimizers.items()}
+    return state
+
+
+def check_saved_config(saved: dict, cfg: Any, path: Path) -> None:
+    """The checkpoint's own config (``saved``) names the algorithm, task and network of ``cfg``.
+
+    Raises:
+        CheckpointError: naming the first key that differs (``config.yaml`` edited, or a
+            checkpoint of another run).
+    """
+    from omegaconf import OmegaConf
+
+    for key in _IDENTITY:
+        node: Any = saved
+        for part in key.split("."):
+            node = node.get(part) if isinstance(node, dict) else None
+        if node is None:  # an older checkpoint without the key: the shape check decides
+            continue
+        current = OmegaConf.select(cfg, key)
+        current = OmegaConf.to_container(current) if OmegaConf.is_config(current) else current
+        if current != node:
+            raise CheckpointError(
+                f"checkpoint {str(path)!r} does not match the run's config.yaml: it was trained "
+                f"with {key}={node!r}, config.yaml has {key}={current!r}"
+            )
+
+
+def optimizer_layout(optimizer: torch.optim.Optimizer) -> dict:
+    """A fresh optimiser's ``state_dict()`` with each group's parameter shapes (for the check)."""
+    state = optimizer.state_dict()
+    for group, live in zip(state["param_groups"], optimizer.param_groups, strict=True):
+        group["shapes"] = [tuple(p.shape) for p in live["params"]]
+    return state
+
+
+def check_metrics(path: Path) -> list[list[str]]:
+    """The rows of ``metrics.csv`` (``[]`` when it does not exist yet), checked.
+
+    Raises:
+        CheckpointError: the file is unreadable, lacks the ``step,key,value`` header, or has a row
+            whose step is not an integer.
+    """
+    from torchrl_cdpp.app.metrics import HEADER
+
+    if not path.exists():
+        return []
+    try:
+        rows = list(csv.reader(io.StringIO(path.read_text())))
+    except (OSError, UnicodeDecodeError, csv.Error) as err:
+        raise CheckpointError(f"metrics file {str(path)!r} is unreadable: {err}") from err
+    if not rows:
+        return []
+    if tuple(rows[0]) != HEADER:
+        raise CheckpointError(
+            f"metrics file {str(path)!r} is invalid: its header is {rows[0]}, expected {list(HEADER)}"
+        )
+    for number, row in enumerate(rows[1:], start=2):
+        if row and (len(row) != 3 or not row[0].lstrip("-").isdigit()):
+            raise CheckpointError(
+                f"metrics file {str(path)!r} is invalid: line {number} is {row}, expected "
+                "step,key,value with an integer step"
+            )
+    return rows
+
+
+def commit_resume(run_dir: Path, config_yaml: str, frames: int) -> None:
+    """The resume's writes, once every check passed: metrics after ``frames`` dropped, config saved."""
+    from torchrl_cdpp.app.metrics import MetricsWriter
+
+    MetricsWriter.truncate(run_dir / "metrics.csv", frames)
+    write_text(run_dir / "config.yaml", config_yaml)
+
+
+def check_run_path(path: Path, key: str) -> None:
+    """Refuses a run directory that is an existing file or a folder this process cannot write.
+
+    Raises:
+        CheckpointError: naming ``key`` and ``path``.
+    """
+    import os
+
+    if path.exists() and not path.is_dir():
+        raise CheckpointError(
+            f"{key}={str(path)!r} is invalid: it is an existing file, not a folder"
+        )
+    probe = path
+    while not probe.exists():
+        probe = probe.parent
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise CheckpointError(f"{key}={str(path)!r} is invalid: {probe} is not writable")
