@@ -1,0 +1,558 @@
+"""A run directory is data, never code: the buffer dump's format and the checks of a resume.
+
+Fast tier: the dump against TorchRL's own ``loads``, planted pickles, and the checkpoint checks
+on an agent built without an environment. Slow tier: real runs of ``examples/cdpp.py`` whose
+run directory is damaged case by case, then resumed (or evaluated); each refusal is one named
+line, exit 2, and leaves the run directory byte-identical.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import resource
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from omegaconf import OmegaConf
+from tensordict import TensorDict
+from torchrl.data import Bounded, LazyTensorStorage, TensorDictReplayBuffer
+
+from torchrl_cdpp.app.agents import make_agent
+from torchrl_cdpp.app.algorithms import CDPPConfig, TD3Config
+from torchrl_cdpp.app.bufferdump import check_dump, check_writable, load_buffer, save_buffer
+from torchrl_cdpp.app.checkpoint import (
+    CHECKPOINT_VERSION,
+    CheckpointError,
+    load_checkpoint,
+    rng_state,
+    save_checkpoint,
+)
+from torchrl_cdpp.app.config import Config
+from torchrl_cdpp.app.rundir import (
+    agent_layout,
+    check_agent_state,
+    check_checkpoint,
+    check_metrics,
+)
+
+ROOT = Path(__file__).resolve().parents[2]
+TRAIN = ROOT / "examples" / "cdpp.py"
+EVALUATE = ROOT / "examples" / "evaluate.py"
+
+
+class Payload:
+    """Unpickling it creates ``marker``: proof that a load executed code."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (os.mkdir, (str(self.marker),))
+
+
+# ---------------------------------------------------------------- the buffer dump (fast tier)
+
+
+def _buffer(size: int = 50) -> TensorDictReplayBuffer:
+    return TensorDictReplayBuffer(storage=LazyTensorStorage(size), batch_size=8)
+
+
+def _filled(rows: int) -> TensorDictReplayBuffer:
+    buffer = _buffer()
+    data = TensorDict(
+        {"observation": torch.randn(rows, 3), ("next", "reward"): torch.randn(rows, 1)}, [rows]
+    )
+    buffer.extend(data)
+    return buffer
+
+
+@pytest.mark.parametrize("rows", [30, 70])  # part-filled; wrapped around (cursor 20)
+def test_the_dump_restores_the_buffer_that_torchrl_loads_restored(tmp_path, rows):
+    buffer = _filled(rows)
+    buffer.dumps(tmp_path / "torchrl")
+    theirs = _buffer()
+    theirs.loads(tmp_path / "torchrl")
+    save_buffer(buffer, tmp_path / "ours", frames=rows)
+    assert check_dump(tmp_path / "ours", rows) is None
+    assert not list((tmp_path / "ours").rglob("*.pkl"))
+    ours = _buffer()
+    load_buffer(ours, tmp_path / "ours")
+    assert len(ours) == len(theirs) == min(rows, 50)
+    assert ours.writer.state_dict() == theirs.writer.state_dict()
+    n = len(ours)
+    for key in theirs.storage._storage.keys(True, True):
+        assert torch.equal(ours.storage._storage[key][:n], theirs.storage._storage[key][:n]), key
+    torch.manual_seed(1)
+    a = theirs.sample()
+    torch.manual_seed(1)
+    b = ours.sample()
+    assert (a == b.select(*a.keys(True, True))).all()
+
+
+def test_a_dump_in_torchrls_pickling_format_is_refused_unread(tmp_path):
+    _filled(30).dumps(tmp_path / "buffer")
+    marker = tmp_path / "executed"
+    with open(tmp_path / "buffer" / "prefetch.pkl", "wb") as f:
+        pickle.dump(Payload(marker), f)
+    with pytest.raises(CheckpointError, match=r"prefetch\.pkl.*checkpoint\.save_buffer=false"):
+        check_dump(tmp_path / "buffer", 30)
+    assert not marker.exists()
+
+
+def test_a_pickle_planted_as_the_dumps_tensors_does_not_execute(tmp_path):
+    save_buffer(_filled(30), tmp_path / "buffer", frames=30)
+    marker = tmp_path / "executed"
+    torch.save({"0": Payload(marker)}, tmp_path / "buffer" / "tensors.pt")
+    assert check_dump(tmp_path / "buffer", 30) is None  # the JSON is fine: the load refuses
+    with pytest.raises(CheckpointError, match=r"tensors\.pt.*refused"):
+        load_buffer(_buffer(), tmp_path / "buffer")
+    assert not marker.exists()
+
+
+def test_a_dump_of_another_frame_is_a_refill_note(tmp_path):
+    save_buffer(_filled(30), tmp_path / "buffer", frames=30)
+    assert "of frame 30, not 60" in check_dump(tmp_path / "buffer", 60)
+    assert "no buffer dump" in check_dump(tmp_path / "nothing", 60)
+
+
+def test_a_buffer_dir_that_is_a_users_file_or_folder_is_never_displaced(tmp_path):
+    user_file = tmp_path / "notes.txt"
+    user_file.write_text("mine")
+    with pytest.raises(CheckpointError, match=r"checkpoint\.buffer_dir=.*existing file"):
+        save_buffer(_filled(30), user_file, frames=30)
+    assert user_file.read_text() == "mine"
+    (tmp_path / "folder").mkdir()
+    (tmp_path / "folder" / "thesis.tex").write_text("mine")
+    with pytest.raises(CheckpointError, match="holds files other than a buffer dump"):
+        check_writable(tmp_path / "folder", "checkpoint.buffer_dir")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["folder", "notes.txt"]
+
+
+# ------------------------------------------------------------ the checkpoint checks (fast tier)
+
+
+def _agent(algo=None, hidden=(16,)):
+    cfg = OmegaConf.structured(Config(algo=algo or CDPPConfig()))
+    cfg.network.hidden_sizes = list(hidden)
+    if "num_samples" in cfg.algo:  # CDPP's Monte Carlo sets, small
+        cfg.algo.num_samples, cfg.algo.policy_num_samples = 4, 8
+    return make_agent(cfg, 3, Bounded(-2.0, 2.0, (1,)), torch.device("cpu"))
+
+
+def _checkpoint(agent) -> dict:
+    return {
+        "version": CHECKPOINT_VERSION,
+        "frames": 300,
+        "agent": agent.state_dict(),
+        "rng": rng_state(),
+        "config": {"algo": {"name": "cdpp"}, "env": {"name": "Pendulum-v1"}},
+        "buffer_saved": False,
+        "pending_updates": 0.0,
+    }
+
+
+def _trained_agent():
+    agent = _agent()
+    batch = TensorDict(
+        {
+            "observation": torch.randn(8, 3),
+            "action": torch.rand(8, 1) * 2 - 1,
+            ("next", "observation"): torch.randn(8, 3),
+            ("next", "reward"): torch.randn(8, 1),
+            ("next", "done"): torch.zeros(8, 1, dtype=torch.bool),
+            ("next", "terminated"): torch.zeros(8, 1, dtype=torch.bool),
+        },
+        [8],
+    )
+    agent.update(batch)  # the optimisers then hold moments
+    return agent
+
+
+def _nan_weight(state):
+    loss = state["agent"]["loss"]
+    key = next(k for k, v in loss.items() if v.is_floating_point())
+    loss[key] = torch.full_like(loss[key], float("nan"))
+    return state
+
+
+def _pop(key):
+    def damage(state):
+        del state[key]
+        return state
+
+    return damage
+
+
+def _set(key, value):
+    def damage(state):
+        state[key] = value
+        return state
+
+    return damage
+
+
+DAMAGED = {
+    "empty dict": (lambda s: {}, "no 'version' entry"),
+    "bare tensor": (lambda s: torch.zeros(3), "holds a Tensor"),
+    "no agent": (_pop("agent"), "no 'agent' entry"),
+    "no rng": (_pop("rng"), "no 'rng' entry"),
+    "frames as a string": (_set("frames", "300"), "'frames' is a str"),
+    "negative frames": (_set("frames", -500), "frames=-500 is negative"),
+    "rng of another kind": (_set("rng", {"torch": torch.zeros(3)}), "rng.torch"),
+    "NaN weights": (_nan_weight, r"agent\.loss\..* is not finite"),
+    "a newer version": (_set("version", CHECKPOINT_VERSION + 1), "version="),
+}
+
+
+@pytest.mark.parametrize("case", sorted(DAMAGED))
+def test_a_damaged_checkpoint_is_refused_naming_the_entry(case, tmp_path):
+    damage, message = DAMAGED[case]
+    state = damage(_checkpoint(_trained_agent()))
+    with pytest.raises(CheckpointError, match=message) as err:
+        check_checkpoint(state, tmp_path / "last.pt", CHECKPOINT_VERSION)
+    assert "last.pt" in str(err.value) and "\n" not in str(err.value)
+
+
+def test_a_sound_checkpoint_passes_every_check(tmp_path):
+    agent = _trained_agent()
+    state = check_checkpoint(_checkpoint(agent), tmp_path / "last.pt", CHECKPOINT_VERSION)
+    check_agent_state(agent_layout(_agent()), state["agent"], tmp_path / "last.pt", "hint")
+
+
+@pytest.mark.parametrize(
+    ("other", "message"),
+    [
+        (lambda: _agent(hidden=(8,)), r"shape \(8, 3\), expected .* shape \(16, 3\)"),
+        (lambda: _agent(algo=TD3Config()), "agent.loss"),
+    ],
+    ids=["other hidden sizes", "another algorithm"],
+)
+def test_an_agent_of_other_shapes_is_refused_naming_the_entry(tmp_path, other, message):
+    saved = other().state_dict()
+    with pytest.raises(CheckpointError, match=message):
+        check_agent_state(agent_layout(_agent()), saved, tmp_path / "last.pt", "network...")
+
+
+def test_optimiser_moments_of_another_shape_are_refused(tmp_path):
+    saved = _trained_agent().state_dict()
+    state = saved["optimizers"]["critic"]["state"]
+    first = next(iter(state))
+    state[first]["exp_avg"] = torch.zeros(7)
+    with pytest.raises(CheckpointError, match=r"optimizers\.critic\.state\..*exp_avg"):
+        check_agent_state(agent_layout(_agent()), saved, tmp_path / "last.pt", "hint")
+
+
+def test_a_metrics_file_that_is_not_ours_is_refused(tmp_path):
+    path = tmp_path / "metrics.csv"
+    path.write_text("step,key,value\n100,eval/return,1.0\n")
+    assert len(check_metrics(path)) == 2
+    path.write_text("a,b\n1,2\n")
+    with pytest.raises(CheckpointError, match="metrics.csv.*header"):
+        check_metrics(path)
+    path.write_text("step,key,value\nten,eval/return,1.0\n")
+    with pytest.raises(CheckpointError, match="line 2"):
+        check_metrics(path)
+
+
+# ---------------------------------------------------------------- real run directories (slow)
+
+SHORT = [
+    "env=Pendulum-v1",
+    "collector.init_random_frames=100",
+    "collector.frames_per_batch=100",
+    "logger.eval_iter=200",
+    "logger.eval_episodes=1",
+    "env.max_episode_steps=100",
+    "network.hidden_sizes=[16]",
+    "algo.num_samples=4",
+    "algo.policy_num_samples=8",
+    "checkpoint.interval=200",
+]
+
+
+def _env() -> dict:
+    return {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_MODE": "offline", "WANDB_SILENT": "true"}
+
+
+def _run(script: Path, *args: str, cwd: Path, timeout: int = 240, **kw):
+    return subprocess.run(
+        [sys.executable, str(script), *args],
+        cwd=cwd,
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        **kw,
+    )
+
+
+def _snapshot(run_dir: Path) -> dict[str, bytes]:
+    files = [run_dir / "metrics.csv", run_dir / "config.yaml", *run_dir.glob("checkpoints/**/*")]
+    return {str(p.relative_to(run_dir)): p.read_bytes() for p in files if p.is_file()}
+
+
+def _one_named_line(proc, name: str) -> None:
+    assert proc.returncode == 2, proc.stderr[-3000:]
+    assert "Traceback" not in proc.stderr, proc.stderr[-3000:]
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("error: ")]
+    assert len(errors) == 1 and name in errors[0], proc.stderr[-3000:]
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory) -> Path:
+    """One real run of 300 frames with its buffer saved; each case damages a copy of it."""
+    tmp = tmp_path_factory.mktemp("rundir")
+    run_dir = tmp / "run"
+    proc = _run(
+        TRAIN,
+        *SHORT,
+        "collector.total_frames=300",
+        "checkpoint.save_buffer=true",
+        f"hydra.run.dir={run_dir}",
+        cwd=tmp,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return run_dir
+
+
+def _edit_checkpoint(edit):
+    def damage(run_dir: Path) -> None:
+        path = run_dir / "checkpoints" / "last.pt"
+        torch.save(edit(load_checkpoint(path)), path)
+
+    return damage
+
+
+def _edit_config(edit):
+    def damage(run_dir: Path) -> None:
+        path = run_dir / "config.yaml"
+        path.write_bytes(edit(path.read_bytes()))
+
+    return damage
+
+
+def _plant(relative: str, how: str):
+    def damage(run_dir: Path) -> None:
+        path = run_dir / relative
+        payload = Payload(run_dir.parent / "executed")
+        if how == "pickle":
+            with open(path, "wb") as f:
+                pickle.dump(payload, f)
+        else:
+            torch.save(payload if relative.endswith("last.pt") else {"0": payload}, path)
+
+    return damage
+
+
+def _other_shapes(state):
+    loss = state["agent"]["loss"]
+    key = next(k for k, v in loss.items() if v.ndim == 2)
+    loss[key] = torch.zeros(loss[key].shape[0] + 1, loss[key].shape[1])
+    return state
+
+
+RESUME_CASES = {
+    # The checkpoint (each names last.pt and the entry).
+    "empty dict": (_edit_checkpoint(lambda s: {}), "'version' entry"),
+    "bare tensor": (_edit_checkpoint(lambda s: torch.zeros(3)), "holds a Tensor"),
+    "no agent": (_edit_checkpoint(_pop("agent")), "'agent' entry"),
+    "no rng": (_edit_checkpoint(_pop("rng")), "'rng' entry"),
+    "frames as a string": (_edit_checkpoint(_set("frames", "300")), "'frames' is a str"),
+    "negative frames": (_edit_checkpoint(_set("frames", -500)), "frames=-500"),
+    "other shapes": (_edit_checkpoint(_other_shapes), "expected torch.float32 of shape"),
+    "NaN weights": (_edit_checkpoint(_nan_weight), "is not finite"),
+    # config.yaml (each names config.yaml).
+    "unknown key": (_edit_config(lambda b: b + b"\nsurprise: 1\n"), "config.yaml"),
+    "malformed YAML": (_edit_config(lambda b: b + b"\n  : [unclosed\n"), "config.yaml"),
+    "a list": (_edit_config(lambda b: b"- 1\n- 2\n"), "holds a ListConfig"),
+    "binary garbage": (_edit_config(lambda b: bytes(range(256)) * 4), "config.yaml"),
+    "another algorithm": (
+        _edit_config(lambda b: b.replace(b"name: cdpp", b"name: ddpg")),
+        "config.yaml",
+    ),
+    "another task": (
+        _edit_config(lambda b: b.replace(b"name: Pendulum-v1", b"name: Swimmer-v5")),
+        "env.name='Pendulum-v1'",
+    ),
+    "other hidden sizes": (
+        _edit_config(lambda b: b.replace(b"- 16", b"- 24")),
+        "network.hidden_sizes",
+    ),
+    # Planted pickles: none executes (the marker), each is refused by name.
+    "pickle as last.pt": (_plant("checkpoints/last.pt", "torch"), "last.pt"),
+    "pickle as prefetch.pkl": (_plant("checkpoints/buffer/prefetch.pkl", "pickle"), "prefetch.pkl"),
+    "pickle as the dump's tensors": (
+        _plant("checkpoints/buffer/tensors.pt", "torch"),
+        "tensors.pt",
+    ),
+    "pickle as the dump's JSON": (
+        _plant("checkpoints/buffer/buffer.json", "pickle"),
+        "buffer.json",
+    ),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", list(RESUME_CASES))
+def test_a_damaged_run_directory_is_refused_by_name_and_left_unchanged(
+    finished_run, tmp_path, case
+):
+    damage, name = RESUME_CASES[case]
+    run_dir = tmp_path / "run"
+    shutil.copytree(finished_run, run_dir)
+    damage(run_dir)
+    before = _snapshot(run_dir)
+    proc = _run(
+        TRAIN,
+        f"resume={run_dir}",
+        "collector.total_frames=400",
+        f"hydra.run.dir={tmp_path / 'u'}",
+        cwd=tmp_path,
+    )
+    _one_named_line(proc, name)
+    assert _snapshot(run_dir) == before
+    assert not (tmp_path / "executed").exists()
+    assert not (tmp_path / "u" / "metrics.csv").exists()
+
+
+@pytest.mark.slow
+def test_a_buffer_dir_that_is_a_file_is_refused_before_the_run(tmp_path):
+    user_file = tmp_path / "notes.txt"
+    user_file.write_text("mine")
+    run_dir = tmp_path / "run"
+    proc = _run(
+        TRAIN,
+        *SHORT,
+        "collector.total_frames=300",
+        "checkpoint.save_buffer=true",
+        f"checkpoint.buffer_dir={user_file}",
+        f"hydra.run.dir={run_dir}",
+        cwd=tmp_path,
+    )
+    _one_named_line(proc, "checkpoint.buffer_dir")
+    assert user_file.read_text() == "mine" and not (tmp_path / "notes.txt.old").exists()
+    assert not (run_dir / "metrics.csv").exists() and not (run_dir / "checkpoints").exists()
+
+
+def _file_size_limit(limit: int):
+    def preexec() -> None:
+        # Past the limit a write fails with EFBIG instead of the process being killed.
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    return preexec
+
+
+@pytest.mark.slow
+def test_a_checkpoint_that_cannot_be_written_is_one_line_and_keeps_the_last_one(
+    finished_run, tmp_path
+):
+    run_dir = tmp_path / "run"
+    shutil.copytree(finished_run, run_dir, ignore=shutil.ignore_patterns("buffer"))
+    checkpoint = run_dir / "checkpoints" / "last.pt"
+    before = checkpoint.read_bytes()
+    proc = _run(
+        TRAIN,
+        f"resume={run_dir}",
+        "collector.total_frames=500",
+        "checkpoint.save_buffer=false",
+        f"hydra.run.dir={tmp_path / 'u'}",
+        cwd=tmp_path,
+        preexec_fn=_file_size_limit(len(before) // 2),
+    )
+    assert proc.returncode != 0
+    assert "Traceback" not in proc.stderr, proc.stderr[-3000:]
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("error: ")]
+    assert len(errors) == 1 and "last.pt" in errors[0] and "could not be written" in errors[0]
+    assert checkpoint.read_bytes() == before
+    assert [p.name for p in checkpoint.parent.iterdir()] == ["last.pt"]  # no temporary left
+    assert "400,eval/return" in (run_dir / "metrics.csv").read_text()  # the rows of the resume
+
+
+@pytest.mark.slow
+def test_sigterm_stops_within_an_update_and_the_resume_runs_the_rest(tmp_path):
+    # 30 updates per frame: the second batch of 100 frames is 3000 updates, seconds of work.
+    run_dir = tmp_path / "run"
+    args = [*SHORT, "optim.utd_ratio=30", "logger.eval_iter=1000", "checkpoint.interval=1000"]
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            str(TRAIN),
+            *args,
+            "collector.total_frames=200",
+            f"hydra.run.dir={run_dir}",
+        ],
+        cwd=tmp_path,
+        env=_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    metrics = run_dir / "metrics.csv"
+    deadline = time.monotonic() + 180
+    while not (metrics.exists() and "\n100," in metrics.read_text()):
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[1][-3000:]
+        time.sleep(0.1)
+    time.sleep(1.0)  # well inside the 3000 updates of the second batch
+    proc.send_signal(signal.SIGTERM)
+    sent = time.monotonic()
+    out, err = proc.communicate(timeout=60)
+    assert time.monotonic() - sent < 10, "the stop waited for the batch's updates"
+    assert proc.returncode == 0, err[-3000:]
+    assert "SIGTERM" in out
+    state = load_checkpoint(run_dir / "checkpoints" / "last.pt")
+    assert state["frames"] == 200 and state["pending_updates"] > 0
+    done = state["agent"]["num_updates"]
+    assert done + state["pending_updates"] == 3000
+    resumed = _run(
+        TRAIN,
+        f"resume={run_dir}",
+        "collector.total_frames=300",
+        "optim.utd_ratio=30",
+        f"hydra.run.dir={tmp_path / 'u'}",
+        cwd=tmp_path,
+    )
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    final = load_checkpoint(run_dir / "checkpoints" / "last.pt")
+    # None lost: the pending updates ran, then the third batch's 3000.
+    assert final["frames"] == 300 and final["agent"]["num_updates"] == 6000
+    assert final["pending_updates"] == 0
+
+
+def _evaluate_cases(run_dir: Path) -> dict:
+    good = load_checkpoint(run_dir / "checkpoints" / "last.pt")
+    garbage = {**good, "agent": {"loss": {"w": torch.zeros(2)}}}
+    return {
+        "/etc/passwd": (Path("/etc/passwd"), "unreadable"),
+        "empty dict": ({}, "'version' entry"),
+        "bare tensor": (torch.zeros(3), "holds a Tensor"),
+        "garbage agent": (garbage, "agent.optimizers is missing"),
+        "NaN weights": (
+            _nan_weight(
+                dict(good, agent=load_checkpoint(run_dir / "checkpoints" / "last.pt")["agent"])
+            ),
+            "is not finite",
+        ),
+    }
+
+
+@pytest.mark.slow
+def test_evaluate_refuses_what_a_resume_refuses(finished_run, tmp_path):
+    for case, (content, name) in _evaluate_cases(finished_run).items():
+        if isinstance(content, Path):
+            path = content
+        else:
+            path = tmp_path / f"{case.replace(' ', '_')}.pt"
+            save_checkpoint(content, path)
+        proc = _run(EVALUATE, f"checkpoint={path}", "episodes=1", cwd=tmp_path)
+        assert proc.returncode == 2, (case, proc.stderr[-3000:])
+        assert "Traceback" not in proc.stderr, (case, proc.stderr[-3000:])
+        errors = [line for line in proc.stderr.splitlines() if line.startswith("error: ")]
+        assert len(errors) == 1 and name in errors[0], (case, proc.stderr[-3000:])
