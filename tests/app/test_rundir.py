@@ -478,9 +478,16 @@ def test_a_checkpoint_that_cannot_be_written_is_one_line_and_keeps_the_last_one(
 
 @pytest.mark.slow
 def test_sigterm_stops_within_an_update_and_the_resume_runs_the_rest(tmp_path):
-    # 30 updates per frame: the second batch of 100 frames is 3000 updates, seconds of work.
+    # 10 updates per frame: the second batch of 100 frames is 1000 updates, seconds of work.
+    # The buffer is saved so that the resumed run updates at once (no refill).
     run_dir = tmp_path / "run"
-    args = [*SHORT, "optim.utd_ratio=30", "logger.eval_iter=1000", "checkpoint.interval=1000"]
+    args = [
+        *SHORT,
+        "optim.utd_ratio=10",
+        "logger.eval_iter=1000",
+        "checkpoint.interval=1000",
+        "checkpoint.save_buffer=true",
+    ]
     proc = subprocess.Popen(
         [
             sys.executable,
@@ -500,7 +507,7 @@ def test_sigterm_stops_within_an_update_and_the_resume_runs_the_rest(tmp_path):
     while not (metrics.exists() and "\n100," in metrics.read_text()):
         assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[1][-3000:]
         time.sleep(0.1)
-    time.sleep(1.0)  # well inside the 3000 updates of the second batch
+    time.sleep(1.0)  # well inside the 1000 updates of the second batch
     proc.send_signal(signal.SIGTERM)
     sent = time.monotonic()
     out, err = proc.communicate(timeout=60)
@@ -510,19 +517,19 @@ def test_sigterm_stops_within_an_update_and_the_resume_runs_the_rest(tmp_path):
     state = load_checkpoint(run_dir / "checkpoints" / "last.pt")
     assert state["frames"] == 200 and state["pending_updates"] > 0
     done = state["agent"]["num_updates"]
-    assert done + state["pending_updates"] == 3000
+    assert done + state["pending_updates"] == 1000
     resumed = _run(
         TRAIN,
         f"resume={run_dir}",
         "collector.total_frames=300",
-        "optim.utd_ratio=30",
+        "optim.utd_ratio=10",
         f"hydra.run.dir={tmp_path / 'u'}",
         cwd=tmp_path,
     )
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     final = load_checkpoint(run_dir / "checkpoints" / "last.pt")
-    # None lost: the pending updates ran, then the third batch's 3000.
-    assert final["frames"] == 300 and final["agent"]["num_updates"] == 6000
+    # None lost: the pending updates ran, then the third batch's 1000.
+    assert final["frames"] == 300 and final["agent"]["num_updates"] == 2000
     assert final["pending_updates"] == 0
 
 

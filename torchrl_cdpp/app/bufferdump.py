@@ -204,7 +204,8 @@ def load_buffer(buffer: TensorDictReplayBuffer, directory: Path) -> None:
             f"buffer dump {str(path)!r} was refused: it holds objects other than tensors, and "
             f"loading it could execute code; {_REFILL}"
         ) from err
-    except (RuntimeError, EOFError, OSError) as err:
+    # torch.load of a file that is not a checkpoint raises many kinds (IndexError, ...).
+    except Exception as err:  # noqa: BLE001
         raise CheckpointError(f"buffer dump {str(path)!r} is unreadable: {err}; {_REFILL}") from err
 
     def refuse(what: str) -> CheckpointError:

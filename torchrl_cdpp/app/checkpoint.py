@@ -76,10 +76,13 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     except pickle.UnpicklingError as err:
         raise CheckpointError(
             f"checkpoint {str(path)!r} was refused: it holds objects other than tensors and "
-            f"plain containers, and loading it could execute code ({err})"
+            f"plain containers, and loading it could execute code ({_reason(err)})"
         ) from err
-    except (RuntimeError, EOFError, OSError) as err:
-        raise CheckpointError(f"checkpoint {str(path)!r} is unreadable: {err}") from err
+    # torch.load of a file that is not a checkpoint raises many kinds (IndexError, ...).
+    except Exception as err:  # noqa: BLE001
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} is unreadable (not a checkpoint of this app?): {_reason(err)}"
+        ) from err
 
 
 def rng_state() -> dict[str, Any]:
