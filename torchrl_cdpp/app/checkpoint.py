@@ -56,6 +56,14 @@ def save_checkpoint(state: dict[str, Any], path: str | os.PathLike) -> Path:
         ) from err
 
 
+def _unsafe_part(err: BaseException) -> str:
+    """What the weights-only unpickler refused (its advice to load unsafely is left out)."""
+    for line in str(err).splitlines():
+        if "Unsupported" in line:
+            return f" ({line.split('error:', 1)[-1].strip()})"
+    return ""
+
+
 def _reason(err: BaseException) -> str:
     """The first line of an error (torch's zip writer wraps the OS error in a long message)."""
     text = str(err).strip().splitlines()
@@ -76,7 +84,7 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     except pickle.UnpicklingError as err:
         raise CheckpointError(
             f"checkpoint {str(path)!r} was refused: it holds objects other than tensors and "
-            f"plain containers, and loading it could execute code ({_reason(err)})"
+            f"plain containers, and loading it could execute code{_unsafe_part(err)}"
         ) from err
     # torch.load of a file that is not a checkpoint raises many kinds (IndexError, ...).
     except Exception as err:  # noqa: BLE001
