@@ -16,7 +16,20 @@ from typing import Any
 import numpy as np
 import torch
 
-__all__ = ["CheckpointError", "load_checkpoint", "rng_state", "save_checkpoint", "set_rng_state"]
+from torchrl_cdpp.app.atomic import replace_file
+
+__all__ = [
+    "CHECKPOINT_VERSION",
+    "CheckpointError",
+    "load_checkpoint",
+    "rng_state",
+    "save_checkpoint",
+    "set_rng_state",
+]
+
+
+#: The version of the checkpoints written now (``steps.save``); version 1 is read as written.
+CHECKPOINT_VERSION = 1
 
 
 class CheckpointError(RuntimeError):
@@ -27,25 +40,34 @@ def save_checkpoint(state: dict[str, Any], path: str | os.PathLike) -> Path:
     """Writes ``state`` to ``path`` atomically: temporary file, fsync, rename, fsync of the folder.
 
     A crash at any point leaves either the previous file or the new one, never a torn file.
+
+    Raises:
+        CheckpointError: the file could not be written (a full disk, a read-only folder, a
+            file-size limit); the previous checkpoint is left as it was.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
-        with open(tmp, "wb") as f:
-            torch.save(state, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    dir_fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
-    return path
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return replace_file(path, lambda f: torch.save(state, f))
+    except (OSError, RuntimeError) as err:
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} could not be written: {_reason(err)}; the previous "
+            "checkpoint, if any, is unchanged"
+        ) from err
+
+
+def _unsafe_part(err: BaseException) -> str:
+    """What the weights-only unpickler refused (its advice to load unsafely is left out)."""
+    for line in str(err).splitlines():
+        if "Unsupported" in line:
+            return f" ({line.split('error:', 1)[-1].strip()})"
+    return ""
+
+
+def _reason(err: BaseException) -> str:
+    """The first line of an error (torch's zip writer wraps the OS error in a long message)."""
+    text = str(err).strip().splitlines()
+    return f"{type(err).__name__}: {text[0] if text else ''}"
 
 
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:
@@ -62,10 +84,13 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     except pickle.UnpicklingError as err:
         raise CheckpointError(
             f"checkpoint {str(path)!r} was refused: it holds objects other than tensors and "
-            f"plain containers, and loading it could execute code ({err})"
+            f"plain containers, and loading it could execute code{_unsafe_part(err)}"
         ) from err
-    except (RuntimeError, EOFError, OSError) as err:
-        raise CheckpointError(f"checkpoint {str(path)!r} is unreadable: {err}") from err
+    # torch.load of a file that is not a checkpoint raises many kinds (IndexError, ...).
+    except Exception as err:  # noqa: BLE001
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} is unreadable (not a checkpoint of this app?): {_reason(err)}"
+        ) from err
 
 
 def rng_state() -> dict[str, Any]:
