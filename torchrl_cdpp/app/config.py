@@ -18,13 +18,14 @@ Example:
     >>> validate_config(cfg)
     Traceback (most recent call last):
     ...
-    torchrl_cdpp.app.config.ConfigError: algo.eta=-1.0 is invalid: must be a number > 0, 'auto' or null
+    torchrl_cdpp.app.config.ConfigError: algo.eta=-1.0 is invalid: must be a number in (0, 1e4], 'auto' or null
 """
 
 from __future__ import annotations
 
 import dataclasses
 import importlib.util
+import math
 import operator
 import re
 import types
@@ -50,6 +51,7 @@ __all__ = [
     "ReplayBufferConfig",
     "Rule",
     "config_dir",
+    "doc_of",
     "register_configs",
     "setting",
     "validate_config",
@@ -105,6 +107,9 @@ class Rule:
         return self.choices() if callable(self.choices) else self.choices
 
     def _within(self, value: Any) -> bool:
+        # inf and NaN fail here for every schema, whatever its bounds (NaN fails every compare).
+        if isinstance(value, float) and not math.isfinite(value):
+            return False
         checks = ((self.ge, operator.ge), (self.gt, operator.gt), (self.le, operator.le))
         checks += ((self.lt, operator.lt),)
         return all(bound is None or compare(value, bound) for bound, compare in checks)
@@ -115,11 +120,11 @@ class Rule:
         high = next(((op, b) for op, b in (("<=", self.le), ("<", self.lt)) if b is not None), None)
         if low and high:
             if low[0] == ">" and high[0] == "<":
-                return f"in the open interval ({low[1]!r}, {high[1]!r})"
+                return f"in the open interval ({_shown(low[1])}, {_shown(high[1])})"
             left, right = "[("[low[0] == ">"], "])"[high[0] == "<"]
-            return f"in {left}{low[1]!r}, {high[1]!r}{right}"
+            return f"in {left}{_shown(low[1])}, {_shown(high[1])}{right}"
         op, bound = low or high
-        return f"{op} {bound!r}"
+        return f"a finite number {op} {_shown(bound)}" if high is None else f"{op} {_shown(bound)}"
 
     def admits(self, value: Any, kind: Any, nullable: bool) -> bool:
         """Whether ``value`` is allowed for a field of type ``kind`` (``nullable``: may be null)."""
@@ -165,31 +170,91 @@ class Rule:
         return f"must be {self._bounds()}"
 
 
-def setting(default: Any = dataclasses.MISSING, *, factory: Callable | None = None, **rule) -> Any:
-    """A dataclass field with its :class:`Rule` (``setting(0.99, gt=0, le=1)``).
+def _shown(bound: float) -> str:
+    """A bound as the messages write it: ``1e9`` for a large power of ten, ``100`` for 100.0."""
+    if bound >= 10**4 and math.log10(bound).is_integer():
+        return f"1e{int(math.log10(bound))}"
+    if isinstance(bound, float) and bound.is_integer() and bound >= 1:
+        return str(int(bound))
+    return repr(bound)
 
-    A subclass that only changes a default writes ``name: type = value``: the rule of the
-    nearest base class that declares one applies.
+
+def setting(
+    default: Any = dataclasses.MISSING,
+    *,
+    doc: str,
+    factory: Callable | None = None,
+    **rule,
+) -> Any:
+    """A dataclass field with its :class:`Rule` and its one-line ``doc`` for users.
+
+    ``setting(0.99, gt=0, le=1, doc="discount factor")``. The doc says what the key does and,
+    for a bounded key, why the bound is where it is; it is the field's ``metadata["doc"]``
+    (:func:`doc_of`), from which the documentation's key table is generated. A subclass that
+    only changes a default writes ``name: type = value``: the rule and doc of the nearest base
+    class that declares them apply.
+
+    Example:
+        >>> import dataclasses
+        >>> @dataclasses.dataclass
+        ... class Demo:
+        ...     rate: float = setting(0.1, gt=0, le=1, doc="a rate; at most 1")
+        >>> doc_of(Demo, "rate")
+        'a rate; at most 1'
     """
-    metadata = {"rule": Rule(**rule)}
+    if not doc or "\n" in doc:
+        raise ValueError(f"setting(doc=...) must be one non-empty line, got {doc!r}")
+    metadata = {"rule": Rule(**rule), "doc": doc}
     if factory is not None:
         return field(default_factory=factory, metadata=metadata)
     return field(default=default, metadata=metadata)
+
+
+#: The ceilings the schemas share, each with the reason users read in the key's doc.
+MAX_FRAMES = 10**10  # 1e10 environment steps: months of collection at a thousand frames a second
+MAX_REWARD_SCALE = 1e6
+MAX_HIDDEN = 65_536
+MAX_BATCH = 2**20
+MAX_UTD = 64
+MAX_FRAME_SKIP = 100
+MAX_EPISODES = 1_000
+MAX_GRAD_NORM = 1e6
+_FRAMES_DOC = "at most 1e10 (months of collection at a thousand frames per second)"
 
 
 @dataclass
 class EnvConfig:
     """Which task to train on; the backend is inferred from the name by default."""
 
-    name: str = setting("cheetah-run")  # looked up in the registries: _env_name_is_known
-    backend: str = setting("auto", choices=ENV_BACKENDS)
-    frame_skip: int = setting(1, ge=1)
-    max_episode_steps: int | None = setting(None, ge=1)
-    # Multiplies the rewards the loss sees (a replay-buffer transform, every algorithm); returns
-    # are logged in the task's own units and value diagnostics divided by it. TorchRL's
-    # RewardScaling clamps smaller scales to MIN_REWARD_SCALE.
+    name: str = setting(
+        "cheetah-run",
+        doc="the task: a DM Control 'domain-task' name or a Gymnasium id with its version "
+        "suffix; it needs a continuous, bounded action space and state-vector observations",
+    )
+    backend: str = setting(
+        "auto", choices=ENV_BACKENDS, doc="the simulator library; auto infers it from env.name"
+    )
+    frame_skip: int = setting(
+        1,
+        ge=1,
+        le=MAX_FRAME_SKIP,
+        doc="simulator steps per agent action; at most 100, beyond which an agent acts a "
+        "handful of times per episode",
+    )
+    max_episode_steps: int | None = setting(
+        None,
+        ge=1,
+        le=MAX_FRAMES,
+        doc="truncate episodes after this many agent steps (null: the task's own limit); "
+        + _FRAMES_DOC,
+    )
     reward_scale: float = setting(
-        1.0, ge=MIN_REWARD_SCALE, message=f"must be a number >= {MIN_REWARD_SCALE}"
+        1.0,
+        ge=MIN_REWARD_SCALE,
+        le=MAX_REWARD_SCALE,
+        doc="multiplies the rewards the loss sees (returns are logged in the task's units); "
+        "in [1e-6, 1e6]: TorchRL clamps smaller scales, and larger ones push float32 returns "
+        "and critic values past the precision the updates need",
     )
 
 
@@ -197,56 +262,145 @@ class EnvConfig:
 class CollectorConfig:
     """Data collection; frame counts are environment steps seen by the agent."""
 
-    total_frames: int = setting(1_000_000, ge=1)
-    init_random_frames: int = setting(10_000, ge=0)
-    frames_per_batch: int = setting(100, ge=1)
-    env_per_collector: int = setting(1, ge=1)
-    # sync | multi_sync | multi_async | ray (torchrl_cdpp.app.collectors)
-    kind: str = setting("sync", choices=COLLECTOR_KINDS)
-    num_workers: int = setting(2, ge=1)  # collector processes (multi kinds) or Ray actors (ray)
-    # kind=ray: the cluster to join ("auto", "ray://head:10001"); null starts a local instance.
+    total_frames: int = setting(
+        1_000_000, ge=1, le=MAX_FRAMES, doc="environment steps of the whole run; " + _FRAMES_DOC
+    )
+    init_random_frames: int = setting(
+        10_000,
+        ge=0,
+        le=MAX_FRAMES,
+        doc="steps of uniformly random actions before the policy acts and learning starts; "
+        "must leave frames to learn from (< collector.total_frames)",
+    )
+    frames_per_batch: int = setting(
+        100,
+        ge=1,
+        le=10**6,
+        doc="steps collected between two rounds of updates; at most 1e6, a batch is held in "
+        "memory while its updates run",
+    )
+    env_per_collector: int = setting(
+        1,
+        ge=1,
+        le=1024,
+        doc="environments stepped together by each collector; at most 1024 simulators per process",
+    )
+    kind: str = setting(
+        "sync",
+        choices=COLLECTOR_KINDS,
+        doc="sync (in-process), multi_sync / multi_async (collector processes) or ray",
+    )
+    num_workers: int = setting(
+        2,
+        ge=1,
+        le=1024,
+        doc="collector processes (multi kinds) or Ray actors (ray); at most 1024",
+    )
     ray_address: str | None = setting(
-        None, message="must be null (a local instance) or a Ray address"
+        None,
+        message="must be null (a local instance) or a Ray address",
+        doc="with kind=ray, the cluster to join ('auto', 'ray://head:10001'); null starts a "
+        "local instance",
     )
 
 
 @dataclass
 class ReplayBufferConfig:
-    size: int = setting(1_000_000, ge=1)
+    """The replay buffer, held in memory on the learner's device."""
+
+    size: int = setting(
+        1_000_000,
+        ge=1,
+        le=10**9,
+        doc="transitions kept; at most 1e9, and the run is refused when size times the bytes "
+        "of a transition exceeds the available memory",
+    )
 
 
 @dataclass
 class OptimConfig:
-    batch_size: int = setting(64, ge=1)
-    utd_ratio: float = setting(1.0, gt=0)  # gradient updates per collected frame
-    max_grad_norm: float | None = setting(None, gt=0)
+    """The gradient updates (Adam, one optimiser per parameter group)."""
+
+    batch_size: int = setting(
+        64,
+        ge=1,
+        le=MAX_BATCH,
+        doc="transitions per gradient update; at most 2**20, and the run is refused when the "
+        "update's memory or cost (with the Monte Carlo sets) is beyond the budget",
+    )
+    utd_ratio: float = setting(
+        1.0,
+        gt=0,
+        le=MAX_UTD,
+        doc="gradient updates per collected frame; at most 64 (3 times REDQ's 20), beyond "
+        "which one batch of updates runs for hours",
+    )
+    max_grad_norm: float | None = setting(
+        None,
+        gt=0,
+        le=MAX_GRAD_NORM,
+        doc="clip each optimiser's gradient norm to this (null: no clipping); at most 1e6, "
+        "above which clipping never acts",
+    )
 
 
 @dataclass
 class NetworkConfig:
-    hidden_sizes: list[int] = setting(factory=lambda: [256, 256], ge=1)
-    activation: str = setting("relu", choices=ACTIVATIONS)
+    """The actor's and critic's multilayer perceptrons."""
+
+    hidden_sizes: list[int] = setting(
+        factory=lambda: [256, 256],
+        ge=1,
+        le=MAX_HIDDEN,
+        doc="widths of the hidden layers, each at most 65536 (a 65536-wide square layer is "
+        "17 GB with its Adam state); the run is refused when the networks do not fit in memory "
+        "or an update costs too much",
+    )
+    activation: str = setting(
+        "relu", choices=ACTIVATIONS, doc="the hidden layers' activation function"
+    )
 
 
 @dataclass
 class LoggerConfig:
-    backend: str = setting("csv", choices=LOGGER_BACKENDS)
-    project: str = setting("torchrl-cdpp")
-    exp_name: str | None = setting(None)
-    group: str | None = setting(None)
-    mode: str = setting("online", choices=WANDB_MODES)  # W&B mode
-    eval_iter: int = setting(5000, ge=1)  # frames between evaluations
-    eval_episodes: int = setting(5, ge=1)
-    video: bool = setting(False)
+    """Where metrics go, and how often the policy is evaluated."""
+
+    backend: str = setting(
+        "csv",
+        choices=LOGGER_BACKENDS,
+        doc="metrics backend beside metrics.csv (which is always written)",
+    )
+    project: str = setting("torchrl-cdpp", doc="the W&B project")
+    exp_name: str | None = setting(None, doc="the run's name for the logger (null: generated)")
+    group: str | None = setting(None, doc="the W&B group of the run (null: none)")
+    mode: str = setting("online", choices=WANDB_MODES, doc="W&B mode: online or offline")
+    eval_iter: int = setting(
+        5000, ge=1, le=MAX_FRAMES, doc="frames between evaluations; " + _FRAMES_DOC
+    )
+    eval_episodes: int = setting(
+        5,
+        ge=1,
+        le=MAX_EPISODES,
+        doc="episodes per evaluation; at most 1000, as training waits for them",
+    )
+    video: bool = setting(False, doc="record an MP4 of one evaluation episode at the end")
 
 
 @dataclass
 class CheckpointConfig:
-    interval: int = setting(50_000, ge=1)  # frames
-    save_buffer: bool = setting(False)
-    # Where the buffer dump goes (null: <run dir>/checkpoints/buffer); a cache outside the run
-    # keeps large dumps out of a committed results tree.
-    buffer_dir: str | None = setting(None)
+    """The run's checkpoints (checkpoints/last.pt), which resume= continues from."""
+
+    interval: int = setting(
+        50_000, ge=1, le=MAX_FRAMES, doc="frames between checkpoints; " + _FRAMES_DOC
+    )
+    save_buffer: bool = setting(
+        False, doc="also dump the replay buffer, so that a resume does not refill it"
+    )
+    buffer_dir: str | None = setting(
+        None,
+        doc="where the buffer dump goes (null: <run dir>/checkpoints/buffer); a cache outside "
+        "the run keeps large dumps out of a committed results tree",
+    )
 
 
 @dataclass
@@ -259,34 +413,73 @@ class Config:
         0.0001
     """
 
-    seed: int = setting(0, ge=0, le=_MAX_SEED)
-    device: str = setting("cpu", pattern=_DEVICE, message=_DEVICE_RULE)
-    resume: str | None = setting(None)  # a run directory to continue from
-    compile: bool = setting(False)
-    cudagraphs: bool = setting(False)
-    env: EnvConfig = field(default_factory=EnvConfig)
+    seed: int = setting(
+        0,
+        ge=0,
+        le=_MAX_SEED,
+        doc="the run's seed; at most 2**32 - 1, which NumPy and DM Control accept",
+    )
+    device: str = setting(
+        "cpu",
+        pattern=_DEVICE,
+        message=_DEVICE_RULE,
+        doc="the learner's device: cpu, cuda, cuda:N or auto (CUDA when available)",
+    )
+    resume: str | None = setting(None, doc="a run directory to continue from (null: a new run)")
+    compile: bool = setting(False, doc="torch.compile the update steps")
+    cudagraphs: bool = setting(
+        False, doc="with compile, capture the updates as CUDA graphs; needs a CUDA device"
+    )
+    env: EnvConfig = field(default_factory=EnvConfig, metadata={"doc": "the task"})
     # Typed Any so that the group option (CDPPConfig or DDPGConfig) sets the node's type; the
     # validation reads the node's schema from the algorithm registry by algo.name.
-    algo: Any = field(default=MISSING, metadata={"schema": lambda algo: _algo_schema(algo)})
-    collector: CollectorConfig = field(default_factory=CollectorConfig)
-    replay_buffer: ReplayBufferConfig = field(default_factory=ReplayBufferConfig)
-    optim: OptimConfig = field(default_factory=OptimConfig)
-    network: NetworkConfig = field(default_factory=NetworkConfig)
-    logger: LoggerConfig = field(default_factory=LoggerConfig)
-    checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
+    algo: Any = field(
+        default=MISSING,
+        metadata={
+            "schema": lambda algo: _algo_schema(algo),
+            "doc": "the algorithm and its hyperparameters, chosen by the algo= group",
+        },
+    )
+    collector: CollectorConfig = field(
+        default_factory=CollectorConfig, metadata={"doc": "data collection"}
+    )
+    replay_buffer: ReplayBufferConfig = field(
+        default_factory=ReplayBufferConfig, metadata={"doc": "the replay buffer"}
+    )
+    optim: OptimConfig = field(default_factory=OptimConfig, metadata={"doc": "the updates"})
+    network: NetworkConfig = field(
+        default_factory=NetworkConfig, metadata={"doc": "the networks' shape"}
+    )
+    logger: LoggerConfig = field(
+        default_factory=LoggerConfig, metadata={"doc": "metrics and evaluation"}
+    )
+    checkpoint: CheckpointConfig = field(
+        default_factory=CheckpointConfig, metadata={"doc": "checkpoints"}
+    )
 
 
 @dataclass
 class EvaluateConfig:
     """``examples/evaluate.py``: score a checkpoint, optionally write an MP4 of one episode."""
 
-    # Path to a checkpoints/last.pt (_checkpoint_exists).
-    checkpoint: str = setting(MISSING)
-    episodes: int = setting(5, ge=1)
-    seed: int = setting(12345, ge=0, le=_MAX_SEED)  # evaluation seed, distinct from training seeds
-    device: str = setting("cpu", pattern=_DEVICE, message=_DEVICE_RULE)
-    video: bool = setting(False)
-    video_path: str | None = setting(None)  # defaults to <run dir>/videos/evaluate.mp4
+    checkpoint: str = setting(MISSING, doc="path of a run's checkpoints/last.pt (it must exist)")
+    episodes: int = setting(5, ge=1, le=MAX_EPISODES, doc="episodes to score; at most 1000")
+    seed: int = setting(
+        12345,
+        ge=0,
+        le=_MAX_SEED,
+        doc="evaluation seed, distinct from training seeds; at most 2**32 - 1",
+    )
+    device: str = setting(
+        "cpu",
+        pattern=_DEVICE,
+        message=_DEVICE_RULE,
+        doc="the policy's device: cpu, cuda, cuda:N or auto",
+    )
+    video: bool = setting(False, doc="also write an MP4 of one episode")
+    video_path: str | None = setting(
+        None, doc="where the MP4 goes (null: <run dir>/videos/evaluate.mp4)"
+    )
 
 
 def config_dir() -> Path:
@@ -378,6 +571,15 @@ def _type_of(annotation: Any) -> tuple[Any, bool]:
     return annotation, False
 
 
+def doc_of(schema: type, name: str) -> str | None:
+    """The one-line doc of field ``name``: its own, else that of the nearest base declaring one."""
+    for cls in schema.__mro__:
+        declared = getattr(cls, "__dataclass_fields__", {}).get(name)
+        if declared is not None and "doc" in declared.metadata:
+            return declared.metadata["doc"]
+    return None
+
+
 def _rule_of(schema: type, name: str) -> Rule | None:
     """The rule of field ``name``: its own, else that of the nearest base class declaring one."""
     for cls in schema.__mro__:
@@ -411,15 +613,67 @@ def _check_fields(node: Any, schema: type, path: str = "") -> None:
         if not rule.admits(value, kind, nullable):
             shown = list(value) if typing.get_origin(kind) is list and _is_list(value) else value
             _fail(key, shown, rule.describe(kind, nullable))
+    # After the fields: an unknown algo.name picks the base schema, and says so itself first.
+    _refuse_unknown_keys(node, schema, path)
+
+
+def _refuse_unknown_keys(node: Any, schema: type, path: str) -> None:
+    """A key the schema lacks (``+extra_key=1`` on the command line) is refused by name.
+
+    Hydra refuses unknown keys of a typed node only without ``+``; ``+key=value`` adds them.
+    """
+    keys = getattr(node, "keys", None)
+    if dataclasses.is_dataclass(node) or not callable(keys):
+        return
+    known = {f.name for f in dataclasses.fields(schema)}
+    for name in keys():
+        if name not in known:
+            key = f"{path}.{name}" if path else str(name)
+            where = f"the {path} group" if path else "the config"
+            _fail(key, _get(node, path, name), f"{where} has no such key ({schema.__name__})")
 
 
 # -- the rules that relate several keys, all listed in CROSS_FIELD_RULES ----------------------
 
 
 def _cudagraphs_need_cuda(cfg: Any) -> None:
-    if cfg.cudagraphs and cfg.device == "cpu":
+    if not cfg.cudagraphs:
+        return
+    if cfg.device == "cpu":
         _fail(
             "cudagraphs", cfg.cudagraphs, "needs a CUDA device (device='cuda', 'cuda:N' or 'auto')"
+        )
+    if cfg.device == "auto":
+        import torch  # only here: the schemas themselves need no torch
+
+        if not torch.cuda.is_available():
+            _fail(
+                "cudagraphs",
+                cfg.cudagraphs,
+                "needs a CUDA device, and device='auto' resolves to the CPU on this machine",
+            )
+
+
+def _learning_has_frames(cfg: Any) -> None:
+    """A run must make at least one gradient update: a run without one is refused by name."""
+    collector = cfg.collector
+    total, random_frames = collector.total_frames, collector.init_random_frames
+    if random_frames >= total:
+        _fail(
+            "collector.init_random_frames",
+            random_frames,
+            f"must be < collector.total_frames={total}: the run would end before learning starts",
+        )
+    # Learning starts after init_random_frames and once the buffer holds a batch; the updates
+    # are utd_ratio per frame collected from then on.
+    learning_frames = total - max(random_frames, cfg.optim.batch_size) - collector.frames_per_batch
+    if cfg.optim.utd_ratio * max(learning_frames, 0) < 1:
+        _fail(
+            "optim.utd_ratio",
+            cfg.optim.utd_ratio,
+            f"gives no gradient update in the run: about {max(learning_frames, 0)} frames are "
+            "collected after learning starts (collector.total_frames - "
+            "collector.init_random_frames - collector.frames_per_batch)",
         )
 
 
@@ -487,6 +741,7 @@ CROSS_FIELD_RULES: tuple[Callable[[Any], None], ...] = (
     _cudagraphs_need_cuda,
     _env_name_is_known,
     _batches_fit_the_collector,
+    _learning_has_frames,
     _ray_is_installed,
     _ray_learns_on_cpu,
     _batch_fits_the_buffer,

@@ -39,11 +39,27 @@ def _registered_names() -> tuple[str, ...]:
 class AlgoConfig:
     """Settings shared by every algorithm; subclasses fill in the defaults."""
 
-    name: str = setting(MISSING, choices=_registered_names)
-    gamma: float = setting(0.99, gt=0, le=1)
-    tau: float = setting(MISSING, gt=0, le=1)
-    actor_lr: float = setting(MISSING, gt=0)
-    critic_lr: float = setting(MISSING, gt=0)
+    name: str = setting(
+        MISSING,
+        choices=_registered_names,
+        doc="the algorithm; it must be the one the algo= group chose (a preset's own name)",
+    )
+    gamma: float = setting(0.99, gt=0, le=1, doc="discount factor, in (0, 1]")
+    tau: float = setting(
+        MISSING, gt=0, le=1, doc="target networks' Polyak step per update, in (0, 1]"
+    )
+    actor_lr: float = setting(
+        MISSING,
+        gt=0,
+        le=1,
+        doc="the actor's Adam learning rate; at most 1, as Adam's steps scale with it",
+    )
+    critic_lr: float = setting(
+        MISSING,
+        gt=0,
+        le=1,
+        doc="the critic's Adam learning rate; at most 1, as Adam's steps scale with it",
+    )
 
 
 @dataclass

@@ -27,6 +27,10 @@ __all__ = ["CDPP", "CDPPConfig", "MC_DTYPES", "OPERATORS", "resolve_cdpp_tempera
 
 OPERATORS = tuple(_OPERATOR_FUNCTIONS)  # algo.operator: the core's soft maximums
 MC_DTYPES = ("float32", "bfloat16", "auto")  # algo.mc_dtype; auto: torchrl_cdpp.app.devices
+MAX_INVERSE_TEMPERATURE = 1e4
+MAX_MC_SAMPLES = 4096
+MAX_NOISE_STD = 100.0
+MAX_KL_COEFFICIENT = 1e3
 
 
 @dataclass
@@ -37,31 +41,89 @@ class CDPPConfig(AlgoConfig):
     tau: float = 5e-3
     actor_lr: float = 5e-5
     critic_lr: float = 5e-4
-    # A number, "auto", or null: "auto" on DM Control tasks, the paper's 0.05 on Gymnasium ones
-    # (resolve_cdpp_temperatures; typed Any: OmegaConf has no float-or-string type).
-    eta: Any = setting(None, gt=0, auto=True)
-    # The target of eta=auto.
-    eta_target_entropy: float = setting(ETA_TARGET_ENTROPY, gt=0, lt=1)
-    num_samples: int = setting(30, ge=1)  # Monte Carlo samples for the critic target
-    noise_std: float = setting(0.1, ge=0)  # sampling noise of the critic-target actions
-    alpha: float = setting(1.0, ge=0)  # KL term coefficient
-    # Centre of the current-state Monte Carlo set of the KL term: "action" (the replayed action,
-    # the paper's Algorithm 3) or "policy" (the target actor's action: an extension, off by
-    # default; with alpha = 1 its action gaps grow without bound, docs/MECHANISMS.md).
-    kl_center: str = setting("action", choices=KL_CENTERS)
-    operator: str = setting("mellowmax", choices=OPERATORS)
-    # Dtype of the target critic's hidden-to-hidden matmuls on the Monte Carlo sets (CDPPLoss's
-    # mc_dtype): float32, bfloat16, or auto (bfloat16 where the device has bfloat16 matrix
-    # units). float32 until learning-equivalence runs show bfloat16 learns the same.
-    mc_dtype: str = setting("float32", choices=MC_DTYPES)
-    policy_num_samples: int = setting(50, ge=1)
-    policy_noise_std: float = setting(0.1, ge=0)
-    # The Boltzmann policy's: a number, "auto", or null (as eta; paper: 1).
-    beta: Any = setting(None, ge=0, auto=True)
-    # The target of beta=auto.
-    beta_target_entropy: float = setting(BETA_TARGET_ENTROPY, gt=0, lt=1)
-    # Explore with the target networks, as in the paper.
-    policy_use_target: bool = setting(True)
+    # Typed Any: OmegaConf has no float-or-string type.
+    eta: Any = setting(
+        None,
+        gt=0,
+        le=MAX_INVERSE_TEMPERATURE,
+        auto=True,
+        doc="the target operator's inverse temperature: a number in (0, 1e4], 'auto', or null "
+        "(null: 'auto' on DM Control tasks, the paper's 0.05 on Gymnasium ones); the operator "
+        "is within log(m+1)/eta of the max, so beyond 1e4 it no longer changes",
+    )
+    eta_target_entropy: float = setting(
+        ETA_TARGET_ENTROPY,
+        gt=0,
+        lt=1,
+        doc="with eta=auto, the normalised operator entropy eta tracks, in (0, 1)",
+    )
+    num_samples: int = setting(
+        30,
+        ge=1,
+        le=MAX_MC_SAMPLES,
+        doc="Monte Carlo actions m of the critic target; at most 4096, as each update runs the "
+        "critic on 2 x batch x (m+1) rows, and the run is refused when that is beyond the "
+        "memory or cost budget",
+    )
+    noise_std: float = setting(
+        0.1,
+        ge=0,
+        le=MAX_NOISE_STD,
+        doc="std of the critic target's sampling noise, in action units; at most 100, beyond "
+        "which every sample is clipped to a bound",
+    )
+    alpha: float = setting(
+        1.0,
+        ge=0,
+        le=MAX_KL_COEFFICIENT,
+        doc="coefficient of the actor loss's KL term; at most 1e3, where the KL term already "
+        "outweighs the critic's by three orders",
+    )
+    kl_center: str = setting(
+        "action",
+        choices=KL_CENTERS,
+        doc="centre of the KL term's current-state set: 'action' (the replayed action, the "
+        "paper's) or 'policy' (the target actor's, an extension: docs/MECHANISMS.md)",
+    )
+    operator: str = setting(
+        "mellowmax", choices=OPERATORS, doc="the soft maximum of the critic target"
+    )
+    mc_dtype: str = setting(
+        "float32",
+        choices=MC_DTYPES,
+        doc="dtype of the target critic's hidden matmuls on the Monte Carlo sets; auto: "
+        "bfloat16 where the device has bfloat16 matrix units",
+    )
+    policy_num_samples: int = setting(
+        50,
+        ge=1,
+        le=MAX_MC_SAMPLES,
+        doc="candidate actions the Boltzmann policy scores per environment step; at most 4096, "
+        "as each one runs the critic",
+    )
+    policy_noise_std: float = setting(
+        0.1,
+        ge=0,
+        le=MAX_NOISE_STD,
+        doc="std of the policy's candidate noise, in action units; at most 100, beyond which "
+        "every candidate is clipped to a bound",
+    )
+    beta: Any = setting(
+        None,
+        ge=0,
+        le=MAX_INVERSE_TEMPERATURE,
+        auto=True,
+        doc="the Boltzmann policy's inverse temperature: a number in [0, 1e4], 'auto', or null "
+        "(null: 'auto' on DM Control tasks, the paper's 1 on Gymnasium ones); beyond 1e4 it "
+        "picks the best candidate already",
+    )
+    beta_target_entropy: float = setting(
+        BETA_TARGET_ENTROPY,
+        gt=0,
+        lt=1,
+        doc="with beta=auto, the normalised sampling entropy beta tracks, in (0, 1)",
+    )
+    policy_use_target: bool = setting(True, doc="explore with the target networks, as in the paper")
 
 
 def resolve_cdpp_temperatures(cfg: Any) -> None:

@@ -11,7 +11,11 @@ from torchrl.objectives import DDPGLoss, LossModule
 from torchrl_cdpp.app.algorithms.base import AlgoConfig, Algorithm
 from torchrl_cdpp.app.config import setting
 
-__all__ = ["DDPG", "DDPGConfig", "gaussian_exploration"]
+__all__ = ["DDPG", "DDPGConfig", "MAX_NOISE_STD", "gaussian_exploration"]
+
+#: The ceiling of the noise stds (in action units): samples are clipped to the action bounds, so
+#: a larger std only yields bound values (Pendulum's widest bound is 2).
+MAX_NOISE_STD = 100.0
 
 
 @dataclass
@@ -22,7 +26,13 @@ class DDPGConfig(AlgoConfig):
     tau: float = 1e-3
     actor_lr: float = 1e-4
     critic_lr: float = 1e-3
-    exploration_noise_std: float = setting(0.1, ge=0)
+    exploration_noise_std: float = setting(
+        0.1,
+        ge=0,
+        le=MAX_NOISE_STD,
+        doc="std of the Gaussian exploration noise, in action units; at most 100, beyond which "
+        "every action is clipped to a bound",
+    )
 
 
 def gaussian_exploration(algo, actor, action_spec) -> TensorDictModuleBase:

@@ -22,8 +22,16 @@ class SACConfig(AlgoConfig):
     tau: float = 5e-3
     actor_lr: float = 3e-4
     critic_lr: float = 3e-4
-    alpha_lr: float = setting(3e-4, gt=0)
-    alpha_init: float = setting(1.0, gt=0)
+    alpha_lr: float = setting(
+        3e-4, gt=0, le=1, doc="the temperature's Adam learning rate; at most 1, as for the networks"
+    )
+    alpha_init: float = setting(
+        1.0,
+        gt=0,
+        le=1e4,
+        doc="the entropy temperature's start value; at most 1e4, where the entropy bonus "
+        "swamps any task's rewards",
+    )
 
 
 # What SACLoss.forward clears for torch.compile after its terms (TensorDict weak references).

@@ -9,25 +9,41 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.objectives import LossModule, TD3Loss
 
-from torchrl_cdpp.app.algorithms.base import AlgoConfig, Algorithm
-from torchrl_cdpp.app.algorithms.ddpg import gaussian_exploration
+from torchrl_cdpp.app.algorithms.base import Algorithm
+from torchrl_cdpp.app.algorithms.ddpg import MAX_NOISE_STD, DDPGConfig, gaussian_exploration
 from torchrl_cdpp.app.config import setting
 
 __all__ = ["TD3", "TD3Config"]
 
 
 @dataclass
-class TD3Config(AlgoConfig):
+class TD3Config(DDPGConfig):
     """TD3 baseline (TorchRL TD3Loss) with its usual settings."""
 
     name: str = "td3"
     tau: float = 5e-3
     actor_lr: float = 3e-4
     critic_lr: float = 3e-4
-    exploration_noise_std: float = setting(0.1, ge=0)
-    policy_noise: float = setting(0.2, ge=0)  # target policy smoothing noise
-    noise_clip: float = setting(0.5, ge=0)
-    policy_delay: int = setting(2, ge=1)  # critic updates per actor (and target) update
+    policy_noise: float = setting(
+        0.2,
+        ge=0,
+        le=MAX_NOISE_STD,
+        doc="std of the target policy smoothing noise, in action units; at most 100, beyond "
+        "which every target action is clipped to a bound",
+    )
+    noise_clip: float = setting(
+        0.5,
+        ge=0,
+        le=MAX_NOISE_STD,
+        doc="clip of the smoothing noise, in action units; at most 100",
+    )
+    policy_delay: int = setting(
+        2,
+        ge=1,
+        le=1000,
+        doc="critic updates per actor (and target) update; at most 1000, beyond which the "
+        "actor hardly trains",
+    )
 
 
 def predict_first_q(loss: LossModule, td: TensorDictBase) -> torch.Tensor:
