@@ -10,6 +10,7 @@ Every key is documented in conf/, torchrl_cdpp/app/config.py and torchrl_cdpp/ap
 
 import hydra
 
+from torchrl_cdpp.app.cli import run_hydra
 from torchrl_cdpp.app.config import register_configs
 from torchrl_cdpp.app.launch import main as launch
 
@@ -22,4 +23,4 @@ def main(cfg) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_hydra(main)  # a bad command line: one error line, exit 2

@@ -54,6 +54,8 @@ __all__ = [
     "doc_of",
     "register_configs",
     "setting",
+    "check_algo_choice",
+    "check_override_values",
     "validate_config",
     "validate_evaluate_config",
 ]
@@ -778,6 +780,69 @@ def validate_evaluate_config(cfg: Any) -> None:
     _check_fields(cfg, EvaluateConfig)
     for rule in EVALUATE_RULES:
         rule(cfg)
+
+
+def check_override_values(cfg: Any, overrides: Iterable[str]) -> None:
+    """Refuses a command-line ``key=value`` that the composed ``cfg`` only holds converted.
+
+    OmegaConf turns ``compile=2`` into ``True``; the validation sees a bool, so the text of
+    the override is checked here: a boolean key takes ``true`` or ``false``.
+
+    Example:
+        >>> check_override_values(Config(compile=True), ["compile=2"])
+        Traceback (most recent call last):
+        ...
+        torchrl_cdpp.app.config.ConfigError: compile='2' is invalid: must be true or false
+    """
+    for override in overrides:
+        key, sep, text = override.partition("=")
+        key = key.lstrip("+~")
+        if not sep or "." in key and key.split(".", 1)[0] == "hydra":
+            continue
+        node, found = cfg, True
+        for part in key.split("."):
+            try:
+                node = getattr(node, part)
+            except Exception:  # an unknown or missing key: the validation names it
+                found = False
+                break
+        if found and isinstance(node, bool) and text.strip().lower() not in ("true", "false"):
+            _fail(key, text, "must be true or false")
+
+
+def check_algo_choice(cfg: Any, choice: str | None) -> None:
+    """Refuses an ``algo.name`` that is not the chosen ``algo=`` preset's own name.
+
+    ``algo=td3 algo.name=ddpg`` would train DDPG with TD3's settings. The preset's name is
+    read from ``conf/algo/<choice>.yaml`` (``cdpp_paper`` is ``cdpp``); a preset from
+    elsewhere (another config path) is compared by its group name when that is an algorithm.
+
+    Example:
+        >>> from torchrl_cdpp.app.algorithms import DDPGConfig
+        >>> check_algo_choice(Config(algo=DDPGConfig()), "ddpg_cdpp_hparams")
+        >>> check_algo_choice(Config(algo=DDPGConfig()), "td3")
+        Traceback (most recent call last):
+        ...
+        torchrl_cdpp.app.config.ConfigError: algo.name='ddpg' is invalid: algo=td3 chose the td3 settings; choose algo=ddpg for ddpg instead
+    """
+    if not choice:
+        return
+    from omegaconf import OmegaConf
+
+    preset = config_dir() / "algo" / f"{choice}.yaml"
+    if preset.is_file():
+        expected = OmegaConf.load(preset).get("name")
+    else:
+        from torchrl_cdpp.app.algorithms import names
+
+        expected = choice if choice in names() else None
+    name = cfg.algo.name
+    if expected is not None and name != expected:
+        _fail(
+            "algo.name",
+            name,
+            f"algo={choice} chose the {expected} settings; choose algo={name} for {name} instead",
+        )
 
 
 # Names that lived here before the algorithm registry (torchrl_cdpp.app.algorithms), kept

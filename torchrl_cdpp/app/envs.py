@@ -23,7 +23,15 @@ if TYPE_CHECKING:
     import torch
     from torchrl.envs import EnvBase, TransformedEnv
 
-__all__ = ["BACKENDS", "check_env_name", "env_from_config", "infer_backend", "make_env"]
+__all__ = [
+    "BACKENDS",
+    "check_env_name",
+    "check_gym_spaces",
+    "env_from_config",
+    "infer_backend",
+    "make_env",
+    "task_sizes",
+]
 
 #: Concrete backends; ``"auto"`` is also accepted wherever a backend is chosen.
 BACKENDS: tuple[str, ...] = ("dm_control", "gym")
@@ -125,6 +133,92 @@ def check_env_name(name: str, backend: str = "auto") -> str:
         raise ValueError(_invalid_name_message(name, "not a Gymnasium id"))
     allowed = ", ".join(repr(b) for b in ("auto", *BACKENDS))
     raise ValueError(f"env.backend={backend!r} is invalid: must be one of {allowed}")
+
+
+_UNSUPPORTED = "CDPP and the baselines here need"
+
+
+def check_gym_spaces(name: str, observation_space, action_space) -> tuple[int, int]:
+    """``(observation size, action size)`` of Gymnasium spaces the app can train on.
+
+    The actions must be a bounded continuous ``Box``; the observations a vector ``Box`` (or a
+    ``Dict`` of them): image observations are refused, as the networks take state vectors.
+
+    Example:
+        >>> from gymnasium import spaces
+        >>> check_gym_spaces("CartPole-v1", spaces.Box(-1, 1, (4,)), spaces.Discrete(2))
+        Traceback (most recent call last):
+        ...
+        ValueError: env.name='CartPole-v1' is invalid: CDPP and the baselines here need a continuous Box action space; CartPole-v1 has Discrete(2)
+    """
+    import numpy as np
+    from gymnasium import spaces
+
+    if not isinstance(action_space, spaces.Box):
+        raise ValueError(
+            f"env.name={name!r} is invalid: {_UNSUPPORTED} a continuous Box action space; "
+            f"{name} has {action_space}"
+        )
+    if not (np.isfinite(action_space.low).all() and np.isfinite(action_space.high).all()):
+        raise ValueError(
+            f"env.name={name!r} is invalid: the action space must be bounded (finite low and "
+            f"high), because actions are scaled to the bounds; {name} has {action_space}"
+        )
+    parts = (
+        list(observation_space.spaces.values())
+        if isinstance(observation_space, spaces.Dict)
+        else [observation_space]
+    )
+    for part in parts:
+        if not isinstance(part, spaces.Box) or len(part.shape) > 1:
+            raise ValueError(
+                f"env.name={name!r} is invalid: {_UNSUPPORTED} state-vector observations, "
+                f"but {name}'s are {observation_space} (pixel observations are not supported)"
+            )
+    n_obs = sum(max(int(np.prod(part.shape)), 1) for part in parts)
+    return n_obs, int(np.prod(action_space.shape))
+
+
+def task_sizes(name: str, backend: str = "auto") -> tuple[int, int]:
+    """``(observation size, action size)`` of a task, from its library's own specs.
+
+    Builds the library environment (cheap, no TorchRL wrapper) to read its spaces, and refuses
+    a task the app cannot train on (:func:`check_gym_spaces`) or cannot build, with a one-line
+    ``ValueError`` naming ``env.name``.
+
+    Example:
+        >>> task_sizes("Pendulum-v1"), task_sizes("cheetah-run")
+        ((3, 1), (17, 6))
+    """
+    import numpy as np
+
+    resolved = check_env_name(name, backend)
+    try:
+        if resolved == "dm_control":
+            from dm_control import suite
+
+            domain, task = name.split("-", 1)
+            env = suite.load(domain, task)
+            try:
+                specs = env.observation_spec().values()
+                n_obs = sum(max(int(np.prod(spec.shape)), 1) for spec in specs)
+                return n_obs, int(np.prod(env.action_spec().shape))
+            finally:
+                env.close()
+        import gymnasium
+
+        env = gymnasium.make(name)
+    except ValueError:
+        raise
+    except Exception as err:  # a missing extra (Box2D), a broken plugin: named, on one line
+        first = str(err).strip().splitlines()[0] if str(err).strip() else ""
+        raise ValueError(
+            f"env.name={name!r} is invalid: it cannot be built here ({type(err).__name__}: {first})"
+        ) from None
+    try:
+        return check_gym_spaces(name, env.observation_space, env.action_space)
+    finally:
+        env.close()
 
 
 #: The camera that follows the agent in Gymnasium's MuJoCo models (``mode="trackcom"``).

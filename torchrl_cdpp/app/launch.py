@@ -11,9 +11,20 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_cdpp.app.algorithms import resolve_defaults, schemas
-from torchrl_cdpp.app.config import ConfigError, validate_config
+from torchrl_cdpp.app.config import (
+    ConfigError,
+    check_algo_choice,
+    check_override_values,
+    validate_config,
+)
 
-__all__ = ["RESUMABLE_KEYS", "config_with_current_defaults", "main", "prepare_run"]
+__all__ = [
+    "RESUMABLE_KEYS",
+    "check_task_and_budget",
+    "config_with_current_defaults",
+    "main",
+    "prepare_run",
+]
 
 #: Keys that may differ from the original run's when resuming (prefixes).
 RESUMABLE_KEYS = (
@@ -83,12 +94,39 @@ def prepare_run(
     else:
         run_dir = Path(output_dir)
     validate_config(cfg)
+    check_task_and_budget(cfg)  # builds nothing of the run: before its directory is written
     # config.yaml records the values the run uses (a resume on another machine keeps them).
     resolve_defaults(cfg)  # the algorithm's (CDPP: eta and beta left at null)
     _resolve_auto_mc_dtype(cfg)
     run_dir.mkdir(parents=True, exist_ok=True)
     OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
     return cfg, run_dir
+
+
+def check_task_and_budget(cfg: DictConfig) -> None:
+    """Refuses a task the app cannot train on, and a run beyond memory or the cost ceilings.
+
+    Reads the task's observation and action sizes from its library (no TorchRL env, network,
+    buffer or collector is built), then :func:`~torchrl_cdpp.app.budget.check_budget`.
+
+    Raises:
+        ConfigError: naming ``env.name`` or the key that drives the estimate.
+    """
+    from torchrl_cdpp.app.budget import check_budget
+    from torchrl_cdpp.app.envs import task_sizes
+
+    try:
+        n_obs, n_act = task_sizes(cfg.env.name, cfg.env.backend)
+    except ConfigError:
+        raise
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+    check_budget(cfg, n_obs, n_act)
+
+
+def _one_line(err: BaseException) -> str:
+    """An error's message on one line (the core's and the libraries' may span several)."""
+    return " ".join(str(err).split()) or type(err).__name__
 
 
 def _resolve_auto_mc_dtype(cfg: DictConfig) -> None:
@@ -130,18 +168,24 @@ def main(cfg: DictConfig) -> dict:
 
     _quiet_simulators(video=bool(cfg.logger.video))
     hydra_cfg = HydraConfig.get()
+    overrides = list(hydra_cfg.overrides.task)
     try:
-        cfg, run_dir = prepare_run(
-            cfg, hydra_cfg.runtime.output_dir, list(hydra_cfg.overrides.task)
-        )
+        check_override_values(cfg, overrides)
+        if not cfg.resume:  # a resumed run's algorithm is the saved config's
+            check_algo_choice(cfg, hydra_cfg.runtime.choices.get("algo"))
+        cfg, run_dir = prepare_run(cfg, hydra_cfg.runtime.output_dir, overrides)
         print(f"run directory: {run_dir}", flush=True)
         summary = train(cfg, run_dir, OmegaConf.to_container(cfg, resolve=True))
     except (ConfigError, CheckpointError) as err:
-        print(f"error: {err}", file=sys.stderr)
+        print(f"error: {_one_line(err)}", file=sys.stderr)
         sys.exit(2)
     except NonFiniteError as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(3)
+    except ValueError as err:
+        # The core's and the environments' checks of what the config could not say up front.
+        print(f"error: {_one_line(err)}", file=sys.stderr)
+        sys.exit(2)
     print(
         f"{summary['status']}: {summary['frames']} frames in {summary['wall_time_s']:.0f} s, "
         f"last eval/return {summary['last_eval_return']:.1f}; outputs in {run_dir}",

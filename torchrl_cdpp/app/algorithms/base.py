@@ -90,6 +90,8 @@ class Algorithm:
             YAML files of the algorithm name in their defaults; ``<name>_schema`` by default.
         critic_loss_key: the critic's loss term, as :meth:`critic_terms` returns it.
         critic_params_key: the loss's attribute holding the critic's parameters.
+        num_critics: the critics (Q-networks) the loss trains, each with a target copy.
+        actor_outputs: the actor's outputs per action dimension (2: a mean and a scale).
     """
 
     name: ClassVar[str] = ""
@@ -97,6 +99,8 @@ class Algorithm:
     schema_name: str | None = None
     critic_loss_key: ClassVar[str] = "loss_value"
     critic_params_key: ClassVar[str] = "value_network_params"
+    num_critics: ClassVar[int] = 1
+    actor_outputs: ClassVar[int] = 1
 
     def __init__(self, name: str | None = None, config: type[AlgoConfig] | None = None):
         if name is not None:

@@ -53,6 +53,8 @@ class SAC(Algorithm):
     config = SACConfig
     critic_loss_key = "loss_qvalue"
     critic_params_key = "qvalue_network_params"
+    num_critics = 2
+    actor_outputs = 2  # the Gaussian's mean and scale
 
     def make_actor(self, n_obs, action_spec, network):
         return make_stochastic_actor(n_obs, action_spec, network.hidden_sizes, network.activation)
@@ -61,7 +63,7 @@ class SAC(Algorithm):
         loss = SACLoss(
             actor,
             critic,
-            num_qvalue_nets=2,
+            num_qvalue_nets=self.num_critics,
             action_spec=action_spec,
             alpha_init=algo.alpha_init,
             target_entropy="auto",

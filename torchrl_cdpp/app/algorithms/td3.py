@@ -59,13 +59,14 @@ class TD3(Algorithm):
     config = TD3Config
     critic_loss_key = "loss_qvalue"
     critic_params_key = "qvalue_network_params"
+    num_critics = 2
 
     def make_loss(self, algo, actor, critic, action_spec) -> LossModule:
         loss = TD3Loss(
             actor,
             critic,
             action_spec=action_spec,
-            num_qvalue_nets=2,
+            num_qvalue_nets=self.num_critics,
             policy_noise=algo.policy_noise,
             noise_clip=algo.noise_clip,
         )

@@ -1,0 +1,220 @@
+"""What a run will cost, estimated from its config and its task's sizes, before anything is built.
+
+:func:`estimate` adds up, analytically (no network is built), the memory of the replay buffer,
+of the networks with their gradients, Adam state and target copies, and of the Monte Carlo sets
+of one update at the configured batch, and the floating-point operations (FLOP) of one gradient
+update and of one exploration step. :func:`check_budget` refuses a run whose memory exceeds what
+the machine has available, or whose update or step costs more than :data:`MAX_UPDATE_FLOP` /
+:data:`MAX_STEP_FLOP`, naming the keys that drive the estimate. The figures are estimates of
+the dominant terms (matrix products, float32 storage), not measurements.
+
+Example:
+    >>> from torchrl_cdpp.app.algorithms import CDPPConfig
+    >>> from torchrl_cdpp.app.config import Config, OptimConfig
+    >>> cost = estimate(Config(algo=CDPPConfig()), n_obs=17, n_act=6)  # HalfCheetah's sizes
+    >>> round(cost.buffer_bytes / 1e9, 2), f"{cost.update_flop:.1e}"
+    (0.22, '6.7e+08')
+    >>> huge = Config(algo=CDPPConfig(num_samples=4096), optim=OptimConfig(batch_size=4096))
+    >>> check_budget(huge, n_obs=17, n_act=6, available_bytes=10**12)
+    Traceback (most recent call last):
+    ...
+    torchrl_cdpp.app.config.ConfigError: algo.num_samples=4096 is invalid: one update would cost about 4.9e+12 FLOP (driven by ...
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from torchrl_cdpp.app.config import ConfigError
+
+__all__ = [
+    "MAX_STEP_FLOP",
+    "MAX_UPDATE_FLOP",
+    "Estimate",
+    "available_memory",
+    "check_budget",
+    "estimate",
+]
+
+#: The most one gradient update may cost: 1e11 FLOP is about a second on one CPU thread, so a
+#: run of a million updates already takes weeks there (and about an hour on a large GPU).
+MAX_UPDATE_FLOP = 1e11
+
+#: The most one exploration step (the policy's candidates, per environment) may cost: 1e10 FLOP
+#: is about 0.1 s on one CPU thread, days for a million frames.
+MAX_STEP_FLOP = 1e10
+
+_FLOAT = 4  # bytes of a float32
+# Per trained parameter: the value, its gradient and Adam's two moments.
+_TRAINED_PARAMETER_BYTES = 4 * _FLOAT
+# Per transition, beyond observations and actions: reward, episode return, done flags, step
+# counters and trajectory ids, some of them twice (root and "next"); rounded up.
+_TRANSITION_OVERHEAD_BYTES = 64
+# A forward pass costs 2 FLOP per weight and row; its backward pass about twice that.
+_FORWARD, _FORWARD_BACKWARD = 2, 6
+
+
+def _mlp_parameters(n_in: int, hidden: list[int], n_out: int) -> int:
+    widths = [n_in, *hidden, n_out]
+    return sum((a + 1) * b for a, b in zip(widths[:-1], widths[1:], strict=True))
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """A run's estimated memory (bytes) and cost (FLOP); :func:`estimate` computes it."""
+
+    buffer_bytes: int
+    network_bytes: int
+    mc_bytes: int
+    update_flop: float
+    mc_flop: float
+    step_flop: float
+
+    @property
+    def total_bytes(self) -> int:
+        return self.buffer_bytes + self.network_bytes + self.mc_bytes
+
+    def summary(self) -> str:
+        """The memory terms in words, in GB."""
+        return (
+            f"replay buffer {self.buffer_bytes / 1e9:.2f} GB, networks with Adam state "
+            f"{self.network_bytes / 1e9:.2f} GB, Monte Carlo sets {self.mc_bytes / 1e9:.2f} GB"
+        )
+
+
+def estimate(cfg: Any, n_obs: int, n_act: int) -> Estimate:
+    """The memory and cost of a run of ``cfg`` on a task of these observation and action sizes."""
+    from torchrl_cdpp.app.algorithms import get_algorithm
+
+    algorithm = get_algorithm(cfg.algo.name)
+    hidden = [int(h) for h in cfg.network.hidden_sizes]
+    batch = int(cfg.optim.batch_size)
+    actor = _mlp_parameters(n_obs, hidden, algorithm.actor_outputs * n_act)
+    critic = _mlp_parameters(n_obs + n_act, hidden, 1)
+    critics = algorithm.num_critics * critic
+    # Targets: a copy of every critic and of the actor (an upper bound where none is kept).
+    network_bytes = _TRAINED_PARAMETER_BYTES * (actor + critics) + _FLOAT * (actor + critics)
+    buffer_bytes = int(cfg.replay_buffer.size) * (
+        _FLOAT * (2 * n_obs + n_act) + _TRANSITION_OVERHEAD_BYTES
+    )
+    # The critic's update (its target included) and the actor's, through the critic.
+    update_flop = float(batch) * (
+        _FORWARD * (actor + critics) + _FORWARD_BACKWARD * (critics + actor + critic)
+    )
+    samples = getattr(cfg.algo, "num_samples", None)
+    mc_bytes, mc_flop, step_flop = 0, 0.0, 0.0
+    if samples is not None:  # CDPP: two Monte Carlo sets (s' and s) of m+1 actions per row
+        rows = 2 * batch * (int(samples) + 1)
+        mc_bytes = rows * _FLOAT * (n_obs + n_act + sum(hidden))
+        mc_flop = float(rows) * _FORWARD * critic
+    candidates = getattr(cfg.algo, "policy_num_samples", None)
+    if candidates is not None:  # the Boltzmann policy scores every candidate with the critic
+        step_flop = float(cfg.collector.env_per_collector) * int(candidates) * _FORWARD * critic
+    return Estimate(
+        buffer_bytes=buffer_bytes,
+        network_bytes=network_bytes,
+        mc_bytes=mc_bytes,
+        update_flop=update_flop + mc_flop,
+        mc_flop=mc_flop,
+        step_flop=step_flop,
+    )
+
+
+def available_memory(device: str = "cpu") -> tuple[int, str] | None:
+    """Bytes free for the run on ``device`` and where that was read; None if unknown.
+
+    CPU: ``MemAvailable`` in ``/proc/meminfo``. CUDA: the device's free memory.
+    """
+    if device.startswith("cuda") or device == "auto":
+        import torch
+
+        if torch.cuda.is_available():
+            free, _ = torch.cuda.mem_get_info(torch.device(device if device != "auto" else "cuda"))
+            return int(free), f"free on {device}"
+    try:
+        meminfo = Path("/proc/meminfo").read_text()
+    except OSError:  # not Linux: the memory check is skipped
+        return None
+    for line in meminfo.splitlines():
+        if line.startswith("MemAvailable:"):
+            return int(line.split()[1]) * 1024, "MemAvailable in /proc/meminfo"
+    return None
+
+
+def _fail(cfg: Any, key: str, reason: str) -> None:
+    head, _, tail = key.partition(".")
+    value = getattr(getattr(cfg, head), tail)  # a DictConfig or the dataclasses
+    if not isinstance(value, (int, float, str)):
+        value = list(value)
+    raise ConfigError(f"{key}={value!r} is invalid: {reason}")
+
+
+def _largest_driver(cfg: Any, mc_driven: bool) -> str:
+    """Of the keys a cost grows with, the one furthest above its default (its ratio to it)."""
+    from torchrl_cdpp.app.config import NetworkConfig, OptimConfig
+
+    width = max(int(h) for h in cfg.network.hidden_sizes)
+    ratios = {
+        "network.hidden_sizes": (width / max(NetworkConfig().hidden_sizes)) ** 2,
+        "optim.batch_size": cfg.optim.batch_size / OptimConfig().batch_size,
+    }
+    if mc_driven:
+        from torchrl_cdpp.app.algorithms import schemas
+
+        default = schemas()[cfg.algo.name]().num_samples
+        ratios["algo.num_samples"] = cfg.algo.num_samples / default
+    return max(ratios, key=ratios.get)
+
+
+def check_budget(
+    cfg: Any, n_obs: int, n_act: int, available_bytes: int | None = None, where: str = ""
+) -> Estimate:
+    """Refuses ``cfg`` when its :func:`estimate` exceeds memory or the cost ceilings.
+
+    ``available_bytes``: the memory to compare with (default: :func:`available_memory` of
+    ``cfg.device``). Raises :class:`~torchrl_cdpp.app.config.ConfigError` naming the key that
+    drives the largest term; returns the estimate otherwise.
+    """
+    cost = estimate(cfg, n_obs, n_act)
+    if available_bytes is None:
+        found = available_memory(str(cfg.device))
+        if found is not None:
+            available_bytes, where = found
+    if available_bytes is not None and cost.total_bytes > available_bytes:
+        terms = {
+            "replay_buffer.size": cost.buffer_bytes,
+            "network.hidden_sizes": cost.network_bytes,
+            "algo.num_samples": cost.mc_bytes,
+        }
+        key = max(terms, key=terms.get)
+        where = f" ({where})" if where else ""
+        _fail(
+            cfg,
+            key,
+            f"the run needs about {cost.total_bytes / 1e9:.1f} GB ({cost.summary()}), but "
+            f"{available_bytes / 1e9:.1f} GB is available{where}",
+        )
+    if cost.update_flop > MAX_UPDATE_FLOP:
+        mc_driven = cost.mc_flop > cost.update_flop / 2
+        drivers = (
+            "algo.num_samples, optim.batch_size and network.hidden_sizes"
+            if mc_driven
+            else "network.hidden_sizes and optim.batch_size"
+        )
+        _fail(
+            cfg,
+            _largest_driver(cfg, mc_driven),
+            f"one update would cost about {cost.update_flop:.1e} FLOP (driven by {drivers}), "
+            f"beyond the ceiling of {MAX_UPDATE_FLOP:.0e} FLOP per update",
+        )
+    if cost.step_flop > MAX_STEP_FLOP:
+        _fail(
+            cfg,
+            "algo.policy_num_samples",
+            f"one exploration step would cost about {cost.step_flop:.1e} FLOP (driven by "
+            "algo.policy_num_samples, network.hidden_sizes and collector.env_per_collector), "
+            f"beyond the ceiling of {MAX_STEP_FLOP:.0e} FLOP per step",
+        )
+    return cost

@@ -1,0 +1,65 @@
+"""The Hydra entry points' wrapper: a bad command line is one ``error:`` line, exit 2.
+
+Hydra reports a composition error (a wrongly typed value, an unknown key) on several lines
+and adds a note about ``HYDRA_FULL_ERROR``. :func:`run_hydra` lets such errors reach it and
+prints their message on one line that names the key; any other exception keeps its traceback.
+A user who sets ``HYDRA_FULL_ERROR`` gets Hydra's own report.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Callable
+
+__all__ = ["one_line_hydra_error", "run_hydra"]
+
+# Lines of OmegaConf's messages that repeat what the first line says, for developers.
+_DETAIL_PREFIXES = ("full_key:", "reference_type", "object_type", "To append to your config")
+
+
+def one_line_hydra_error(err: BaseException) -> str:
+    """The message of a Hydra or OmegaConf error, and of its cause, on one line.
+
+    Example:
+        >>> from omegaconf import OmegaConf
+        >>> from omegaconf.errors import ValidationError
+        >>> from torchrl_cdpp.app.config import ReplayBufferConfig
+        >>> cfg = OmegaConf.structured(ReplayBufferConfig)
+        >>> try:
+        ...     cfg.size = "abc"
+        ... except ValidationError as err:
+        ...     print(one_line_hydra_error(err))
+        size: Value 'abc' of type 'str' could not be converted to Integer
+    """
+    lines = []
+    key = getattr(err, "full_key", None)
+    for part in (err, err.__cause__):
+        if part is None:
+            continue
+        key = key or getattr(part, "full_key", None)
+        for line in str(part).splitlines():
+            line = line.strip()
+            if line and not line.startswith(_DETAIL_PREFIXES) and line not in lines:
+                lines.append(line)
+    message = "; ".join(lines) or type(err).__name__
+    return f"{key}: {message}" if key and key not in message else message
+
+
+def run_hydra(main: Callable[[], object]) -> None:
+    """Runs a ``hydra.main``-decorated ``main``; its composition errors exit 2 on one line."""
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    if os.environ.get("HYDRA_FULL_ERROR"):
+        main()
+        return
+    # Hydra re-raises instead of printing its own report while this is set.
+    os.environ["HYDRA_FULL_ERROR"] = "1"
+    try:
+        main()
+    except (HydraException, OmegaConfBaseException) as err:
+        print(f"error: {one_line_hydra_error(err)}", file=sys.stderr)
+        sys.exit(2)
+    finally:
+        del os.environ["HYDRA_FULL_ERROR"]
