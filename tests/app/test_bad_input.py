@@ -1,0 +1,176 @@
+"""Bad input is refused by name before any work: the fast checks, and a few real command lines."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from gymnasium import spaces
+
+from torchrl_cdpp.app.algorithms import CDPPConfig, DDPGConfig, TD3Config
+from torchrl_cdpp.app.budget import check_budget, estimate
+from torchrl_cdpp.app.config import (
+    CollectorConfig,
+    Config,
+    ConfigError,
+    NetworkConfig,
+    OptimConfig,
+    check_algo_choice,
+    check_override_values,
+    validate_config,
+)
+from torchrl_cdpp.app.envs import check_gym_spaces
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_the_issue_s_num_samples_costs_what_it_reported() -> None:
+    # algo.num_samples=1000000 on Pendulum-v1: about 1.7e13 FLOP per update (issue #23).
+    cost = estimate(Config(algo=CDPPConfig(num_samples=10**6)), n_obs=3, n_act=1)
+    assert 1.5e13 < cost.update_flop < 2e13
+
+
+def test_a_network_beyond_memory_is_refused_naming_hidden_sizes() -> None:
+    cfg = Config(algo=DDPGConfig(), network=NetworkConfig(hidden_sizes=[60000, 60000]))
+    with pytest.raises(
+        ConfigError,
+        match=r"^network.hidden_sizes=\[60000, 60000\] is invalid: "
+        r"the run needs about \d+\.\d GB .* but 8.0 GB is available",
+    ):
+        check_budget(cfg, n_obs=3, n_act=1, available_bytes=8 * 10**9)
+
+
+def test_a_replay_buffer_beyond_memory_is_refused_naming_its_size() -> None:
+    cfg = Config(algo=DDPGConfig())
+    cfg.replay_buffer.size = 10**9
+    with pytest.raises(ConfigError, match=r"^replay_buffer.size=1000000000 is invalid"):
+        check_budget(cfg, n_obs=17, n_act=6, available_bytes=8 * 10**9)
+    check_budget(Config(algo=DDPGConfig()), n_obs=17, n_act=6, available_bytes=8 * 10**9)
+
+
+def test_too_many_policy_candidates_are_refused_by_name() -> None:
+    cfg = Config(
+        algo=CDPPConfig(policy_num_samples=4096),
+        network=NetworkConfig([4096, 4096]),
+        optim=OptimConfig(batch_size=1),
+    )
+    cfg.algo.num_samples = 1
+    with pytest.raises(
+        ConfigError,
+        match=r"^algo.policy_num_samples=4096 is invalid: one "
+        "exploration step",
+    ):
+        check_budget(cfg, n_obs=3, n_act=1, available_bytes=10**13)
+
+
+def test_discrete_and_pixel_tasks_are_named() -> None:
+    with pytest.raises(
+        ValueError,
+        match="need a continuous Box action space; CartPole-v1 has "
+        r"Discrete\(2\)",
+    ):
+        check_gym_spaces("CartPole-v1", spaces.Box(-1, 1, (4,)), spaces.Discrete(2))
+    pixels = spaces.Box(0, 255, (96, 96, 3), dtype="uint8")
+    with pytest.raises(ValueError, match="CarRacing-v3's are Box.*pixel observations"):
+        check_gym_spaces("CarRacing-v3", pixels, spaces.Box(-1, 1, (3,)))
+    assert check_gym_spaces("Pendulum-v1", spaces.Box(-1, 1, (3,)), spaces.Box(-2, 2, (1,))) == (
+        3,
+        1,
+    )
+
+
+@pytest.mark.parametrize("override", ["compile=2", "checkpoint.save_buffer=2", "compile=yes"])
+def test_a_bool_takes_true_or_false_only(override) -> None:
+    key = override.split("=")[0]
+    with pytest.raises(ConfigError, match=f"^{key}='.*' is invalid: must be true or false"):
+        check_override_values(Config(algo=CDPPConfig()), [override])
+    check_override_values(Config(algo=CDPPConfig()), [f"{key}=true", f"{key}=False"])
+
+
+def test_algo_name_must_be_the_chosen_preset_s() -> None:
+    with pytest.raises(ConfigError, match="^algo.name='ddpg' is invalid: algo=td3"):
+        check_algo_choice(Config(algo=TD3Config(name="ddpg")), "td3")
+    check_algo_choice(Config(algo=CDPPConfig(name="cdpp_b")), "cdpp_b_paper")
+    check_algo_choice(Config(algo=CDPPConfig()), "cdpp_auto")
+    with pytest.raises(ConfigError, match="^algo.name='cdpp' is invalid: algo=cdpp_b"):
+        check_algo_choice(Config(algo=CDPPConfig()), "cdpp_b")
+
+
+@pytest.mark.parametrize(
+    ("collector", "utd", "message"),
+    [
+        (
+            CollectorConfig(total_frames=2000, init_random_frames=5000),
+            1.0,
+            "^collector.init_random_frames=5000 is invalid: must be < collector.total_frames=2000",
+        ),
+        (
+            CollectorConfig(total_frames=2000, init_random_frames=100),
+            1e-9,
+            "^optim.utd_ratio=1e-09 is invalid: gives no gradient update",
+        ),
+    ],
+)
+def test_a_run_without_updates_is_refused(collector, utd, message) -> None:
+    cfg = Config(algo=DDPGConfig(), collector=collector, optim=OptimConfig(utd_ratio=utd))
+    with pytest.raises(ConfigError, match=message):
+        validate_config(cfg)
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="device=auto resolves to CUDA here")
+def test_cudagraphs_with_auto_on_a_cpu_machine_is_refused() -> None:
+    with pytest.raises(ConfigError, match="^cudagraphs=True is invalid: needs a CUDA device"):
+        validate_config(Config(algo=CDPPConfig(), device="auto", cudagraphs=True))
+
+
+def test_an_added_key_is_refused_at_any_level() -> None:
+    from omegaconf import OmegaConf
+
+    for key in ("extra_key", "algo.extra", "optim.extra"):
+        cfg = OmegaConf.structured(Config(algo=CDPPConfig()))
+        OmegaConf.set_struct(cfg, False)
+        OmegaConf.update(cfg, key, 1, force_add=True)
+        with pytest.raises(ConfigError, match=f"^{key}=1 is invalid: .* has no such key"):
+            validate_config(cfg)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("overrides", "named"),
+    [
+        (["algo.num_samples=1000000"], "algo.num_samples"),
+        (["+extra_key=1"], "extra_key"),
+        (["env.name=CartPole-v1"], "CartPole-v1 has Discrete(2)"),
+        (["network.hidden_sizes=[100000,100000]"], "network.hidden_sizes"),
+        (["network.hidden_sizes=[60000,60000]"], "network.hidden_sizes"),
+        (["algo=td3", "algo.name=ddpg"], "algo.name"),
+        (["algo.eta=inf"], "algo.eta"),
+        (["algo=td3", "algo.policy_noise=inf"], "algo.policy_noise"),
+        (["algo.actor_lr=inf"], "algo.actor_lr"),
+        (["env.reward_scale=1e30"], "env.reward_scale"),
+        (["compile=2"], "compile"),
+        (["algo.num_samples=abc"], "algo.num_samples"),
+    ],
+)
+def test_bad_command_lines_exit_2_on_one_line_before_any_work(tmp_path, overrides, named):
+    run_dir = tmp_path / "run"
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+    env.pop("HYDRA_FULL_ERROR", None)
+    args = [
+        sys.executable,
+        str(ROOT / "examples" / "cdpp.py"),
+        "env=Pendulum-v1",
+        f"hydra.run.dir={run_dir}",
+        *overrides,
+    ]
+    proc = subprocess.run(args, capture_output=True, text=True, env=env, timeout=60, cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("error: ")]
+    assert len(errors) == 1 and named in errors[0], proc.stderr
+    assert "Traceback" not in proc.stderr and "HYDRA_FULL_ERROR" not in proc.stderr
+    assert not (run_dir / "metrics.csv").exists() and not (run_dir / "checkpoints").exists()
+    assert not (run_dir / "config.yaml").exists()
