@@ -183,7 +183,7 @@ class DelayedDDPGConfig(DDPGConfig):
     """DDPG whose actor and targets move on every ``policy_delay``-th update only."""
 
     name: str = "ddpg_delayed"
-    policy_delay: int = setting(3, ge=1)
+    policy_delay: int = setting(3, ge=1, le=10, doc="critic updates per actor update")
 
 
 class DelayedDDPG(DDPG):
