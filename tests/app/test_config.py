@@ -200,7 +200,10 @@ def test_sweep_dir_is_under_multirun() -> None:
     ("overrides", "message"),
     [
         (["algo.eta=-1"], "algo.eta=-1 is invalid: must be a number in (0, 1e4], 'auto' or null"),
-        (["algo.eta=fast"], "algo.eta='fast' is invalid: must be a number in (0, 1e4], 'auto' or null"),
+        (
+            ["algo.eta=fast"],
+            "algo.eta='fast' is invalid: must be a number in (0, 1e4], 'auto' or null",
+        ),
         (["algo.eta=0"], "algo.eta=0 is invalid: must be a number in (0, 1e4], 'auto' or null"),
         (
             ["algo.eta_target_entropy=1.0"],
@@ -210,7 +213,10 @@ def test_sweep_dir_is_under_multirun() -> None:
             ["algo.beta_target_entropy=0"],
             "algo.beta_target_entropy=0.0 is invalid: must be in the open interval (0, 1)",
         ),
-        (["algo.beta=warm"], "algo.beta='warm' is invalid: must be a number in [0, 1e4], 'auto' or null"),
+        (
+            ["algo.beta=warm"],
+            "algo.beta='warm' is invalid: must be a number in [0, 1e4], 'auto' or null",
+        ),
         (["env.reward_scale=0"], "env.reward_scale=0.0 is invalid: must be in [1e-06, 1e6]"),
         (["env.reward_scale=-2"], "env.reward_scale=-2.0 is invalid: must be in [1e-06, 1e6]"),
         (["env.reward_scale=1e-7"], "env.reward_scale=1e-07 is invalid: must be in [1e-06, 1e6]"),
@@ -225,7 +231,10 @@ def test_sweep_dir_is_under_multirun() -> None:
         ),
         (["algo.mc_dtype=bf16"], "algo.mc_dtype='bf16' is invalid: must be one of"),
         (["algo.policy_num_samples=0"], "algo.policy_num_samples=0 is invalid"),
-        (["algo.policy_noise_std=-1"], "algo.policy_noise_std=-1.0 is invalid: must be in [0, 100]"),
+        (
+            ["algo.policy_noise_std=-1"],
+            "algo.policy_noise_std=-1.0 is invalid: must be in [0, 100]",
+        ),
         (["algo.beta=-2"], "algo.beta=-2 is invalid: must be a number in [0, 1e4], 'auto' or null"),
         (["algo.gamma=0"], "algo.gamma=0.0 is invalid: must be in (0, 1]"),
         (["algo.gamma=1.5"], "algo.gamma=1.5 is invalid: must be in (0, 1]"),
