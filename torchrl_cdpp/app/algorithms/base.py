@@ -39,11 +39,27 @@ def _registered_names() -> tuple[str, ...]:
 class AlgoConfig:
     """Settings shared by every algorithm; subclasses fill in the defaults."""
 
-    name: str = setting(MISSING, choices=_registered_names)
-    gamma: float = setting(0.99, gt=0, le=1)
-    tau: float = setting(MISSING, gt=0, le=1)
-    actor_lr: float = setting(MISSING, gt=0)
-    critic_lr: float = setting(MISSING, gt=0)
+    name: str = setting(
+        MISSING,
+        choices=_registered_names,
+        doc="the algorithm; it must be the one the algo= group chose (a preset's own name)",
+    )
+    gamma: float = setting(0.99, gt=0, le=1, doc="discount factor, in (0, 1]")
+    tau: float = setting(
+        MISSING, gt=0, le=1, doc="target networks' Polyak step per update, in (0, 1]"
+    )
+    actor_lr: float = setting(
+        MISSING,
+        gt=0,
+        le=1,
+        doc="the actor's Adam learning rate; at most 1, as Adam's steps scale with it",
+    )
+    critic_lr: float = setting(
+        MISSING,
+        gt=0,
+        le=1,
+        doc="the critic's Adam learning rate; at most 1, as Adam's steps scale with it",
+    )
 
 
 @dataclass
@@ -74,6 +90,8 @@ class Algorithm:
             YAML files of the algorithm name in their defaults; ``<name>_schema`` by default.
         critic_loss_key: the critic's loss term, as :meth:`critic_terms` returns it.
         critic_params_key: the loss's attribute holding the critic's parameters.
+        num_critics: the critics (Q-networks) the loss trains, each with a target copy.
+        actor_outputs: the actor's outputs per action dimension (2: a mean and a scale).
     """
 
     name: ClassVar[str] = ""
@@ -81,6 +99,8 @@ class Algorithm:
     schema_name: str | None = None
     critic_loss_key: ClassVar[str] = "loss_value"
     critic_params_key: ClassVar[str] = "value_network_params"
+    num_critics: ClassVar[int] = 1
+    actor_outputs: ClassVar[int] = 1
 
     def __init__(self, name: str | None = None, config: type[AlgoConfig] | None = None):
         if name is not None:

@@ -22,8 +22,16 @@ class SACConfig(AlgoConfig):
     tau: float = 5e-3
     actor_lr: float = 3e-4
     critic_lr: float = 3e-4
-    alpha_lr: float = setting(3e-4, gt=0)
-    alpha_init: float = setting(1.0, gt=0)
+    alpha_lr: float = setting(
+        3e-4, gt=0, le=1, doc="the temperature's Adam learning rate; at most 1, as for the networks"
+    )
+    alpha_init: float = setting(
+        1.0,
+        gt=0,
+        le=1e4,
+        doc="the entropy temperature's start value; at most 1e4, where the entropy bonus "
+        "swamps any task's rewards",
+    )
 
 
 # What SACLoss.forward clears for torch.compile after its terms (TensorDict weak references).
@@ -45,6 +53,8 @@ class SAC(Algorithm):
     config = SACConfig
     critic_loss_key = "loss_qvalue"
     critic_params_key = "qvalue_network_params"
+    num_critics = 2
+    actor_outputs = 2  # the Gaussian's mean and scale
 
     def make_actor(self, n_obs, action_spec, network):
         return make_stochastic_actor(n_obs, action_spec, network.hidden_sizes, network.activation)
@@ -53,7 +63,7 @@ class SAC(Algorithm):
         loss = SACLoss(
             actor,
             critic,
-            num_qvalue_nets=2,
+            num_qvalue_nets=self.num_critics,
             action_spec=action_spec,
             alpha_init=algo.alpha_init,
             target_entropy="auto",
