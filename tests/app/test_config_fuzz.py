@@ -21,12 +21,11 @@ from torchrl_cdpp.app.cli import one_line_hydra_error
 from torchrl_cdpp.app.config import (
     Config,
     ConfigError,
-    _rule_of,
-    _type_of,
     check_override_values,
     doc_of,
     validate_config,
 )
+from torchrl_cdpp.app.settings import rule_of, type_of
 
 #: The bad values, as typed on the command line, by the kind of field.
 CASES = {
@@ -60,7 +59,7 @@ ALLOWED = {
 
 
 def _kind(annotation) -> str:
-    kind, _ = _type_of(annotation)
+    kind, _ = type_of(annotation)
     if kind is bool:
         return "bool"
     if kind is int:
@@ -146,5 +145,5 @@ def test_every_field_has_a_doc_and_every_number_an_upper_bound(algo, key, schema
     doc = doc_of(schema, name)
     assert doc and "\n" not in doc, key
     if kind in ("number", "int", "list"):
-        rule = _rule_of(schema, name)
+        rule = rule_of(schema, name)
         assert rule.le is not None or rule.lt is not None, f"{key} has no upper bound"

@@ -17,7 +17,6 @@ from pathlib import Path
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
-from import_graph import assert_acyclic
 from omegaconf import OmegaConf
 from tensordict import TensorDict
 from torchrl.data import Bounded
@@ -29,11 +28,11 @@ from torchrl_cdpp.app.config import (
     Config,
     ConfigError,
     config_dir,
+    config_with_current_defaults,
     register_configs,
     setting,
     validate_config,
 )
-from torchrl_cdpp.app.launch import config_with_current_defaults
 
 ROOT = Path(__file__).resolve().parents[2]
 APP = ROOT / "torchrl_cdpp" / "app"
@@ -141,38 +140,24 @@ def test_run_suite_arms_carry_their_own_overrides_and_seeds(tmp_path):
         run_suite.parse_args([*base, "--arms", str(broken)])
 
 
-def _module_name(path: Path) -> str:
-    parts = path.relative_to(ROOT).with_suffix("").parts
-    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+def test_the_config_imports_the_registry_and_the_algorithms_import_the_settings() -> None:
+    # The layering the import test (tests/test_imports.py) keeps free of cycles: config.py reads
+    # the registry with a plain import at its top, and no algorithm module imports config.py
+    # (what a schema is made of is in settings.py, below both).
+    def top_level(path: Path) -> set[str]:
+        tree = ast.parse(path.read_text())
+        return {node.module for node in tree.body if isinstance(node, ast.ImportFrom)}
 
-
-def _top_level_imports(path: Path) -> set[str]:
-    """What a module imports when it is imported (imports inside functions are lazy)."""
-    names_ = set()
-    for node in ast.parse(path.read_text()).body:
-        if isinstance(node, ast.ImportFrom) and node.module and not node.level:
-            names_.add(node.module)
-            names_ |= {f"{node.module}.{alias.name}" for alias in node.names}
-        elif isinstance(node, ast.Import):
-            names_ |= {alias.name for alias in node.names}
-    return names_
-
-
-def test_the_app_has_no_import_cycle_and_config_imports_no_algorithm() -> None:
-    modules = {_module_name(p): p for p in sorted(APP.rglob("*.py"))}
-    edges = {
-        name: {m for m in _top_level_imports(path) if m in modules and m != name}
-        for name, path in modules.items()
-    }
-    assert_acyclic(edges)
-    # config.py: no algorithm at all at import time, and no specific one even lazily.
-    config_imports = {
-        node.module
-        for node in ast.walk(ast.parse((APP / "config.py").read_text()))
-        if isinstance(node, ast.ImportFrom) and node.module
-    }
-    assert not {m for m in config_imports if m.startswith("torchrl_cdpp.app.algorithms.")}
-    assert not {m for m in edges["torchrl_cdpp.app.config"] if ".algorithms" in m}
+    assert "torchrl_cdpp.app.algorithms" in top_level(APP / "config.py")
+    for path in sorted((APP / "algorithms").glob("*.py")):
+        imported = {
+            node.module
+            for node in ast.walk(ast.parse(path.read_text()))
+            if isinstance(node, ast.ImportFrom)
+        }
+        assert "torchrl_cdpp.app.config" not in imported, path.name
+        if path.name != "__init__.py":
+            assert "torchrl_cdpp.app.algorithms" not in imported, path.name  # the registry
 
 
 # -- adding an algorithm: this module and one YAML file --------------------------------------

@@ -18,7 +18,7 @@ Example:
     >>> check_budget(huge, n_obs=17, n_act=6, available_bytes=10**12)
     Traceback (most recent call last):
     ...
-    torchrl_cdpp.app.config.ConfigError: algo.num_samples=4096 is invalid: one update would cost about 4.9e+12 FLOP (driven by ...
+    torchrl_cdpp.app.settings.ConfigError: algo.num_samples=4096 is invalid: one update would cost about 4.9e+12 FLOP (driven by ...
 """
 
 from __future__ import annotations
@@ -27,7 +27,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from torchrl_cdpp.app.config import ConfigError
+from torchrl_cdpp.app.algorithms import get_algorithm, schemas
+from torchrl_cdpp.app.config import ConfigError, NetworkConfig, OptimConfig
 
 __all__ = [
     "MAX_STEP_FLOP",
@@ -86,8 +87,6 @@ class Estimate:
 
 def estimate(cfg: Any, n_obs: int, n_act: int) -> Estimate:
     """The memory and cost of a run of ``cfg`` on a task of these observation and action sizes."""
-    from torchrl_cdpp.app.algorithms import get_algorithm
-
     algorithm = get_algorithm(cfg.algo.name)
     hidden = [int(h) for h in cfg.network.hidden_sizes]
     batch = int(cfg.optim.batch_size)
@@ -153,16 +152,12 @@ def _fail(cfg: Any, key: str, reason: str) -> None:
 
 def _largest_driver(cfg: Any, mc_driven: bool) -> str:
     """Of the keys a cost grows with, the one furthest above its default (its ratio to it)."""
-    from torchrl_cdpp.app.config import NetworkConfig, OptimConfig
-
     width = max(int(h) for h in cfg.network.hidden_sizes)
     ratios = {
         "network.hidden_sizes": (width / max(NetworkConfig().hidden_sizes)) ** 2,
         "optim.batch_size": cfg.optim.batch_size / OptimConfig().batch_size,
     }
     if mc_driven:
-        from torchrl_cdpp.app.algorithms import schemas
-
         default = schemas()[cfg.algo.name]().num_samples
         ratios["algo.num_samples"] = cfg.algo.num_samples / default
     return max(ratios, key=ratios.get)
@@ -174,7 +169,7 @@ def check_budget(
     """Refuses ``cfg`` when its :func:`estimate` exceeds memory or the cost ceilings.
 
     ``available_bytes``: the memory to compare with (default: :func:`available_memory` of
-    ``cfg.device``). Raises :class:`~torchrl_cdpp.app.config.ConfigError` naming the key that
+    ``cfg.device``). Raises :class:`~torchrl_cdpp.app.settings.ConfigError` naming the key that
     drives the largest term; returns the estimate otherwise.
     """
     cost = estimate(cfg, n_obs, n_act)

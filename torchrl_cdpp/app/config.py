@@ -9,8 +9,11 @@ that relate several keys are the functions of :data:`CROSS_FIELD_RULES`. :func:`
 runs both and raises :class:`ConfigError` with a one-line ``key=value is invalid: what is
 allowed`` message.
 
-The algorithms' schemas (``algo``) live with the algorithms, in :mod:`torchrl_cdpp.app.algorithms`,
-whose registry this module reads (lazily, inside functions: it imports no algorithm).
+What a field is made of (:func:`setting`, :class:`Rule`, :class:`ConfigError`, ``MISSING``)
+lives in :mod:`torchrl_cdpp.app.settings`, below this module and the algorithms, and is
+re-exported here. The algorithms' schemas (``algo``) live with the algorithms, in
+:mod:`torchrl_cdpp.app.algorithms`, whose registry this module imports: the allowed ``algo.name``
+values and each one's schema come from it.
 
 Example:
     >>> from torchrl_cdpp.app.algorithms import CDPPConfig
@@ -18,24 +21,44 @@ Example:
     >>> validate_config(cfg)
     Traceback (most recent call last):
     ...
-    torchrl_cdpp.app.config.ConfigError: algo.eta=-1.0 is invalid: must be a number in (0, 1e4], 'auto' or null
+    torchrl_cdpp.app.settings.ConfigError: algo.eta=-1.0 is invalid: must be a number in (0, 1e4], 'auto' or null
 """
 
 from __future__ import annotations
 
 import dataclasses
 import importlib.util
-import math
-import operator
-import re
-import types
 import typing
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 
-from torchrl_cdpp.temperature import AUTO
+from omegaconf import DictConfig, OmegaConf
+
+from torchrl_cdpp.app.algorithms import (
+    AlgoConfig,
+    CDPPConfig,
+    DDPGConfig,
+    SACConfig,
+    TD3Config,
+    names,
+    resolve_cdpp_temperatures,
+    schemas,
+    store_schemas,
+)
+from torchrl_cdpp.app.envs import check_env_name
+from torchrl_cdpp.app.settings import (
+    MISSING,
+    ConfigError,
+    Rule,
+    doc_of,
+    is_list,
+    rule_of,
+    setting,
+    type_of,
+)
+from torchrl_cdpp.app.settings import fail as _fail
 
 __all__ = [
     "CROSS_FIELD_RULES",
@@ -54,14 +77,13 @@ __all__ = [
     "doc_of",
     "register_configs",
     "setting",
+    "ALGO_NAME_RULE",
     "check_algo_choice",
     "check_override_values",
+    "config_with_current_defaults",
     "validate_config",
     "validate_evaluate_config",
 ]
-
-# OmegaConf's marker for a mandatory value; spelled out to keep this module free of imports.
-MISSING: Any = "???"
 
 ENV_BACKENDS = ("auto", "dm_control", "gym")
 COLLECTOR_KINDS = ("sync", "multi_sync", "multi_async", "ray")
@@ -72,144 +94,6 @@ _DEVICE = r"cpu|cuda|cuda:\d+|auto"
 _DEVICE_RULE = "must be 'cpu', 'cuda', 'cuda:N' or 'auto'"
 _MAX_SEED = 2**32 - 1  # NumPy and DM Control reject larger seeds
 MIN_REWARD_SCALE = 1e-6
-
-
-@dataclass(frozen=True)
-class Rule:
-    """The values a config key allows, beyond the type its annotation gives.
-
-    The field's annotation says the type: ``int`` (not bool), ``float`` (an int or a float),
-    ``bool``, ``str`` (non-empty unless ``choices``), ``list[int]`` (non-empty), and
-    ``X | None`` for a key that may be null. A key typed ``Any`` says it with ``auto``.
-
-    Attributes:
-        ge, gt, le, lt: bounds of a number (of every element of a list).
-        choices: the allowed values (a callable returning them, for names defined later).
-        auto: a temperature: a number within the bounds, ``"auto"`` or null.
-        pattern: a regular expression the whole string must match.
-        message: what is allowed, when the generated wording would say less (e.g. a pattern).
-
-    Example:
-        >>> Rule(gt=0, le=1).describe(float, nullable=False)
-        'must be in (0, 1]'
-        >>> Rule(ge=1).admits(0, int, nullable=False)
-        False
-    """
-
-    ge: float | None = None
-    gt: float | None = None
-    le: float | None = None
-    lt: float | None = None
-    choices: tuple | Callable[[], tuple] | None = None
-    auto: bool = False
-    pattern: str | None = None
-    message: str | None = None
-
-    def _choices(self) -> tuple:
-        return self.choices() if callable(self.choices) else self.choices
-
-    def _within(self, value: Any) -> bool:
-        # inf and NaN fail here for every schema, whatever its bounds (NaN fails every compare).
-        if isinstance(value, float) and not math.isfinite(value):
-            return False
-        checks = ((self.ge, operator.ge), (self.gt, operator.gt), (self.le, operator.le))
-        checks += ((self.lt, operator.lt),)
-        return all(bound is None or compare(value, bound) for bound, compare in checks)
-
-    def _bounds(self) -> str:
-        """The bounds in words: ``> 0``, ``in (0, 1]``, ``in the open interval (0, 1)``."""
-        low = next(((op, b) for op, b in ((">=", self.ge), (">", self.gt)) if b is not None), None)
-        high = next(((op, b) for op, b in (("<=", self.le), ("<", self.lt)) if b is not None), None)
-        if low and high:
-            if low[0] == ">" and high[0] == "<":
-                return f"in the open interval ({_shown(low[1])}, {_shown(high[1])})"
-            left, right = "[("[low[0] == ">"], "])"[high[0] == "<"]
-            return f"in {left}{_shown(low[1])}, {_shown(high[1])}{right}"
-        op, bound = low or high
-        return f"a finite number {op} {_shown(bound)}" if high is None else f"{op} {_shown(bound)}"
-
-    def admits(self, value: Any, kind: Any, nullable: bool) -> bool:
-        """Whether ``value`` is allowed for a field of type ``kind`` (``nullable``: may be null)."""
-        if value is None:
-            return nullable or self.auto  # a null temperature: the algorithm resolves it
-        if self.choices is not None:
-            return value in self._choices()
-        if self.auto:
-            return value == AUTO or (_is_number(value) and self._within(value))
-        if kind is bool:
-            return isinstance(value, bool)
-        if kind is int:
-            return _is_int(value) and self._within(value)
-        if typing.get_origin(kind) is list:
-            values = list(value) if _is_list(value) else []
-            return bool(values) and all(_is_int(v) and self._within(v) for v in values)
-        if kind is str:
-            return (
-                isinstance(value, str)
-                and bool(value.strip())
-                and (self.pattern is None or re.fullmatch(self.pattern, value) is not None)
-            )
-        return _is_number(value) and self._within(value)
-
-    def describe(self, kind: Any, nullable: bool) -> str:
-        """What is allowed, in the words of the error messages."""
-        if self.message is not None:
-            return self.message
-        if self.choices is not None:
-            return "must be one of " + ", ".join(repr(c) for c in self._choices())
-        if self.auto:
-            return f"must be a number {self._bounds()}, '{AUTO}' or null"
-        if kind is bool:
-            return "must be true or false"
-        if kind is int:
-            return f"must be an integer {self._bounds()}"
-        if typing.get_origin(kind) is list:
-            return f"must be a non-empty list of integers {self._bounds()}"
-        if kind is str:
-            return (
-                "must be null or a non-empty string" if nullable else "must be a non-empty string"
-            )
-        return f"must be {self._bounds()}"
-
-
-def _shown(bound: float) -> str:
-    """A bound as the messages write it: ``1e9`` for a large power of ten, ``100`` for 100.0."""
-    if bound >= 10**4 and math.log10(bound).is_integer():
-        return f"1e{int(math.log10(bound))}"
-    if isinstance(bound, float) and bound.is_integer() and bound >= 1:
-        return str(int(bound))
-    return repr(bound)
-
-
-def setting(
-    default: Any = dataclasses.MISSING,
-    *,
-    doc: str,
-    factory: Callable | None = None,
-    **rule,
-) -> Any:
-    """A dataclass field with its :class:`Rule` and its one-line ``doc`` for users.
-
-    ``setting(0.99, gt=0, le=1, doc="discount factor")``. The doc says what the key does and,
-    for a bounded key, why the bound is where it is; it is the field's ``metadata["doc"]``
-    (:func:`doc_of`), from which the documentation's key table is generated. A subclass that
-    only changes a default writes ``name: type = value``: the rule and doc of the nearest base
-    class that declares them apply.
-
-    Example:
-        >>> import dataclasses
-        >>> @dataclasses.dataclass
-        ... class Demo:
-        ...     rate: float = setting(0.1, gt=0, le=1, doc="a rate; at most 1")
-        >>> doc_of(Demo, "rate")
-        'a rate; at most 1'
-    """
-    if not doc or "\n" in doc:
-        raise ValueError(f"setting(doc=...) must be one non-empty line, got {doc!r}")
-    metadata = {"rule": Rule(**rule), "doc": doc}
-    if factory is not None:
-        return field(default_factory=factory, metadata=metadata)
-    return field(default=default, metadata=metadata)
 
 
 #: The ceilings the schemas share, each with the reason users read in the key's doc.
@@ -438,7 +322,7 @@ class Config:
     algo: Any = field(
         default=MISSING,
         metadata={
-            "schema": lambda algo: _algo_schema(algo),
+            "schema": lambda algo, path: _algo_schema(algo, path),  # defined further down
             "doc": "the algorithm and its hyperparameters, chosen by the algo= group",
         },
     )
@@ -505,9 +389,7 @@ def register_configs() -> None:
     Example:
         >>> register_configs()
     """
-    from hydra.core.config_store import ConfigStore
-
-    from torchrl_cdpp.app.algorithms import store_schemas
+    from hydra.core.config_store import ConfigStore  # lazy: Hydra only for the entry points
 
     store = ConfigStore.instance()
     store.store(name="base_config", node=Config)
@@ -515,14 +397,6 @@ def register_configs() -> None:
     store_schemas(store)  # each registered algorithm's, group algo
     store.store(group="logger", name="logger_schema", node=LoggerConfig)
     store.store(name="evaluate_config", node=EvaluateConfig)
-
-
-class ConfigError(ValueError):
-    """A config value out of its allowed range; the message names key, value and rule."""
-
-
-def _fail(key: str, value: Any, allowed: str) -> NoReturn:
-    raise ConfigError(f"{key}={value!r} is invalid: {allowed}")
 
 
 def _get(node: Any, path: str, name: str) -> Any:
@@ -542,53 +416,17 @@ def _get(node: Any, path: str, name: str) -> Any:
 # -- the generic check of the rules on the fields ---------------------------------------------
 
 
-def _is_int(value: Any) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
+#: What ``algo.name`` allows: a registered algorithm (read when checked, so that one registered
+#: later counts). The schemas declare the field; the registry, which imports them, says its values.
+ALGO_NAME_RULE = Rule(choices=names)
 
 
-def _is_number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
-
-
-def _is_list(value: Any) -> bool:
-    return isinstance(value, Iterable) and not isinstance(value, str)
-
-
-def _algo_schema(algo: Any) -> type:
-    """The schema an ``algo`` node follows: by its name (the base schema for an unknown one)."""
-    from torchrl_cdpp.app.algorithms import AlgoConfig, schemas  # the registry
-
-    try:
-        name = algo.name
-    except Exception:  # missing: the base schema's check of algo.name says so
-        return AlgoConfig
-    return schemas().get(name, AlgoConfig) if isinstance(name, str) else AlgoConfig
-
-
-def _type_of(annotation: Any) -> tuple[Any, bool]:
-    """``(type, nullable)`` of a field annotation (``int | None`` -> ``(int, True)``)."""
-    if isinstance(annotation, types.UnionType) or typing.get_origin(annotation) is typing.Union:
-        args = [a for a in typing.get_args(annotation) if a is not type(None)]
-        return (args[0] if len(args) == 1 else Any), True
-    return annotation, False
-
-
-def doc_of(schema: type, name: str) -> str | None:
-    """The one-line doc of field ``name``: its own, else that of the nearest base declaring one."""
-    for cls in schema.__mro__:
-        declared = getattr(cls, "__dataclass_fields__", {}).get(name)
-        if declared is not None and "doc" in declared.metadata:
-            return declared.metadata["doc"]
-    return None
-
-
-def _rule_of(schema: type, name: str) -> Rule | None:
-    """The rule of field ``name``: its own, else that of the nearest base class declaring one."""
-    for cls in schema.__mro__:
-        declared = getattr(cls, "__dataclass_fields__", {}).get(name)
-        if declared is not None and "rule" in declared.metadata:
-            return declared.metadata["rule"]
-    return None
+def _algo_schema(algo: Any, path: str) -> type:
+    """The schema an ``algo`` node follows, by its name; an unregistered name is refused here."""
+    name = _get(algo, path, "name")
+    if not ALGO_NAME_RULE.admits(name, str, nullable=False):
+        _fail(f"{path}.name", name, ALGO_NAME_RULE.describe(str, nullable=False))
+    return schemas()[name]
 
 
 def _check_fields(node: Any, schema: type, path: str = "") -> None:
@@ -603,19 +441,18 @@ def _check_fields(node: Any, schema: type, path: str = "") -> None:
         key = f"{path}.{name}" if path else name
         value = _get(node, path, name)
         if "schema" in declared.metadata:  # a schema chosen by the value (algo)
-            _check_fields(value, declared.metadata["schema"](value), key)
+            _check_fields(value, declared.metadata["schema"](value, key), key)
             continue
         if dataclasses.is_dataclass(hints[name]):
             _check_fields(value, hints[name], key)
             continue
-        rule = _rule_of(schema, name)
+        rule = rule_of(schema, name)
         if rule is None:
             raise TypeError(f"{schema.__name__}.{name} declares no Rule (use setting(...))")
-        kind, nullable = _type_of(hints[name])
+        kind, nullable = type_of(hints[name])
         if not rule.admits(value, kind, nullable):
-            shown = list(value) if typing.get_origin(kind) is list and _is_list(value) else value
+            shown = list(value) if typing.get_origin(kind) is list and is_list(value) else value
             _fail(key, shown, rule.describe(kind, nullable))
-    # After the fields: an unknown algo.name picks the base schema, and says so itself first.
     _refuse_unknown_keys(node, schema, path)
 
 
@@ -680,8 +517,6 @@ def _learning_has_frames(cfg: Any) -> None:
 
 
 def _env_name_is_known(cfg: Any) -> None:
-    from torchrl_cdpp.app.envs import check_env_name
-
     try:
         check_env_name(cfg.env.name, cfg.env.backend)  # looks the name up; builds nothing
     except ValueError as err:
@@ -768,7 +603,7 @@ def validate_config(cfg: Any) -> None:
         >>> validate_config(Config(algo=DDPGConfig(tau=0.0)))
         Traceback (most recent call last):
         ...
-        torchrl_cdpp.app.config.ConfigError: algo.tau=0.0 is invalid: must be in (0, 1]
+        torchrl_cdpp.app.settings.ConfigError: algo.tau=0.0 is invalid: must be in (0, 1]
     """
     _check_fields(cfg, Config)
     for rule in CROSS_FIELD_RULES:
@@ -792,7 +627,7 @@ def check_override_values(cfg: Any, overrides: Iterable[str]) -> None:
         >>> check_override_values(Config(compile=True), ["compile=2"])
         Traceback (most recent call last):
         ...
-        torchrl_cdpp.app.config.ConfigError: compile='2' is invalid: must be true or false
+        torchrl_cdpp.app.settings.ConfigError: compile='2' is invalid: must be true or false
     """
     for override in overrides:
         key, sep, text = override.partition("=")
@@ -823,18 +658,14 @@ def check_algo_choice(cfg: Any, choice: str | None) -> None:
         >>> check_algo_choice(Config(algo=DDPGConfig()), "td3")
         Traceback (most recent call last):
         ...
-        torchrl_cdpp.app.config.ConfigError: algo.name='ddpg' is invalid: algo=td3 chose the td3 settings; choose algo=ddpg for ddpg instead
+        torchrl_cdpp.app.settings.ConfigError: algo.name='ddpg' is invalid: algo=td3 chose the td3 settings; choose algo=ddpg for ddpg instead
     """
     if not choice:
         return
-    from omegaconf import OmegaConf
-
     preset = config_dir() / "algo" / f"{choice}.yaml"
     if preset.is_file():
         expected = OmegaConf.load(preset).get("name")
     else:
-        from torchrl_cdpp.app.algorithms import names
-
         expected = choice if choice in names() else None
     name = cfg.algo.name
     if expected is not None and name != expected:
@@ -845,25 +676,36 @@ def check_algo_choice(cfg: Any, choice: str | None) -> None:
         )
 
 
-# Names that lived here before the algorithm registry (torchrl_cdpp.app.algorithms), kept
-# importable from this module for user code; the project's own code imports them from there.
+def config_with_current_defaults(saved: DictConfig | dict) -> DictConfig:
+    """A saved run config on today's schema: keys added since the run take their defaults.
+
+    Raises:
+        ConfigError: its ``algo.name`` is not a registered algorithm.
+    """
+    saved = OmegaConf.create(saved) if isinstance(saved, dict) else saved
+    name = OmegaConf.select(saved, "algo.name")
+    known = schemas()  # the algorithm registry's, by algo.name
+    if name not in known:
+        raise ConfigError(
+            f"algo.name={name!r} is invalid in the run's config.yaml: must be one of {sorted(known)}"
+        )
+    return OmegaConf.merge(OmegaConf.structured(Config(algo=known[name]())), saved)
+
+
+# Names that lived here before the algorithm registry (torchrl_cdpp.app.algorithms), imported
+# above and kept importable from this module for user code; the project's own code imports
+# them from there.
 _MOVED_TO_ALGORITHMS = (
-    "AlgoConfig",
-    "CDPPConfig",
-    "DDPGConfig",
-    "SACConfig",
-    "TD3Config",
-    "resolve_cdpp_temperatures",
+    AlgoConfig,
+    CDPPConfig,
+    DDPGConfig,
+    SACConfig,
+    TD3Config,
+    resolve_cdpp_temperatures,
 )
 
 
 def __getattr__(name: str) -> Any:
-    if name in _MOVED_TO_ALGORITHMS:
-        from torchrl_cdpp.app import algorithms
-
-        return getattr(algorithms, name)
     if name == "ALGO_SCHEMAS":  # the schemas by algo.name, as the registry has them now
-        from torchrl_cdpp.app.algorithms import schemas
-
         return schemas()
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

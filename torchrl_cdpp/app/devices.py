@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from torchrl_cdpp.app.config import ConfigError
+from torchrl_cdpp.app.settings import ConfigError
 
 __all__ = [
     "BF16_CPU_FLAGS",

@@ -19,6 +19,8 @@ import math
 import re
 from typing import TYPE_CHECKING
 
+from torchrl_cdpp.app.render import configure_gl_backend
+
 if TYPE_CHECKING:
     import torch
     from torchrl.envs import EnvBase, TransformedEnv
@@ -343,8 +345,6 @@ def make_env(
         )
     if from_pixels:
         # Must run before DM Control is first imported (check_env_name imports it).
-        from torchrl_cdpp.app.render import configure_gl_backend
-
         configure_gl_backend()
 
     resolved = check_env_name(name, backend)

@@ -13,8 +13,18 @@ import numpy as np
 import torch
 from omegaconf.errors import OmegaConfBaseException
 
+from torchrl_cdpp.app.agents import make_agent
 from torchrl_cdpp.app.checkpoint import CHECKPOINT_VERSION, CheckpointError, load_checkpoint
-from torchrl_cdpp.app.config import ConfigError, validate_evaluate_config
+from torchrl_cdpp.app.config import (
+    ConfigError,
+    config_with_current_defaults,
+    validate_evaluate_config,
+)
+from torchrl_cdpp.app.devices import resolve_device
+from torchrl_cdpp.app.envs import env_from_config
+from torchrl_cdpp.app.render import configure_gl_backend
+from torchrl_cdpp.app.rundir import agent_layout, check_agent_state, check_checkpoint
+from torchrl_cdpp.app.video import record_episode
 
 __all__ = ["evaluate", "evaluate_checkpoint", "main"]
 
@@ -47,12 +57,6 @@ def evaluate_checkpoint(
     video_path: str | Path | None = None,
 ) -> dict:
     """Returns ``{"returns": [...], "mean": m, "std": s, "frames": n, "video": path | None}``."""
-    from torchrl_cdpp.app.agents import make_agent
-    from torchrl_cdpp.app.devices import resolve_device
-    from torchrl_cdpp.app.envs import env_from_config
-    from torchrl_cdpp.app.launch import config_with_current_defaults
-    from torchrl_cdpp.app.rundir import agent_layout, check_agent_state, check_checkpoint
-
     path = Path(checkpoint_path)
     # The checks of a resume: entries, types, finite values, then the agent's shapes.
     state = check_checkpoint(load_checkpoint(path), path, CHECKPOINT_VERSION)
@@ -73,8 +77,6 @@ def evaluate_checkpoint(
     returns = evaluate(env, agent.eval_policy, episodes)
     video = None
     if video_path is not None:
-        from torchrl_cdpp.app.video import record_episode
-
         video = record_episode(cfg, agent.eval_policy, video_path, seed=seed)
     return {
         "returns": returns,
@@ -91,8 +93,6 @@ def main(cfg) -> dict:
     import os
 
     if cfg.video:
-        from torchrl_cdpp.app.render import configure_gl_backend
-
         if configure_gl_backend() is None:
             print(
                 "no video: no headless OpenGL backend (EGL or OSMesa) renders here", file=sys.stderr

@@ -10,16 +10,24 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
-from torchrl_cdpp.app.algorithms import resolve_defaults, schemas
+from torchrl_cdpp.app.algorithms import resolve_defaults
 from torchrl_cdpp.app.atomic import write_text
+from torchrl_cdpp.app.budget import check_budget
 from torchrl_cdpp.app.bufferdump import buffer_dir, check_writable
+from torchrl_cdpp.app.checkpoint import CheckpointError
 from torchrl_cdpp.app.config import (
     ConfigError,
     check_algo_choice,
     check_override_values,
+    config_with_current_defaults,
     validate_config,
 )
+from torchrl_cdpp.app.devices import resolve_device, resolve_mc_dtype
+from torchrl_cdpp.app.envs import task_sizes
+from torchrl_cdpp.app.faults import NonFiniteError
+from torchrl_cdpp.app.render import configure_gl_backend
 from torchrl_cdpp.app.rundir import check_run_path
+from torchrl_cdpp.app.trainer import train
 
 __all__ = [
     "RESUMABLE_KEYS",
@@ -43,20 +51,6 @@ RESUMABLE_KEYS = (
 
 def _override_keys(overrides: list[str]) -> list[str]:
     return [o.split("=", 1)[0].lstrip("+~") for o in overrides]
-
-
-def config_with_current_defaults(saved: DictConfig | dict) -> DictConfig:
-    """A saved run config on today's schema: keys added since the run take their defaults."""
-    from torchrl_cdpp.app.config import Config
-
-    saved = OmegaConf.create(saved) if isinstance(saved, dict) else saved
-    name = OmegaConf.select(saved, "algo.name")
-    known = schemas()  # the algorithm registry's, by algo.name
-    if name not in known:
-        raise ConfigError(
-            f"algo.name={name!r} is invalid in the run's config.yaml: must be one of {sorted(known)}"
-        )
-    return OmegaConf.merge(OmegaConf.structured(Config(algo=known[name]())), saved)
 
 
 def prepare_run(
@@ -157,9 +151,6 @@ def check_task_and_budget(cfg: DictConfig) -> None:
     Raises:
         ConfigError: naming ``env.name`` or the key that drives the estimate.
     """
-    from torchrl_cdpp.app.budget import check_budget
-    from torchrl_cdpp.app.envs import task_sizes
-
     try:
         n_obs, n_act = task_sizes(cfg.env.name, cfg.env.backend)
     except ConfigError:
@@ -182,8 +173,6 @@ def _resolve_auto_mc_dtype(cfg: DictConfig) -> None:
     """
     if OmegaConf.select(cfg, "algo.mc_dtype") != "auto":
         return
-    from torchrl_cdpp.app.devices import resolve_device, resolve_mc_dtype
-
     dtype = resolve_mc_dtype("auto", resolve_device(cfg.device), log=True)
     cfg.algo.mc_dtype = str(dtype).removeprefix("torch.")
 
@@ -194,8 +183,6 @@ def _quiet_simulators(video: bool) -> None:
     import os
 
     if video:
-        from torchrl_cdpp.app.render import configure_gl_backend
-
         configure_gl_backend()
     else:
         # No pixels needed: without this, dm_control tries GLFW and warns that no display exists.
@@ -206,10 +193,6 @@ def _quiet_simulators(video: bool) -> None:
 def main(cfg: DictConfig) -> dict:
     """Body of ``examples/cdpp.py``: prepare the run, then train. Bad input exits with code 2."""
     from hydra.core.hydra_config import HydraConfig
-
-    from torchrl_cdpp.app.checkpoint import CheckpointError
-    from torchrl_cdpp.app.faults import NonFiniteError
-    from torchrl_cdpp.app.trainer import train
 
     _quiet_simulators(video=bool(cfg.logger.video))
     hydra_cfg = HydraConfig.get()

@@ -20,6 +20,7 @@ import torch
 
 from torchrl_cdpp.app.atomic import write_text
 from torchrl_cdpp.app.checkpoint import CheckpointError
+from torchrl_cdpp.app.metrics import HEADER, MetricsWriter
 
 __all__ = [
     "check_agent_state",
@@ -299,8 +300,6 @@ def check_metrics(path: Path) -> list[list[str]]:
         CheckpointError: the file is unreadable, lacks the ``step,key,value`` header, or has a row
             whose step is not an integer.
     """
-    from torchrl_cdpp.app.metrics import HEADER
-
     if not path.exists():
         return []
     try:
@@ -324,8 +323,6 @@ def check_metrics(path: Path) -> list[list[str]]:
 
 def commit_resume(run_dir: Path, config_yaml: str, frames: int) -> None:
     """The resume's writes, once every check passed: metrics after ``frames`` dropped, config saved."""
-    from torchrl_cdpp.app.metrics import MetricsWriter
-
     MetricsWriter.truncate(run_dir / "metrics.csv", frames)
     write_text(run_dir / "config.yaml", config_yaml)
 

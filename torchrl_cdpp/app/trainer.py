@@ -15,6 +15,7 @@ from torchrl import timeit
 from torchrl_cdpp.app import steps
 from torchrl_cdpp.app.faults import GracefulStop
 from torchrl_cdpp.app.plots import plot_learning_curve
+from torchrl_cdpp.app.video import record_episode
 
 __all__ = ["train"]
 
@@ -72,8 +73,6 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
     finally:
         steps.close(run)
     if run.status == "finished" and cfg.logger.video:
-        from torchrl_cdpp.app.video import record_episode
-
         video = run.run_dir / "videos" / f"eval_{run.frames}.mp4"
         record_episode(cfg, run.agent.eval_policy, video)
     title = f"{cfg.algo.name} on {cfg.env.name}"

@@ -8,6 +8,8 @@ from pathlib import Path
 import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from torchrl_cdpp.app.envs import env_from_config
+
 __all__ = ["VideoUnavailable", "record_episode"]
 
 
@@ -25,8 +27,6 @@ def record_episode(
     video is optional and never fails a run.
     """
     import imageio.v2 as imageio
-
-    from torchrl_cdpp.app.envs import env_from_config
 
     try:
         env = env_from_config(cfg, cfg.seed if seed is None else seed, from_pixels=True)

@@ -7,8 +7,10 @@ defaults it resolves from the rest of the config. The networks, the update and t
 shared (:mod:`torchrl_cdpp.app.agents`). The registry, :mod:`torchrl_cdpp.app.algorithms`, maps
 ``algo.name`` to an :class:`Algorithm`.
 
-This module imports no specific algorithm, and ``config.py`` imports none: the schema of an
-``algo`` node is looked up in the registry, by name, when a config is validated.
+This module imports no specific algorithm and not the registry (which imports it): the names
+``algo.name`` allows are the registry's, and :mod:`torchrl_cdpp.app.config`, which imports the
+registry, checks them (:data:`~torchrl_cdpp.app.config.ALGO_NAME_RULE`) before it picks the
+schema of an ``algo`` node by that name.
 """
 
 from __future__ import annotations
@@ -23,25 +25,19 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.data import Bounded
 from torchrl.objectives import LossModule
 
-from torchrl_cdpp.app.config import MISSING, setting
 from torchrl_cdpp.app.networks import make_actor, make_critic
+from torchrl_cdpp.app.settings import MISSING, setting
 
 __all__ = ["AlgoConfig", "Algorithm", "ParamGroup"]
-
-
-def _registered_names() -> tuple[str, ...]:
-    from torchrl_cdpp.app.algorithms import names  # the registry imports this module
-
-    return names()
 
 
 @dataclass
 class AlgoConfig:
     """Settings shared by every algorithm; subclasses fill in the defaults."""
 
+    # Its allowed values are the registry's: the config checks them (ALGO_NAME_RULE).
     name: str = setting(
         MISSING,
-        choices=_registered_names,
         doc="the algorithm; it must be the one the algo= group chose (a preset's own name)",
     )
     gamma: float = setting(0.99, gt=0, le=1, doc="discount factor, in (0, 1]")

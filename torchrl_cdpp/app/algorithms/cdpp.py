@@ -11,8 +11,9 @@ from torchrl.objectives import LossModule
 
 from torchrl_cdpp import BoltzmannSamplingActor, CDPPLoss
 from torchrl_cdpp.app.algorithms.base import AlgoConfig, Algorithm
-from torchrl_cdpp.app.config import setting
 from torchrl_cdpp.app.devices import resolve_mc_dtype
+from torchrl_cdpp.app.envs import check_env_name
+from torchrl_cdpp.app.settings import setting
 from torchrl_cdpp.operators import OPERATORS as _OPERATOR_FUNCTIONS
 from torchrl_cdpp.temperature import (
     AUTO,
@@ -148,8 +149,6 @@ def resolve_cdpp_temperatures(cfg: Any) -> None:
     algo = cfg.algo
     if algo.eta is not None and algo.beta is not None:
         return
-    from torchrl_cdpp.app.envs import check_env_name
-
     dm_control = check_env_name(cfg.env.name, cfg.env.backend) == "dm_control"
     if algo.eta is None:
         algo.eta = AUTO if dm_control else PAPER_ETA

@@ -9,7 +9,7 @@ from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import DDPGLoss, LossModule
 
 from torchrl_cdpp.app.algorithms.base import AlgoConfig, Algorithm
-from torchrl_cdpp.app.config import setting
+from torchrl_cdpp.app.settings import setting
 
 __all__ = ["DDPG", "DDPGConfig", "MAX_NOISE_STD", "gaussian_exploration"]
 

@@ -8,8 +8,8 @@ from torchrl.objectives import LossModule, SACLoss
 
 from torchrl_cdpp.app.algorithms.base import AlgoConfig, Algorithm, ParamGroup
 from torchrl_cdpp.app.algorithms.td3 import predict_first_q
-from torchrl_cdpp.app.config import setting
 from torchrl_cdpp.app.networks import make_stochastic_actor
+from torchrl_cdpp.app.settings import setting
 
 __all__ = ["SAC", "SACConfig"]
 

@@ -11,7 +11,7 @@ from torchrl.objectives import LossModule, TD3Loss
 
 from torchrl_cdpp.app.algorithms.base import Algorithm
 from torchrl_cdpp.app.algorithms.ddpg import MAX_NOISE_STD, DDPGConfig, gaussian_exploration
-from torchrl_cdpp.app.config import setting
+from torchrl_cdpp.app.settings import setting
 
 __all__ = ["TD3", "TD3Config"]
 
