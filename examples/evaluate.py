@@ -6,6 +6,7 @@ python examples/evaluate.py checkpoint=... episodes=10 video=true
 
 import hydra
 
+from torchrl_cdpp.app.cli import run_hydra
 from torchrl_cdpp.app.config import register_configs
 from torchrl_cdpp.app.evaluation import main as evaluate_main
 
@@ -18,4 +19,4 @@ def main(cfg) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_hydra(main)  # a bad command line: one error line, exit 2

@@ -174,3 +174,25 @@ def test_bad_command_lines_exit_2_on_one_line_before_any_work(tmp_path, override
     assert "Traceback" not in proc.stderr and "HYDRA_FULL_ERROR" not in proc.stderr
     assert not (run_dir / "metrics.csv").exists() and not (run_dir / "checkpoints").exists()
     assert not (run_dir / "config.yaml").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("overrides", "named"),
+    [
+        (["episodes=abc"], "episodes"),
+        (["checkpoint=missing.pt", "+extra_key=1"], "extra_key"),
+        ([], "checkpoint"),
+    ],
+)
+def test_evaluate_s_bad_command_lines_exit_2_on_one_line(tmp_path, overrides, named):
+    # examples/evaluate.py goes through the same run_hydra wrapper as examples/cdpp.py.
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+    env.pop("HYDRA_FULL_ERROR", None)
+    args = [sys.executable, str(ROOT / "examples" / "evaluate.py"), *overrides]
+    args += [f"hydra.run.dir={tmp_path / 'eval'}"]
+    proc = subprocess.run(args, capture_output=True, text=True, env=env, timeout=60, cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("error: ")]
+    assert len(errors) == 1 and named in errors[0], proc.stderr
+    assert "Traceback" not in proc.stderr and "HYDRA_FULL_ERROR" not in proc.stderr

@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import torch
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_cdpp.app.algorithms import (
@@ -483,8 +484,6 @@ def _cudagraphs_need_cuda(cfg: Any) -> None:
             "cudagraphs", cfg.cudagraphs, "needs a CUDA device (device='cuda', 'cuda:N' or 'auto')"
         )
     if cfg.device == "auto":
-        import torch  # only here: the schemas themselves need no torch
-
         if not torch.cuda.is_available():
             _fail(
                 "cudagraphs",
