@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 
 import torch
@@ -46,3 +47,68 @@ def test_an_unchanged_exploring_policy_has_no_shift():
     _, actions = policy_shift(policy, probe, None)
     assert policy_shift(policy, probe, actions)[0] == 0.0
     assert not torch.equal(policy(probe.clone())["action"], actions)  # exploring, it does move
+
+
+# -- the landscape probe: diag/action_grad_norm and diag/local_curvature ------------------------
+
+
+class _QuadraticPsi(torch.nn.Module):
+    """Psi(s, a) = -k ||a - c||^2: gradient -2k (a - c), and a known mean over noisy actions."""
+
+    def __init__(self, k: float, centre: torch.Tensor) -> None:
+        super().__init__()
+        self.k, self.centre = k, centre
+
+    def forward(self, obs, action):
+        return -self.k * (action - self.centre).pow(2).sum(-1, keepdim=True)
+
+
+def test_landscape_of_a_quadratic_critic_has_its_gradient_and_curvature():
+    from torchrl_cdpp.app.diagnostics import LANDSCAPE_NOISE_STD, action_landscape, landscape_noise
+
+    centre = torch.tensor([0.2, -0.1])
+    critic = TensorDictModule(
+        _QuadraticPsi(3.0, centre),
+        in_keys=["observation", "action"],
+        out_keys=["state_action_value"],
+    )
+    probe = TensorDict({"observation": torch.randn(4000, 3)}, [4000])
+    actions = torch.rand(4000, 2) * 0.6 - 0.3  # far from the bounds: no clamping
+    noise = landscape_noise(4000, 2, seed=1)
+    low, high = -torch.ones(2), torch.ones(2)
+    value = lambda td: critic(td)["state_action_value"].squeeze(-1)  # noqa: E731
+    grad_norm, curvature = action_landscape(value, probe, actions, noise, low, high)
+    expected_grad = float((2 * 3.0 * (actions - centre)).norm(dim=-1).mean())
+    assert math.isclose(grad_norm, expected_grad, rel_tol=1e-5)
+    # E[-k||a + e - c||^2] = -k||a - c||^2 - k * d * sigma^2, so the curvature is k * d * sigma^2.
+    assert math.isclose(curvature, 3.0 * 2 * LANDSCAPE_NOISE_STD**2, rel_tol=0.05)
+    # value_scale divides both.
+    halved = action_landscape(value, probe, actions, noise, low, high, value_scale=2.0)
+    assert math.isclose(halved[0], grad_norm / 2, rel_tol=1e-6)
+    assert math.isclose(halved[1], curvature / 2, rel_tol=1e-6)
+
+
+def test_every_algorithm_gives_the_landscape_probe_its_online_critic():
+    # The probe is the same for every arm of a suite: each registered algorithm's agent answers it,
+    # and no parameter's .grad is written by it.
+    from omegaconf import OmegaConf
+    from torchrl.data import Bounded
+
+    from torchrl_cdpp.app.agents import make_agent
+    from torchrl_cdpp.app.algorithms import names
+    from torchrl_cdpp.app.config import config_with_current_defaults
+    from torchrl_cdpp.app.diagnostics import action_landscape, landscape_noise
+
+    spec = Bounded(-torch.ones(2), torch.ones(2), (2,))
+    probe = TensorDict({"observation": torch.randn(32, 3)}, [32])
+    for name in names():
+        cfg = config_with_current_defaults(OmegaConf.create({"algo": {"name": name}}))
+        cfg.network.hidden_sizes = [16]
+        agent = make_agent(cfg, 3, spec, torch.device("cpu"))
+        _, actions = policy_shift(agent.eval_policy, probe, None)
+        value = functools.partial(agent.value_predictor, agent.loss)
+        result = action_landscape(
+            value, probe, actions, landscape_noise(32, 2, seed=0), spec.space.low, spec.space.high
+        )
+        assert all(math.isfinite(v) for v in result) and result[0] > 0, name
+        assert all(p.grad is None for p in agent.loss.parameters()), name

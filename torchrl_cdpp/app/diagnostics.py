@@ -26,6 +26,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -124,7 +125,7 @@ def landscape_noise(
 
 
 def action_landscape(
-    agent,
+    value: Callable[[TensorDictBase], torch.Tensor],
     probe: TensorDictBase,
     actions: torch.Tensor,
     noise: torch.Tensor,
@@ -132,31 +133,28 @@ def action_landscape(
     high: torch.Tensor,
     value_scale: float = 1.0,
 ) -> tuple[float, float]:
-    """``(action_grad_norm, local_curvature)`` of the online critic on the probe states.
+    """``(action_grad_norm, local_curvature)`` of a critic on the probe states.
 
-    ``action_grad_norm`` is the mean over the states of ``||dPsi/da||`` at ``a = mu(s)``;
-    ``local_curvature`` the mean of ``Psi(s, mu(s)) - mean_e Psi(s, clamp(mu(s) + e))`` over the
-    fixed draws ``noise`` (``[K, N, action_dim]``). Both are divided by ``value_scale``
-    (``env.reward_scale``), so that they are in the task's units like ``train/pred_value``.
-    The critic is the agent's ``value_predictor``, the online one (the first Q-network for TD3
-    and SAC), called directly for the gradient (``Agent.predict_value`` runs under no_grad). The
-    gradient is taken with :func:`torch.autograd.grad` on the action alone: no parameter's
-    ``.grad`` is touched.
+    ``value`` maps a TensorDict of ``observation`` and ``action`` to Psi, one value per row: the
+    app passes the agent's online critic (``Agent.value_predictor``; the first Q-network for TD3
+    and SAC). ``action_grad_norm`` is the mean over the states of ``||dPsi/da||`` at
+    ``a = mu(s)`` (``actions``); ``local_curvature`` the mean of
+    ``Psi(s, mu(s)) - mean_e Psi(s, clamp(mu(s) + e))`` over the fixed draws ``noise``
+    (``[K, N, action_dim]``). Both are divided by ``value_scale`` (``env.reward_scale``), so that
+    they are in the task's units like ``train/pred_value``. The gradient is taken with
+    :func:`torch.autograd.grad` on the action alone: no parameter's ``.grad`` is touched.
     """
     obs = probe.get("observation")
     action = actions.detach().clone().requires_grad_(True)
     batch = obs.shape[:-1]
     with torch.enable_grad():
-        td = TensorDict({"observation": obs, "action": action}, batch)
-        psi = agent.value_predictor(agent.loss, td)
+        psi = value(TensorDict({"observation": obs, "action": action}, batch))
         (grad,) = torch.autograd.grad(psi.sum(), action)
     with torch.no_grad():
         draws = noise.shape[0]
         perturbed = (action.detach().unsqueeze(0) + noise).clamp(low, high)
         states = obs.unsqueeze(0).expand(draws, *obs.shape)
-        noisy = agent.predict_value(
-            TensorDict({"observation": states, "action": perturbed}, [draws, *batch])
-        )
+        noisy = value(TensorDict({"observation": states, "action": perturbed}, [draws, *batch]))
         curvature = psi.detach() - noisy.mean(0)
     return float(grad.norm(dim=-1).mean()) / value_scale, float(curvature.mean()) / value_scale
 

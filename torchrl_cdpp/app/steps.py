@@ -10,6 +10,7 @@ The order of the work, and so of the random numbers drawn, is the one a run has 
 
 from __future__ import annotations
 
+import functools
 import math
 import sys
 import time
@@ -420,7 +421,7 @@ def evaluate(run: Run) -> dict:
             run.probe_noise = landscape_noise(num_states, action_dim, cfg.seed, run.device)
         low, high = action_bounds(run.eval_env.action_spec)
         grad_norm, curvature = action_landscape(
-            run.agent,
+            functools.partial(run.agent.value_predictor, run.agent.loss),
             run.probe,
             run.probe_actions,
             run.probe_noise,
