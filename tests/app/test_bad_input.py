@@ -19,8 +19,10 @@ from torchrl_cdpp.app.config import (
     ConfigError,
     NetworkConfig,
     OptimConfig,
+    ReplayBufferConfig,
     check_algo_choice,
     check_override_values,
+    updates_in_run,
     validate_config,
 )
 from torchrl_cdpp.app.envs import check_gym_spaces
@@ -119,6 +121,96 @@ def test_a_run_without_updates_is_refused(collector, utd, message) -> None:
     cfg = Config(algo=DDPGConfig(), collector=collector, optim=OptimConfig(utd_ratio=utd))
     with pytest.raises(ConfigError, match=message):
         validate_config(cfg)
+
+
+def _counted(total, random_frames, per_batch, utd=1.0, batch_size=64, size=1_000_000):
+    return Config(
+        algo=DDPGConfig(),
+        collector=CollectorConfig(
+            total_frames=total, init_random_frames=random_frames, frames_per_batch=per_batch
+        ),
+        optim=OptimConfig(utd_ratio=utd, batch_size=batch_size),
+        replay_buffer=ReplayBufferConfig(size=size),
+    )
+
+
+@pytest.mark.parametrize(
+    ("args", "updates"),
+    [
+        ((200, 100, 100), 100),  # ran at 1489f27 with num_updates=100
+        ((2000, 1900, 100), 100),
+        ((1000, 0, 1000), 1000),
+        ((200, 100, 100, 0.01), 1),
+        ((250, 100, 100), 200),  # the collector rounds 250 up to three batches
+        ((200, 0, 50, 0.3, 120), 30),  # the buffer holds 120 from the third batch on
+        ((200, 199, 100), 100),
+        ((200, 200 - 1, 200), 200),
+    ],
+)
+def test_a_run_with_updates_is_accepted_and_counted(args, updates) -> None:
+    cfg = _counted(*args)
+    validate_config(cfg)
+    assert updates_in_run(cfg, at_least=10**9) == updates
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        # 10 batches owing 0.1 update each sum to 0.9999999999999999 in the loop: none runs.
+        ((10, 0, 1, 0.1, 1), "^optim.utd_ratio=0.1 is invalid: gives no gradient update"),
+        ((200, 100, 100, 0.0099), "^optim.utd_ratio=0.0099 is invalid: .*init_random_frames=100"),
+        ((200, 0, 100, 1.0, 256), "^optim.batch_size=256 is invalid: the replay buffer never"),
+    ],
+)
+def test_a_run_without_updates_names_the_deciding_key(args, message) -> None:
+    cfg = _counted(*args)
+    assert updates_in_run(cfg) == 0
+    with pytest.raises(ConfigError, match=message):
+        validate_config(cfg)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        # The boundary the old rule refused: one batch after the random ones.
+        ["collector.total_frames=200", "collector.init_random_frames=100"],
+        # Learning waits for the buffer to hold a batch of 120; 0.3 updates a frame.
+        [
+            "collector.total_frames=200",
+            "collector.init_random_frames=0",
+            "collector.frames_per_batch=50",
+            "optim.batch_size=120",
+            "optim.utd_ratio=0.3",
+        ],
+    ],
+    ids=["one learned batch", "waits for a batch"],
+)
+def test_the_counted_updates_are_the_runs(tmp_path, overrides):
+    from omegaconf import OmegaConf
+
+    from torchrl_cdpp.app.checkpoint import load_checkpoint
+
+    run_dir = tmp_path / "run"
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "WANDB_MODE": "offline"}
+    args = [
+        sys.executable,
+        str(ROOT / "examples" / "cdpp.py"),
+        "env=Pendulum-v1",
+        "algo=ddpg",
+        "network.hidden_sizes=[16]",
+        "collector.frames_per_batch=100",
+        "logger.eval_iter=1000",
+        "logger.eval_episodes=1",
+        "env.max_episode_steps=100",
+        f"hydra.run.dir={run_dir}",
+        *overrides,
+    ]
+    proc = subprocess.run(args, capture_output=True, text=True, env=env, timeout=240, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    made = load_checkpoint(run_dir / "checkpoints" / "last.pt")["agent"]["num_updates"]
+    cfg = OmegaConf.load(run_dir / "config.yaml")
+    assert made > 0 and updates_in_run(cfg, at_least=10**9) == made
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="device=auto resolves to CUDA here")

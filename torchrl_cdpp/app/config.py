@@ -492,9 +492,50 @@ def _cudagraphs_need_cuda(cfg: Any) -> None:
             )
 
 
+def learns_from_batch(frames: int, learning_starts: int, buffered: int, batch_size: int) -> bool:
+    """Whether a stored batch is learned from: ``frames`` past ``learning_starts``, a batch buffered.
+
+    The condition of :func:`torchrl_cdpp.app.steps.update`, checked once the batch that brought
+    the frame counter to ``frames`` (and the buffer to ``buffered`` transitions) is stored.
+    """
+    return frames > learning_starts and buffered >= batch_size
+
+
+def updates_in_run(cfg: Any, *, at_least: int = 1) -> int:
+    """The gradient updates a fresh run of ``cfg`` makes, counted up to ``at_least``.
+
+    Mirrors the loop: batches of ``collector.frames_per_batch`` until ``collector.total_frames``
+    (the collector rounds the total up to whole batches), each stored before
+    :func:`learns_from_batch` decides, and ``optim.utd_ratio`` updates owed per frame of a
+    learned-from batch, the fraction carried to the next one. The count stops at ``at_least``.
+    """
+    collector, optim = cfg.collector, cfg.optim
+    per_batch, batch_size = collector.frames_per_batch, optim.batch_size
+    if batch_size > cfg.replay_buffer.size:  # the buffer never holds a batch
+        return 0
+    batches = -(-collector.total_frames // per_batch)
+    # Frames and buffer only grow, so the batches learned from are the last ones, from the
+    # first past both thresholds of learns_from_batch.
+    first = max(collector.init_random_frames // per_batch + 1, -(-batch_size // per_batch))
+    owed_per_batch = optim.utd_ratio * per_batch
+    count = batches - first + 1
+    if count <= 0:
+        return 0
+    if count > 1_000_000:  # the float sum's rounding is then far below one update
+        return min(int(owed_per_batch * count), at_least)
+    # The float sum the loop accumulates: 10 batches owing 0.1 each make 0.9999999999999999.
+    pending, updates = 0.0, 0
+    for _ in range(count):
+        pending += owed_per_batch
+        updates, pending = updates + int(pending), pending % 1
+        if updates >= at_least:
+            break
+    return updates
+
+
 def _learning_has_frames(cfg: Any) -> None:
     """A run must make at least one gradient update: a run without one is refused by name."""
-    collector = cfg.collector
+    collector, optim = cfg.collector, cfg.optim
     total, random_frames = collector.total_frames, collector.init_random_frames
     if random_frames >= total:
         _fail(
@@ -502,17 +543,26 @@ def _learning_has_frames(cfg: Any) -> None:
             random_frames,
             f"must be < collector.total_frames={total}: the run would end before learning starts",
         )
-    # Learning starts after init_random_frames and once the buffer holds a batch; the updates
-    # are utd_ratio per frame collected from then on.
-    learning_frames = total - max(random_frames, cfg.optim.batch_size) - collector.frames_per_batch
-    if cfg.optim.utd_ratio * max(learning_frames, 0) < 1:
+    if updates_in_run(cfg) >= 1 or optim.batch_size > cfg.replay_buffer.size:
+        return  # (a batch larger than the buffer is refused by _batch_fits_the_buffer)
+    per_batch = collector.frames_per_batch
+    collected = -(-total // per_batch) * per_batch
+    if collected < optim.batch_size:
         _fail(
-            "optim.utd_ratio",
-            cfg.optim.utd_ratio,
-            f"gives no gradient update in the run: about {max(learning_frames, 0)} frames are "
-            "collected after learning starts (collector.total_frames - "
-            "collector.init_random_frames - collector.frames_per_batch)",
+            "optim.batch_size",
+            optim.batch_size,
+            f"the replay buffer never holds one batch: the run collects {collected} frames "
+            f"(collector.total_frames={total} in batches of collector.frames_per_batch="
+            f"{per_batch}), so it makes no gradient update",
         )
+    _fail(
+        "optim.utd_ratio",
+        optim.utd_ratio,
+        f"gives no gradient update in the run: updates are owed for each batch of "
+        f"collector.frames_per_batch={per_batch} collected after collector.init_random_frames="
+        f"{random_frames} once the buffer holds optim.batch_size={optim.batch_size}, up to "
+        f"collector.total_frames={total}, and those come to less than one",
+    )
 
 
 def _env_name_is_known(cfg: Any) -> None:

@@ -37,6 +37,7 @@ from torchrl_cdpp.app.checkpoint import (
     set_rng_state,
 )
 from torchrl_cdpp.app.collectors import make_collector
+from torchrl_cdpp.app.config import learns_from_batch
 from torchrl_cdpp.app.devices import resolve_device, seed_everything
 from torchrl_cdpp.app.diagnostics import (
     InertMechanismWarning,
@@ -323,7 +324,7 @@ def update(run: Run, batch: Batch) -> dict:
         train_log["train/return"] = returns.mean()
     if batch.sampling_entropy is not None:
         train_log["train/sampling_entropy"] = batch.sampling_entropy
-    if run.frames > run.learning_starts and len(run.buffer) >= cfg.optim.batch_size:
+    if learns_from_batch(run.frames, run.learning_starts, len(run.buffer), cfg.optim.batch_size):
         run.pending_updates += cfg.optim.utd_ratio * batch.data.numel()
         n_updates, run.pending_updates = int(run.pending_updates), run.pending_updates % 1
         losses = []
