@@ -8,6 +8,7 @@ line, exit 2, and leaves the run directory byte-identical.
 
 from __future__ import annotations
 
+import json
 import os
 import pickle
 import resource
@@ -73,6 +74,14 @@ def _filled(rows: int) -> TensorDictReplayBuffer:
     return buffer
 
 
+#: What _filled stores per row (TensorDictReplayBuffer adds the index).
+LAYOUT = {
+    ("observation",): (torch.float32, (3,)),
+    ("next", "reward"): (torch.float32, (1,)),
+    ("index",): (torch.int64, ()),
+}
+
+
 @pytest.mark.parametrize("rows", [30, 70])  # part-filled; wrapped around (cursor 20)
 def test_the_dump_restores_the_buffer_that_torchrl_loads_restored(tmp_path, rows):
     buffer = _filled(rows)
@@ -83,7 +92,7 @@ def test_the_dump_restores_the_buffer_that_torchrl_loads_restored(tmp_path, rows
     assert check_dump(tmp_path / "ours", rows) is None
     assert not list((tmp_path / "ours").rglob("*.pkl"))
     ours = _buffer()
-    load_buffer(ours, tmp_path / "ours")
+    load_buffer(ours, tmp_path / "ours", LAYOUT)
     assert len(ours) == len(theirs) == min(rows, 50)
     assert ours.writer.state_dict() == theirs.writer.state_dict()
     n = len(ours)
@@ -112,8 +121,78 @@ def test_a_pickle_planted_as_the_dumps_tensors_does_not_execute(tmp_path):
     torch.save({"0": Payload(marker)}, tmp_path / "buffer" / "tensors.pt")
     assert check_dump(tmp_path / "buffer", 30) is None  # the JSON is fine: the load refuses
     with pytest.raises(CheckpointError, match=r"tensors\.pt.*refused"):
-        load_buffer(_buffer(), tmp_path / "buffer")
+        load_buffer(_buffer(), tmp_path / "buffer", LAYOUT)
     assert not marker.exists()
+
+
+def _tensor_of(directory: Path, key: list[str]) -> str:
+    meta = json.loads((directory / "buffer.json").read_text())
+    return str(meta["keys"].index(key))
+
+
+def _rewrite_tensor(directory: Path, key: list[str], edit) -> None:
+    path = directory / "tensors.pt"
+    tensors = torch.load(path, weights_only=True)
+    name = _tensor_of(directory, key)
+    tensors[name] = edit(tensors[name])
+    torch.save(tensors, path)
+
+
+def _rename_key(directory: Path, old: list[str], new: list[str]) -> None:
+    path = directory / "buffer.json"
+    meta = json.loads(path.read_text())
+    meta["keys"][meta["keys"].index(old)] = new
+    path.write_text(json.dumps(meta))
+
+
+def _wider(t: torch.Tensor) -> torch.Tensor:
+    return torch.zeros(t.shape[0], 5, dtype=t.dtype)
+
+
+def _nan_in_row_0(t: torch.Tensor) -> torch.Tensor:
+    t = t.clone()
+    t[0] = float("nan")
+    return t
+
+
+DAMAGED_DUMPS = {
+    "a wider observation": (
+        lambda d: _rewrite_tensor(d, ["observation"], _wider),
+        r"entry observation is torch.float32 of shape \(5,\) per row, the run stores .*\(3,\)",
+    ),
+    "an int observation": (
+        lambda d: _rewrite_tensor(d, ["observation"], lambda t: t.long()),
+        "entry observation is torch.int64",
+    ),
+    "a renamed key": (
+        lambda d: _rename_key(d, ["observation"], ["obs"]),
+        r"missing \['observation'\], not stored by this run \['obs'\]",
+    ),
+    "NaN rewards": (
+        lambda d: _rewrite_tensor(d, ["next", "reward"], _nan_in_row_0),
+        "entry next/reward holds NaN or infinite values",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", list(DAMAGED_DUMPS))
+def test_a_dump_unlike_the_runs_buffer_is_refused_by_entry(tmp_path, case):
+    damage, message = DAMAGED_DUMPS[case]
+    save_buffer(_filled(30), tmp_path / "buffer", frames=30)
+    damage(tmp_path / "buffer")
+    with pytest.raises(CheckpointError, match=message) as err:
+        load_buffer(_buffer(), tmp_path / "buffer", LAYOUT)
+    assert "tensors.pt" in str(err.value) and "\n" not in str(err.value)
+
+
+def test_nan_beyond_the_filled_rows_is_no_reason_to_refuse(tmp_path):
+    save_buffer(_filled(30), tmp_path / "buffer", frames=30)
+    _rewrite_tensor(
+        tmp_path / "buffer",
+        ["next", "reward"],
+        lambda t: t.index_fill(0, torch.tensor([40]), float("nan")),
+    )
+    load_buffer(_buffer(), tmp_path / "buffer", LAYOUT)
 
 
 def test_a_dump_of_another_frame_is_a_refill_note(tmp_path):
@@ -391,6 +470,19 @@ RESUME_CASES = {
     "pickle as the dump's tensors": (
         _plant("checkpoints/buffer/tensors.pt", "torch"),
         "tensors.pt",
+    ),
+    # A dump unlike what the run stores (each names tensors.pt and the entry).
+    "a dump with a wider observation": (
+        lambda d: _rewrite_tensor(d / "checkpoints" / "buffer", ["observation"], _wider),
+        "entry observation is torch.float32 of shape (5,)",
+    ),
+    "a dump with a renamed key": (
+        lambda d: _rename_key(d / "checkpoints" / "buffer", ["observation"], ["obs"]),
+        "not stored by this run ['obs']",
+    ),
+    "a dump with NaN rewards": (
+        lambda d: _rewrite_tensor(d / "checkpoints" / "buffer", ["next", "reward"], _nan_in_row_0),
+        "entry next/reward holds NaN",
     ),
     "pickle as the dump's JSON": (
         _plant("checkpoints/buffer/buffer.json", "pickle"),

@@ -184,15 +184,27 @@ def _read_meta(directory: Path) -> dict:
     return meta
 
 
-def load_buffer(buffer: TensorDictReplayBuffer, directory: Path) -> None:
+#: What one stored transition holds: each entry's key path, dtype and shape after the batch
+#: dimension.
+Layout = dict[tuple[str, ...], tuple[torch.dtype, tuple[int, ...]]]
+
+#: The entries the collector and the replay buffer add to the env's and the policy's.
+STORED_EXTRAS: Layout = {
+    ("collector", "traj_ids"): (torch.int64, ()),
+    ("index",): (torch.int64, ()),  # TensorDictReplayBuffer writes each row's index
+}
+
+
+def load_buffer(buffer: TensorDictReplayBuffer, directory: Path, layout: Layout) -> None:
     """Restores ``buffer`` from the dump in ``directory`` (checked by :func:`check_dump` first).
 
     The storage gets the dump's tensors and length, the writer its cursor and write count: the
-    buffer samples as the one that was dumped.
+    buffer samples as the one that was dumped. ``layout`` is what the run stores per
+    transition; the dump must hold exactly those entries, and finite floats in its filled rows.
 
     Raises:
         CheckpointError: the tensors are unreadable, hold pickled objects, or do not match
-            ``buffer.json`` or the buffer's capacity.
+            ``buffer.json``, the buffer's capacity or ``layout``, or hold NaN or infinity.
     """
     meta = _read_meta(directory)
     path = directory / _TENSORS
@@ -226,6 +238,7 @@ def load_buffer(buffer: TensorDictReplayBuffer, directory: Path) -> None:
             raise refuse(f"tensor {name} must be a tensor of {meta['max_size']} rows")
     if not names:  # an empty buffer: nothing was ever written
         return
+    _check_layout(meta, tensors, layout, refuse)
     data = TensorDict(
         {tuple(key): tensors[name] for key, name in zip(meta["keys"], names, strict=True)},
         batch_size=[meta["max_size"]],
@@ -234,3 +247,25 @@ def load_buffer(buffer: TensorDictReplayBuffer, directory: Path) -> None:
         {"_storage": data.to(storage.device).state_dict(), "initialized": True, "_len": meta["len"]}
     )
     buffer.writer.load_state_dict({"_cursor": meta["cursor"], "_write_count": meta["write_count"]})
+
+
+def _check_layout(meta: dict, tensors: dict, layout: Layout, refuse) -> None:
+    """The dump's entries against ``layout``: the same keys, dtypes, trailing shapes; finite."""
+    dumped = {tuple(key): tensors[str(i)] for i, key in enumerate(meta["keys"])}
+    missing = sorted("/".join(k) for k in layout if k not in dumped)
+    extra = sorted("/".join(k) for k in dumped if k not in layout)
+    if missing or extra:
+        raise refuse(
+            f"its entries in {_META} are not the run's: missing {missing or 'none'}, "
+            f"not stored by this run {extra or 'none'}"
+        )
+    for key, value in dumped.items():
+        dtype, shape = layout[key]
+        if value.dtype != dtype or tuple(value.shape[1:]) != shape:
+            raise refuse(
+                f"entry {'/'.join(key)} is {value.dtype} of shape {tuple(value.shape[1:])} per "
+                f"row, the run stores {dtype} of shape {shape}"
+            )
+        # Rows [0, len) are the written ones, wrapped or not.
+        if value.is_floating_point() and not torch.isfinite(value[: meta["len"]]).all():
+            raise refuse(f"entry {'/'.join(key)} holds NaN or infinite values")

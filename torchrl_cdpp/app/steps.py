@@ -28,7 +28,14 @@ from torchrl.envs import EnvBase, RewardScaling
 
 from torchrl_cdpp.app import evaluation
 from torchrl_cdpp.app.agents import Agent, make_agent
-from torchrl_cdpp.app.bufferdump import buffer_dir, check_dump, load_buffer, save_buffer
+from torchrl_cdpp.app.bufferdump import (
+    STORED_EXTRAS,
+    Layout,
+    buffer_dir,
+    check_dump,
+    load_buffer,
+    save_buffer,
+)
 from torchrl_cdpp.app.checkpoint import (
     CHECKPOINT_VERSION,
     load_checkpoint,
@@ -78,6 +85,7 @@ __all__ = [
     "restore",
     "save",
     "say",
+    "stored_layout",
     "update",
 ]
 
@@ -185,7 +193,7 @@ def restore(cfg, run_dir: Path, config_dict: dict) -> Run:
         )
         check_agent_state(agent_layout(agent), checkpoint["agent"], run.ckpt_path, hint)
         if missing is None:
-            load_buffer(run.buffer, run.buffer_dir)
+            load_buffer(run.buffer, run.buffer_dir, stored_layout(eval_env, agent, device))
         commit_resume(run_dir, OmegaConf.to_yaml(cfg, resolve=True), checkpoint["frames"])
         _load(run, checkpoint, missing)
     if cfg.compile:
@@ -206,6 +214,25 @@ def restore(cfg, run_dir: Path, config_dict: dict) -> Run:
     run.tic_frames = run.frames
     run.bar = _progress_bar(run)
     return run
+
+
+def stored_layout(env: EnvBase, agent: Agent, device: torch.device) -> Layout:
+    """What the run stores per transition: the env's entries, the policy's, the collector's.
+
+    One forward of the exploration policy on the env's fake data, with the RNG states put back
+    after it, so that the run draws the random numbers it would without it.
+    """
+    devices = [device] if device.type == "cuda" else []
+    with torch.random.fork_rng(devices=devices), torch.no_grad():
+        data = agent.exploration_policy(env.fake_tensordict().to(device))
+    key = agent.sampling_entropy_key  # taken out of the data before it is stored (collect)
+    if key is not None and key in data.keys():
+        data = data.exclude(key)
+    layout = {
+        (k,) if isinstance(k, str) else tuple(k): (v.dtype, tuple(v.shape))
+        for k, v in data.items(include_nested=True, leaves_only=True)
+    }
+    return {**layout, **STORED_EXTRAS}
 
 
 def _check_resume(cfg, run_dir: Path) -> tuple[dict, str | None]:
