@@ -41,6 +41,7 @@ from torchrl_cdpp.app.rundir import (
     check_agent_state,
     check_checkpoint,
     check_metrics,
+    check_run_path,
 )
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -212,6 +213,40 @@ def test_a_buffer_dir_that_is_a_users_file_or_folder_is_never_displaced(tmp_path
     with pytest.raises(CheckpointError, match="holds files other than a buffer dump"):
         check_writable(tmp_path / "folder", "checkpoint.buffer_dir")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["folder", "notes.txt"]
+
+
+def test_a_dump_left_as_old_or_tmp_by_a_crash_does_not_block_saving(tmp_path):
+    directory = tmp_path / "buffer"
+    save_buffer(_filled(30), directory, frames=30)
+    shutil.copytree(directory, tmp_path / "buffer.old")  # a crash between the two renames
+    (tmp_path / "buffer.tmp").mkdir()  # a crash while the tensors were written
+    (tmp_path / "buffer.tmp" / "tensors.pt").write_bytes(b"partial")
+    (tmp_path / "buffer.tmp" / f".tensors.pt.tmp-{os.getpid()}").write_bytes(b"partial")
+    save_buffer(_filled(40), directory, frames=40)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["buffer"]
+    assert check_dump(directory, 40) is None
+    save_buffer(_filled(50), directory, frames=50)  # and every later one
+    assert check_dump(directory, 50) is None
+
+
+@pytest.mark.parametrize("side", ["buffer.old", "buffer.tmp"])
+def test_a_users_folder_named_like_the_dumps_side_is_never_deleted(tmp_path, side):
+    (tmp_path / side).mkdir()
+    (tmp_path / side / "thesis.tex").write_text("mine")
+    message = f"saving uses '{tmp_path / side}', which exists and is not a buffer dump"
+    with pytest.raises(CheckpointError, match=message):
+        check_writable(tmp_path / "buffer", "checkpoint.buffer_dir")
+    with pytest.raises(CheckpointError, match=message):
+        save_buffer(_filled(30), tmp_path / "buffer", frames=30)
+    assert (tmp_path / side / "thesis.tex").read_text() == "mine"
+    assert not (tmp_path / "buffer").exists()
+
+
+def test_a_path_where_no_file_can_be_created_is_refused_though_root_may_access_it():
+    with pytest.raises(CheckpointError, match=r"^checkpoint\.buffer_dir='/proc/xyz/buf' is inv"):
+        check_writable(Path("/proc/xyz/buf"), "checkpoint.buffer_dir")
+    with pytest.raises(CheckpointError, match=r"^hydra\.run\.dir='/proc/xyz/run' is invalid: a f"):
+        check_run_path(Path("/proc/xyz/run"), "hydra.run.dir")
 
 
 # ------------------------------------------------------------ the checkpoint checks (fast tier)
@@ -530,6 +565,22 @@ def test_a_buffer_dir_that_is_a_file_is_refused_before_the_run(tmp_path):
     )
     _one_named_line(proc, "checkpoint.buffer_dir")
     assert user_file.read_text() == "mine" and not (tmp_path / "notes.txt.old").exists()
+    assert not (run_dir / "metrics.csv").exists() and not (run_dir / "checkpoints").exists()
+
+
+@pytest.mark.slow
+def test_a_buffer_dir_where_nothing_can_be_written_is_refused_before_the_run(tmp_path):
+    run_dir = tmp_path / "run"
+    proc = _run(
+        TRAIN,
+        *SHORT,
+        "collector.total_frames=300",
+        "checkpoint.save_buffer=true",
+        "checkpoint.buffer_dir=/proc/xyz/buf",
+        f"hydra.run.dir={run_dir}",
+        cwd=tmp_path,
+    )
+    _one_named_line(proc, "checkpoint.buffer_dir='/proc/xyz/buf' is invalid")
     assert not (run_dir / "metrics.csv").exists() and not (run_dir / "checkpoints").exists()
 
 

@@ -7,11 +7,29 @@ that fails (a full disk, a size limit) leaves the previous file and removes the 
 from __future__ import annotations
 
 import os
+import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import IO
 
-__all__ = ["fsync_dir", "replace_file", "write_text"]
+__all__ = ["fsync_dir", "probe_writable", "replace_file", "write_text"]
+
+
+def probe_writable(path: str | os.PathLike) -> Path:
+    """The nearest existing folder of ``path`` (itself or an ancestor), proved writable.
+
+    By creating and removing a file in it: ``os.access`` says yes to root everywhere, /proc
+    included, where writing then fails.
+
+    Raises:
+        OSError: the file could not be created there (or the nearest existing entry is a file).
+    """
+    folder = Path(path)
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    with tempfile.NamedTemporaryFile(dir=folder, prefix=".write-probe-"):
+        pass
+    return folder
 
 
 def fsync_dir(directory: str | os.PathLike) -> None:

@@ -27,7 +27,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import TensorDictReplayBuffer
 
-from torchrl_cdpp.app.atomic import fsync_dir, replace_file, write_text
+from torchrl_cdpp.app.atomic import fsync_dir, probe_writable, replace_file, write_text
 from torchrl_cdpp.app.checkpoint import CheckpointError
 
 __all__ = [
@@ -56,10 +56,14 @@ def buffer_dir(cfg: Any, run_dir: Path) -> Path:
 
 
 def check_writable(directory: Path, key: str) -> None:
-    """Refuses a dump folder that would displace something that is not a dump.
+    """Refuses a dump folder that would displace something that is not a dump, or cannot be made.
+
+    The dump is written as ``<directory>.tmp`` and the previous one moved to ``<directory>.old``
+    (:func:`save_buffer`): those too must be new, empty or a dump's.
 
     Raises:
-        CheckpointError: ``directory`` is an existing file, or a folder holding other files.
+        CheckpointError: ``directory`` is an existing file, or a folder holding other files; a
+            file cannot be created beside it; its ``.tmp`` or ``.old`` is not a dump's.
     """
     if directory.exists() and not directory.is_dir():
         raise CheckpointError(
@@ -71,6 +75,41 @@ def check_writable(directory: Path, key: str) -> None:
             f"{key}={str(directory)!r} is invalid: it is a folder that holds files other than a "
             "buffer dump, which saving would replace; pick an empty or new folder"
         )
+    for side in _sides(directory):
+        if side.exists() and not _is_leftover(side):
+            raise CheckpointError(
+                f"{key}={str(directory)!r} is invalid: saving uses {str(side)!r}, which exists "
+                "and is not a buffer dump; move it away or pick another checkpoint.buffer_dir"
+            )
+    try:
+        probe_writable(directory.parent)  # the dump is made beside the folder, then renamed
+    except OSError as err:
+        raise CheckpointError(
+            f"{key}={str(directory)!r} is invalid: a file cannot be created there "
+            f"({type(err).__name__}: {err.strerror or err})"
+        ) from None
+
+
+def _sides(directory: Path) -> tuple[Path, Path]:
+    """The new dump while it is written, and the previous one while it is swapped out."""
+    return (
+        directory.with_name(directory.name + ".tmp"),
+        directory.with_name(directory.name + ".old"),
+    )
+
+
+def _is_leftover(path: Path) -> bool:
+    """A ``.tmp`` or ``.old`` folder that a save of ours left: a dump, part of one, or empty."""
+    if not path.is_dir():
+        return False
+    if _is_dump(path):
+        return True
+    # A save cut short holds the tensors, or replace_file's temporary of either file.
+    ours = (_META, _TENSORS)
+    return all(
+        p.is_file() and (p.name in ours or any(p.name.startswith(f".{n}.tmp-") for n in ours))
+        for p in path.iterdir()
+    )
 
 
 def _is_dump(directory: Path) -> bool:
@@ -104,10 +143,11 @@ def save_buffer(buffer: TensorDictReplayBuffer, directory: Path, frames: int) ->
         "write_count": int(writer["_write_count"]),
         "keys": [[key] if isinstance(key, str) else list(key) for key in keys],
     }
-    tmp = directory.with_name(directory.name + ".tmp")
-    old = directory.with_name(directory.name + ".old")
-    shutil.rmtree(tmp, ignore_errors=True)
+    tmp, old = _sides(directory)
     try:
+        for side in (tmp, old):  # leftovers of a save cut short (check_writable: they are ours)
+            if side.exists():
+                shutil.rmtree(side)
         tmp.mkdir(parents=True)
         # Whole tensors, on the CPU: the storage's capacity, as TorchRL's own dump holds it.
         replace_file(

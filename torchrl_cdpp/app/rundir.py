@@ -18,7 +18,7 @@ from typing import Any
 
 import torch
 
-from torchrl_cdpp.app.atomic import write_text
+from torchrl_cdpp.app.atomic import probe_writable, write_text
 from torchrl_cdpp.app.checkpoint import CheckpointError
 from torchrl_cdpp.app.metrics import HEADER, MetricsWriter
 
@@ -333,14 +333,14 @@ def check_run_path(path: Path, key: str) -> None:
     Raises:
         CheckpointError: naming ``key`` and ``path``.
     """
-    import os
-
     if path.exists() and not path.is_dir():
         raise CheckpointError(
             f"{key}={str(path)!r} is invalid: it is an existing file, not a folder"
         )
-    probe = path
-    while not probe.exists():
-        probe = probe.parent
-    if not os.access(probe, os.W_OK | os.X_OK):
-        raise CheckpointError(f"{key}={str(path)!r} is invalid: {probe} is not writable")
+    try:
+        probe_writable(path)
+    except OSError as err:
+        raise CheckpointError(
+            f"{key}={str(path)!r} is invalid: a file cannot be created there "
+            f"({type(err).__name__}: {err.strerror or err})"
+        ) from None
