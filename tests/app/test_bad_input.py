@@ -13,6 +13,7 @@ from gymnasium import spaces
 
 from torchrl_cdpp.app.algorithms import CDPPConfig, DDPGConfig, TD3Config
 from torchrl_cdpp.app.budget import check_budget, estimate
+from torchrl_cdpp.app.cli import run_hydra
 from torchrl_cdpp.app.config import (
     CollectorConfig,
     Config,
@@ -211,6 +212,37 @@ def test_the_counted_updates_are_the_runs(tmp_path, overrides):
     made = load_checkpoint(run_dir / "checkpoints" / "last.pt")["agent"]["num_updates"]
     cfg = OmegaConf.load(run_dir / "config.yaml")
     assert made > 0 and updates_in_run(cfg, at_least=10**9) == made
+
+
+@pytest.mark.parametrize("prefix", ["", "+", "++"])
+def test_a_run_dir_that_is_a_file_is_refused_before_hydra_creates_it(tmp_path, capsys, prefix):
+    user_file = tmp_path / "notes.txt"
+    user_file.write_text("mine")
+    called = []
+    argv = ["env=Pendulum-v1", f"{prefix}hydra.run.dir={user_file}"]
+    with pytest.raises(SystemExit) as exit_:
+        run_hydra(lambda: called.append(1), argv)
+    assert exit_.value.code == 2 and not called
+    err = capsys.readouterr().err
+    assert (
+        err
+        == f"error: hydra.run.dir={str(user_file)!r} is invalid: it is an existing file, not a folder\n"
+    )
+    assert user_file.read_text() == "mine"
+
+
+def test_a_run_dir_where_nothing_can_be_created_is_refused_before_hydra(capsys):
+    with pytest.raises(SystemExit):
+        run_hydra(lambda: pytest.fail("Hydra ran"), ["hydra.run.dir=/proc/xyz/run"])
+    assert capsys.readouterr().err.startswith("error: hydra.run.dir='/proc/xyz/run' is invalid")
+
+
+def test_a_good_or_interpolated_run_dir_reaches_hydra(tmp_path):
+    called = []
+    for run_dir in (tmp_path / "new" / "run", "outputs/${now:%H-%M-%S}"):
+        run_hydra(lambda: called.append(1), [f"hydra.run.dir={run_dir}"])
+    assert len(called) == 2
+    assert not (tmp_path / "new").exists()
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="device=auto resolves to CUDA here")

@@ -4,13 +4,20 @@ Hydra reports a composition error (a wrongly typed value, an unknown key) on sev
 and adds a note about ``HYDRA_FULL_ERROR``. :func:`run_hydra` lets such errors reach it and
 prints their message on one line that names the key; any other exception keeps its traceback.
 A user who sets ``HYDRA_FULL_ERROR`` gets Hydra's own report.
+
+Hydra creates ``hydra.run.dir`` before the app's ``main`` runs: a path there that is a file, or
+where nothing can be created, is refused first, by name.
 """
 
 from __future__ import annotations
 
 import os
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from torchrl_cdpp.app.checkpoint import CheckpointError
+from torchrl_cdpp.app.rundir import check_run_path
 
 __all__ = ["one_line_hydra_error", "run_hydra"]
 
@@ -46,11 +53,32 @@ def one_line_hydra_error(err: BaseException) -> str:
     return f"{key}: {message}" if key and key not in message else message
 
 
-def run_hydra(main: Callable[[], object]) -> None:
-    """Runs a ``hydra.main``-decorated ``main``; its composition errors exit 2 on one line."""
+def run_dir_override(argv: Sequence[str]) -> str | None:
+    """The last ``hydra.run.dir=`` of a command line (``+`` / ``++`` prefixed too), else None."""
+    found = None
+    for arg in argv:
+        key, sep, value = arg.lstrip("+").partition("=")
+        if sep and key == "hydra.run.dir":
+            found = value
+    return found
+
+
+def run_hydra(main: Callable[[], object], argv: Sequence[str] | None = None) -> None:
+    """Runs a ``hydra.main``-decorated ``main``; its composition errors exit 2 on one line.
+
+    ``argv``: the command line Hydra reads (default ``sys.argv[1:]``), whose ``hydra.run.dir``
+    is checked before Hydra creates it.
+    """
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
+    run_dir = run_dir_override(sys.argv[1:] if argv is None else argv)
+    if run_dir and "${" not in run_dir:  # an interpolation is Hydra's to resolve
+        try:
+            check_run_path(Path(run_dir).expanduser(), "hydra.run.dir")
+        except CheckpointError as err:
+            print(f"error: {err}", file=sys.stderr)
+            sys.exit(2)
     if os.environ.get("HYDRA_FULL_ERROR"):
         main()
         return
