@@ -245,6 +245,38 @@ def test_a_good_or_interpolated_run_dir_reaches_hydra(tmp_path):
     assert not (tmp_path / "new").exists()
 
 
+@pytest.mark.parametrize(
+    ("key", "value", "named"),
+    [
+        ("env.name", "CartPole-v1", r"CartPole-v1 has Discrete\(2\)"),
+        ("algo.policy_num_samples", -5, "algo.policy_num_samples=-5 is invalid"),
+        ("env.frame_skip", 0, "env.frame_skip=0 is invalid"),
+    ],
+)
+def test_a_checkpoint_s_config_is_checked_as_a_run_s(tmp_path, key, value, named) -> None:
+    from omegaconf import OmegaConf
+
+    from torchrl_cdpp.app.checkpoint import CheckpointError
+    from torchrl_cdpp.app.evaluation import checkpoint_config
+
+    config = OmegaConf.structured(Config(algo=CDPPConfig()))
+    assert checkpoint_config({"config": config}, tmp_path / "last.pt", "cpu").env.name
+    OmegaConf.update(config, key, value)
+    with pytest.raises(CheckpointError, match=f"last.pt'.*its 'config' is invalid: .*{named}"):
+        checkpoint_config({"config": OmegaConf.to_container(config)}, tmp_path / "last.pt", "cpu")
+
+
+def test_a_checkpoint_trained_with_cudagraphs_evaluates_on_the_cpu(tmp_path) -> None:
+    from omegaconf import OmegaConf
+
+    from torchrl_cdpp.app.evaluation import checkpoint_config
+
+    config = Config(algo=CDPPConfig(), device="cuda", compile=True, cudagraphs=True)
+    config = OmegaConf.to_container(OmegaConf.structured(config))
+    cfg = checkpoint_config({"config": config}, tmp_path / "last.pt", "cpu")
+    assert (cfg.device, cfg.compile, cfg.cudagraphs) == ("cpu", False, False)
+
+
 @pytest.mark.skipif(torch.cuda.is_available(), reason="device=auto resolves to CUDA here")
 def test_cudagraphs_with_auto_on_a_cpu_machine_is_refused() -> None:
     with pytest.raises(ConfigError, match="^cudagraphs=True is invalid: needs a CUDA device"):
@@ -306,6 +338,7 @@ def test_bad_command_lines_exit_2_on_one_line_before_any_work(tmp_path, override
     [
         (["episodes=abc"], "episodes"),
         (["checkpoint=missing.pt", "+extra_key=1"], "extra_key"),
+        (["checkpoint=missing.pt", "video=2"], "video='2' is invalid: must be true or false"),
         ([], "checkpoint"),
     ],
 )

@@ -29,6 +29,7 @@ from typing import Any
 
 from torchrl_cdpp.app.algorithms import get_algorithm, schemas
 from torchrl_cdpp.app.config import ConfigError, NetworkConfig, OptimConfig
+from torchrl_cdpp.app.envs import task_sizes
 
 __all__ = [
     "MAX_STEP_FLOP",
@@ -36,6 +37,7 @@ __all__ = [
     "Estimate",
     "available_memory",
     "check_budget",
+    "check_task_and_budget",
     "estimate",
 ]
 
@@ -213,3 +215,21 @@ def check_budget(
             f"beyond the ceiling of {MAX_STEP_FLOP:.0e} FLOP per step",
         )
     return cost
+
+
+def check_task_and_budget(cfg: Any) -> None:
+    """Refuses a task the app cannot train on, and a run beyond memory or the cost ceilings.
+
+    Reads the task's observation and action sizes from its library (no TorchRL env, network,
+    buffer or collector is built), then :func:`~torchrl_cdpp.app.budget.check_budget`.
+
+    Raises:
+        ConfigError: naming ``env.name`` or the key that drives the estimate.
+    """
+    try:
+        n_obs, n_act = task_sizes(cfg.env.name, cfg.env.backend)
+    except ConfigError:
+        raise
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+    check_budget(cfg, n_obs, n_act)

@@ -11,13 +11,17 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from omegaconf import DictConfig
 from omegaconf.errors import OmegaConfBaseException
 
 from torchrl_cdpp.app.agents import make_agent
+from torchrl_cdpp.app.budget import check_task_and_budget
 from torchrl_cdpp.app.checkpoint import CHECKPOINT_VERSION, CheckpointError, load_checkpoint
 from torchrl_cdpp.app.config import (
     ConfigError,
+    check_override_values,
     config_with_current_defaults,
+    validate_config,
     validate_evaluate_config,
 )
 from torchrl_cdpp.app.devices import resolve_device
@@ -26,7 +30,7 @@ from torchrl_cdpp.app.render import configure_gl_backend
 from torchrl_cdpp.app.rundir import agent_layout, check_agent_state, check_checkpoint
 from torchrl_cdpp.app.video import record_episode
 
-__all__ = ["evaluate", "evaluate_checkpoint", "main"]
+__all__ = ["checkpoint_config", "evaluate", "evaluate_checkpoint", "main"]
 
 
 @torch.no_grad()
@@ -48,6 +52,30 @@ def evaluate(
     return (returns, rollouts) if return_rollouts else returns
 
 
+def checkpoint_config(state: dict, path: Path, device: str) -> DictConfig:
+    """The config a checkpoint trained with, checked as a run's is before it starts.
+
+    On today's schema (an older checkpoint lacks the keys added since: they take their
+    defaults), with the evaluation's ``device`` and no compilation (what the evaluation runs
+    with), then :func:`~torchrl_cdpp.app.config.validate_config` and
+    :func:`~torchrl_cdpp.app.budget.check_task_and_budget`, as ``prepare_run`` does.
+
+    Raises:
+        CheckpointError: naming the checkpoint and the invalid key.
+    """
+    try:
+        cfg = config_with_current_defaults(state["config"])
+        cfg.device, cfg.compile, cfg.cudagraphs = device, False, False
+        validate_config(cfg)
+        check_task_and_budget(cfg)
+    except (ConfigError, OmegaConfBaseException) as err:
+        first = str(err).strip().splitlines()[0]
+        raise CheckpointError(
+            f"checkpoint {str(path)!r}: its 'config' is invalid: {first}"
+        ) from err
+    return cfg
+
+
 def evaluate_checkpoint(
     checkpoint_path: str | Path,
     *,
@@ -58,16 +86,8 @@ def evaluate_checkpoint(
 ) -> dict:
     """Returns ``{"returns": [...], "mean": m, "std": s, "frames": n, "video": path | None}``."""
     path = Path(checkpoint_path)
-    # The checks of a resume: entries, types, finite values, then the agent's shapes.
     state = check_checkpoint(load_checkpoint(path), path, CHECKPOINT_VERSION)
-    try:
-        # A checkpoint of an older version lacks the keys added since: they take their defaults.
-        cfg = config_with_current_defaults(state["config"])
-    except (ConfigError, OmegaConfBaseException) as err:
-        first = str(err).strip().splitlines()[0]
-        raise CheckpointError(
-            f"checkpoint {str(path)!r}: its 'config' is invalid: {first}"
-        ) from err
+    cfg = checkpoint_config(state, path, device)
     env = env_from_config(cfg, seed)
     n_obs = env.observation_spec["observation"].shape[-1]
     agent = make_agent(cfg, n_obs, env.action_spec, resolve_device(device))
@@ -100,7 +120,11 @@ def main(cfg) -> dict:
     else:
         os.environ.setdefault("MUJOCO_GL", "disable")
     logging.getLogger("absl").setLevel(logging.ERROR)
+    from hydra.core.hydra_config import HydraConfig
+
     try:
+        if HydraConfig.initialized():  # examples/evaluate.py: the command line's text
+            check_override_values(cfg, HydraConfig.get().overrides.task)
         validate_evaluate_config(cfg)
         ckpt = Path(cfg.checkpoint).expanduser().resolve()
         video_path = None

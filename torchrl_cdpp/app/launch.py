@@ -12,7 +12,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from torchrl_cdpp.app.algorithms import resolve_defaults
 from torchrl_cdpp.app.atomic import write_text
-from torchrl_cdpp.app.budget import check_budget
+from torchrl_cdpp.app.budget import check_task_and_budget
 from torchrl_cdpp.app.bufferdump import buffer_dir, check_writable
 from torchrl_cdpp.app.checkpoint import CheckpointError
 from torchrl_cdpp.app.config import (
@@ -23,7 +23,6 @@ from torchrl_cdpp.app.config import (
     validate_config,
 )
 from torchrl_cdpp.app.devices import resolve_device, resolve_mc_dtype
-from torchrl_cdpp.app.envs import task_sizes
 from torchrl_cdpp.app.faults import NonFiniteError
 from torchrl_cdpp.app.render import configure_gl_backend
 from torchrl_cdpp.app.rundir import check_run_path
@@ -140,24 +139,6 @@ def _load_saved_config(path: Path) -> DictConfig:
         first = str(err).strip().splitlines()[0]
         raise ConfigError(f"resume: {str(path)!r} is invalid: {first}") from err
     return saved
-
-
-def check_task_and_budget(cfg: DictConfig) -> None:
-    """Refuses a task the app cannot train on, and a run beyond memory or the cost ceilings.
-
-    Reads the task's observation and action sizes from its library (no TorchRL env, network,
-    buffer or collector is built), then :func:`~torchrl_cdpp.app.budget.check_budget`.
-
-    Raises:
-        ConfigError: naming ``env.name`` or the key that drives the estimate.
-    """
-    try:
-        n_obs, n_act = task_sizes(cfg.env.name, cfg.env.backend)
-    except ConfigError:
-        raise
-    except ValueError as err:
-        raise ConfigError(str(err)) from None
-    check_budget(cfg, n_obs, n_act)
 
 
 def _one_line(err: BaseException) -> str:
