@@ -40,6 +40,7 @@ from torchrl_cdpp.app.rundir import (
     agent_layout,
     check_agent_state,
     check_checkpoint,
+    check_counters,
     check_metrics,
     check_run_path,
 )
@@ -334,6 +335,27 @@ def test_a_damaged_checkpoint_is_refused_naming_the_entry(case, tmp_path):
     assert "last.pt" in str(err.value) and "\n" not in str(err.value)
 
 
+@pytest.mark.parametrize(
+    ("entry", "value", "message"),
+    [
+        ("frames", 2**70, r"frames=1180591620717411303424 is beyond what a run reaches"),
+        (
+            "pending_updates",
+            1e12,
+            r"pending_updates=1000000000000.0 is more than one batch owes .* 101\)",
+        ),
+    ],
+)
+def test_counters_beyond_what_a_run_reaches_are_refused(tmp_path, entry, value, message):
+    cfg = OmegaConf.structured(Config(algo=CDPPConfig()))  # utd_ratio 1, batches of 100
+    state = _checkpoint(_trained_agent())
+    check_counters(state, cfg, tmp_path / "last.pt")
+    check_counters({**state, "pending_updates": 101.0}, cfg, tmp_path / "last.pt")
+    state[entry] = value
+    with pytest.raises(CheckpointError, match=message):
+        check_counters(state, cfg, tmp_path / "last.pt")
+
+
 def test_a_sound_checkpoint_passes_every_check(tmp_path):
     agent = _trained_agent()
     state = check_checkpoint(_checkpoint(agent), tmp_path / "last.pt", CHECKPOINT_VERSION)
@@ -482,6 +504,10 @@ RESUME_CASES = {
     "negative frames": (_edit_checkpoint(_set("frames", -500)), "frames=-500"),
     "other shapes": (_edit_checkpoint(_other_shapes), "expected torch.float32 of shape"),
     "NaN weights": (_edit_checkpoint(_nan_weight), "is not finite"),
+    "pending updates of a million batches": (
+        _edit_checkpoint(_set("pending_updates", 1e12)),
+        "pending_updates=1000000000000.0 is more than one batch owes",
+    ),
     # config.yaml (each names config.yaml).
     "unknown key": (_edit_config(lambda b: b + b"\nsurprise: 1\n"), "config.yaml"),
     "malformed YAML": (_edit_config(lambda b: b + b"\n  : [unclosed\n"), "config.yaml"),

@@ -20,11 +20,13 @@ import torch
 
 from torchrl_cdpp.app.atomic import probe_writable, write_text
 from torchrl_cdpp.app.checkpoint import CheckpointError
+from torchrl_cdpp.app.config import MAX_FRAMES
 from torchrl_cdpp.app.metrics import HEADER, MetricsWriter
 
 __all__ = [
     "check_agent_state",
     "check_checkpoint",
+    "check_counters",
     "check_metrics",
     "check_run_path",
     "check_saved_config",
@@ -259,6 +261,32 @@ def agent_layout(agent) -> dict:
     state = agent.state_dict()
     state["optimizers"] = {name: optimizer_layout(o) for name, o in agent.optimizers.items()}
     return state
+
+
+def check_counters(state: dict, cfg: Any, path: Path) -> None:
+    """The checkpoint's ``frames`` and ``pending_updates`` within what a run of ``cfg`` reaches.
+
+    Frames: the schemas' ceiling on ``collector.total_frames``, plus the last batch (the
+    collector rounds the total up to whole batches). Pending updates: what one batch owes,
+    ``optim.utd_ratio * collector.frames_per_batch``, plus the fraction carried over.
+
+    Raises:
+        CheckpointError: naming ``path``, the entry and its bound.
+    """
+    per_batch = cfg.collector.frames_per_batch
+    most_frames = MAX_FRAMES + per_batch
+    if state["frames"] > most_frames:
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} is invalid: frames={state['frames']} is beyond what a run "
+            f"reaches ({most_frames}: at most 1e10 frames, plus a batch)"
+        )
+    most_owed = cfg.optim.utd_ratio * per_batch + 1
+    pending = state.get("pending_updates", 0)
+    if pending > most_owed:
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} is invalid: pending_updates={pending!r} is more than one "
+            f"batch owes (optim.utd_ratio * collector.frames_per_batch + 1 = {most_owed:g})"
+        )
 
 
 def check_saved_config(saved: dict, cfg: Any, path: Path) -> None:

@@ -61,6 +61,7 @@ from torchrl_cdpp.app.rundir import (
     agent_layout,
     check_agent_state,
     check_checkpoint,
+    check_counters,
     check_metrics,
     check_saved_config,
     commit_resume,
@@ -249,6 +250,7 @@ def _check_resume(cfg, run_dir: Path) -> tuple[dict, str | None]:
     path = run_dir / "checkpoints" / "last.pt"
     checkpoint = check_checkpoint(load_checkpoint(path), path, CHECKPOINT_VERSION)
     check_saved_config(checkpoint["config"], cfg, path)
+    check_counters(checkpoint, cfg, path)
     check_metrics(run_dir / "metrics.csv")
     if not checkpoint.get("buffer_saved"):
         return checkpoint, "the replay buffer was not saved (checkpoint.save_buffer=false)"
