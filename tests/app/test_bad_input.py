@@ -13,14 +13,17 @@ from gymnasium import spaces
 
 from torchrl_cdpp.app.algorithms import CDPPConfig, DDPGConfig, TD3Config
 from torchrl_cdpp.app.budget import check_budget, estimate
+from torchrl_cdpp.app.cli import run_hydra
 from torchrl_cdpp.app.config import (
     CollectorConfig,
     Config,
     ConfigError,
     NetworkConfig,
     OptimConfig,
+    ReplayBufferConfig,
     check_algo_choice,
     check_override_values,
+    updates_in_run,
     validate_config,
 )
 from torchrl_cdpp.app.envs import check_gym_spaces
@@ -121,6 +124,159 @@ def test_a_run_without_updates_is_refused(collector, utd, message) -> None:
         validate_config(cfg)
 
 
+def _counted(total, random_frames, per_batch, utd=1.0, batch_size=64, size=1_000_000):
+    return Config(
+        algo=DDPGConfig(),
+        collector=CollectorConfig(
+            total_frames=total, init_random_frames=random_frames, frames_per_batch=per_batch
+        ),
+        optim=OptimConfig(utd_ratio=utd, batch_size=batch_size),
+        replay_buffer=ReplayBufferConfig(size=size),
+    )
+
+
+@pytest.mark.parametrize(
+    ("args", "updates"),
+    [
+        ((200, 100, 100), 100),  # ran at 1489f27 with num_updates=100
+        ((2000, 1900, 100), 100),
+        ((1000, 0, 1000), 1000),
+        ((200, 100, 100, 0.01), 1),
+        ((250, 100, 100), 200),  # the collector rounds 250 up to three batches
+        ((200, 0, 50, 0.3, 120), 30),  # the buffer holds 120 from the third batch on
+        ((200, 199, 100), 100),
+        ((200, 200 - 1, 200), 200),
+    ],
+)
+def test_a_run_with_updates_is_accepted_and_counted(args, updates) -> None:
+    cfg = _counted(*args)
+    validate_config(cfg)
+    assert updates_in_run(cfg, at_least=10**9) == updates
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        # 10 batches owing 0.1 update each sum to 0.9999999999999999 in the loop: none runs.
+        ((10, 0, 1, 0.1, 1), "^optim.utd_ratio=0.1 is invalid: gives no gradient update"),
+        ((200, 100, 100, 0.0099), "^optim.utd_ratio=0.0099 is invalid: .*init_random_frames=100"),
+        ((200, 0, 100, 1.0, 256), "^optim.batch_size=256 is invalid: the replay buffer never"),
+    ],
+)
+def test_a_run_without_updates_names_the_deciding_key(args, message) -> None:
+    cfg = _counted(*args)
+    assert updates_in_run(cfg) == 0
+    with pytest.raises(ConfigError, match=message):
+        validate_config(cfg)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        # The boundary the old rule refused: one batch after the random ones.
+        ["collector.total_frames=200", "collector.init_random_frames=100"],
+        # Learning waits for the buffer to hold a batch of 120; 0.3 updates a frame.
+        [
+            "collector.total_frames=200",
+            "collector.init_random_frames=0",
+            "collector.frames_per_batch=50",
+            "optim.batch_size=120",
+            "optim.utd_ratio=0.3",
+        ],
+    ],
+    ids=["one learned batch", "waits for a batch"],
+)
+def test_the_counted_updates_are_the_runs(tmp_path, overrides):
+    from omegaconf import OmegaConf
+
+    from torchrl_cdpp.app.checkpoint import load_checkpoint
+
+    run_dir = tmp_path / "run"
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "WANDB_MODE": "offline"}
+    args = [
+        sys.executable,
+        str(ROOT / "examples" / "cdpp.py"),
+        "env=Pendulum-v1",
+        "algo=ddpg",
+        "network.hidden_sizes=[16]",
+        "collector.frames_per_batch=100",
+        "logger.eval_iter=1000",
+        "logger.eval_episodes=1",
+        "env.max_episode_steps=100",
+        f"hydra.run.dir={run_dir}",
+        *overrides,
+    ]
+    proc = subprocess.run(args, capture_output=True, text=True, env=env, timeout=240, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    made = load_checkpoint(run_dir / "checkpoints" / "last.pt")["agent"]["num_updates"]
+    cfg = OmegaConf.load(run_dir / "config.yaml")
+    assert made > 0 and updates_in_run(cfg, at_least=10**9) == made
+
+
+@pytest.mark.parametrize("prefix", ["", "+", "++"])
+def test_a_run_dir_that_is_a_file_is_refused_before_hydra_creates_it(tmp_path, capsys, prefix):
+    user_file = tmp_path / "notes.txt"
+    user_file.write_text("mine")
+    called = []
+    argv = ["env=Pendulum-v1", f"{prefix}hydra.run.dir={user_file}"]
+    with pytest.raises(SystemExit) as exit_:
+        run_hydra(lambda: called.append(1), argv)
+    assert exit_.value.code == 2 and not called
+    err = capsys.readouterr().err
+    assert (
+        err
+        == f"error: hydra.run.dir={str(user_file)!r} is invalid: it is an existing file, not a folder\n"
+    )
+    assert user_file.read_text() == "mine"
+
+
+def test_a_run_dir_where_nothing_can_be_created_is_refused_before_hydra(capsys):
+    with pytest.raises(SystemExit):
+        run_hydra(lambda: pytest.fail("Hydra ran"), ["hydra.run.dir=/proc/xyz/run"])
+    assert capsys.readouterr().err.startswith("error: hydra.run.dir='/proc/xyz/run' is invalid")
+
+
+def test_a_good_or_interpolated_run_dir_reaches_hydra(tmp_path):
+    called = []
+    for run_dir in (tmp_path / "new" / "run", "outputs/${now:%H-%M-%S}"):
+        run_hydra(lambda: called.append(1), [f"hydra.run.dir={run_dir}"])
+    assert len(called) == 2
+    assert not (tmp_path / "new").exists()
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "named"),
+    [
+        ("env.name", "CartPole-v1", r"CartPole-v1 has Discrete\(2\)"),
+        ("algo.policy_num_samples", -5, "algo.policy_num_samples=-5 is invalid"),
+        ("env.frame_skip", 0, "env.frame_skip=0 is invalid"),
+    ],
+)
+def test_a_checkpoint_s_config_is_checked_as_a_run_s(tmp_path, key, value, named) -> None:
+    from omegaconf import OmegaConf
+
+    from torchrl_cdpp.app.checkpoint import CheckpointError
+    from torchrl_cdpp.app.evaluation import checkpoint_config
+
+    config = OmegaConf.structured(Config(algo=CDPPConfig()))
+    assert checkpoint_config({"config": config}, tmp_path / "last.pt", "cpu").env.name
+    OmegaConf.update(config, key, value)
+    with pytest.raises(CheckpointError, match=f"last.pt'.*its 'config' is invalid: .*{named}"):
+        checkpoint_config({"config": OmegaConf.to_container(config)}, tmp_path / "last.pt", "cpu")
+
+
+def test_a_checkpoint_trained_with_cudagraphs_evaluates_on_the_cpu(tmp_path) -> None:
+    from omegaconf import OmegaConf
+
+    from torchrl_cdpp.app.evaluation import checkpoint_config
+
+    config = Config(algo=CDPPConfig(), device="cuda", compile=True, cudagraphs=True)
+    config = OmegaConf.to_container(OmegaConf.structured(config))
+    cfg = checkpoint_config({"config": config}, tmp_path / "last.pt", "cpu")
+    assert (cfg.device, cfg.compile, cfg.cudagraphs) == ("cpu", False, False)
+
+
 @pytest.mark.skipif(torch.cuda.is_available(), reason="device=auto resolves to CUDA here")
 def test_cudagraphs_with_auto_on_a_cpu_machine_is_refused() -> None:
     with pytest.raises(ConfigError, match="^cudagraphs=True is invalid: needs a CUDA device"):
@@ -182,6 +338,7 @@ def test_bad_command_lines_exit_2_on_one_line_before_any_work(tmp_path, override
     [
         (["episodes=abc"], "episodes"),
         (["checkpoint=missing.pt", "+extra_key=1"], "extra_key"),
+        (["checkpoint=missing.pt", "video=2"], "video='2' is invalid: must be true or false"),
         ([], "checkpoint"),
     ],
 )

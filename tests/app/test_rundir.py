@@ -8,6 +8,7 @@ line, exit 2, and leaves the run directory byte-identical.
 
 from __future__ import annotations
 
+import json
 import os
 import pickle
 import resource
@@ -39,7 +40,9 @@ from torchrl_cdpp.app.rundir import (
     agent_layout,
     check_agent_state,
     check_checkpoint,
+    check_counters,
     check_metrics,
+    check_run_path,
 )
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -73,6 +76,14 @@ def _filled(rows: int) -> TensorDictReplayBuffer:
     return buffer
 
 
+#: What _filled stores per row (TensorDictReplayBuffer adds the index).
+LAYOUT = {
+    ("observation",): (torch.float32, (3,)),
+    ("next", "reward"): (torch.float32, (1,)),
+    ("index",): (torch.int64, ()),
+}
+
+
 @pytest.mark.parametrize("rows", [30, 70])  # part-filled; wrapped around (cursor 20)
 def test_the_dump_restores_the_buffer_that_torchrl_loads_restored(tmp_path, rows):
     buffer = _filled(rows)
@@ -83,7 +94,7 @@ def test_the_dump_restores_the_buffer_that_torchrl_loads_restored(tmp_path, rows
     assert check_dump(tmp_path / "ours", rows) is None
     assert not list((tmp_path / "ours").rglob("*.pkl"))
     ours = _buffer()
-    load_buffer(ours, tmp_path / "ours")
+    load_buffer(ours, tmp_path / "ours", LAYOUT)
     assert len(ours) == len(theirs) == min(rows, 50)
     assert ours.writer.state_dict() == theirs.writer.state_dict()
     n = len(ours)
@@ -112,8 +123,78 @@ def test_a_pickle_planted_as_the_dumps_tensors_does_not_execute(tmp_path):
     torch.save({"0": Payload(marker)}, tmp_path / "buffer" / "tensors.pt")
     assert check_dump(tmp_path / "buffer", 30) is None  # the JSON is fine: the load refuses
     with pytest.raises(CheckpointError, match=r"tensors\.pt.*refused"):
-        load_buffer(_buffer(), tmp_path / "buffer")
+        load_buffer(_buffer(), tmp_path / "buffer", LAYOUT)
     assert not marker.exists()
+
+
+def _tensor_of(directory: Path, key: list[str]) -> str:
+    meta = json.loads((directory / "buffer.json").read_text())
+    return str(meta["keys"].index(key))
+
+
+def _rewrite_tensor(directory: Path, key: list[str], edit) -> None:
+    path = directory / "tensors.pt"
+    tensors = torch.load(path, weights_only=True)
+    name = _tensor_of(directory, key)
+    tensors[name] = edit(tensors[name])
+    torch.save(tensors, path)
+
+
+def _rename_key(directory: Path, old: list[str], new: list[str]) -> None:
+    path = directory / "buffer.json"
+    meta = json.loads(path.read_text())
+    meta["keys"][meta["keys"].index(old)] = new
+    path.write_text(json.dumps(meta))
+
+
+def _wider(t: torch.Tensor) -> torch.Tensor:
+    return torch.zeros(t.shape[0], 5, dtype=t.dtype)
+
+
+def _nan_in_row_0(t: torch.Tensor) -> torch.Tensor:
+    t = t.clone()
+    t[0] = float("nan")
+    return t
+
+
+DAMAGED_DUMPS = {
+    "a wider observation": (
+        lambda d: _rewrite_tensor(d, ["observation"], _wider),
+        r"entry observation is torch.float32 of shape \(5,\) per row, the run stores .*\(3,\)",
+    ),
+    "an int observation": (
+        lambda d: _rewrite_tensor(d, ["observation"], lambda t: t.long()),
+        "entry observation is torch.int64",
+    ),
+    "a renamed key": (
+        lambda d: _rename_key(d, ["observation"], ["obs"]),
+        r"missing \['observation'\], not stored by this run \['obs'\]",
+    ),
+    "NaN rewards": (
+        lambda d: _rewrite_tensor(d, ["next", "reward"], _nan_in_row_0),
+        "entry next/reward holds NaN or infinite values",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", list(DAMAGED_DUMPS))
+def test_a_dump_unlike_the_runs_buffer_is_refused_by_entry(tmp_path, case):
+    damage, message = DAMAGED_DUMPS[case]
+    save_buffer(_filled(30), tmp_path / "buffer", frames=30)
+    damage(tmp_path / "buffer")
+    with pytest.raises(CheckpointError, match=message) as err:
+        load_buffer(_buffer(), tmp_path / "buffer", LAYOUT)
+    assert "tensors.pt" in str(err.value) and "\n" not in str(err.value)
+
+
+def test_nan_beyond_the_filled_rows_is_no_reason_to_refuse(tmp_path):
+    save_buffer(_filled(30), tmp_path / "buffer", frames=30)
+    _rewrite_tensor(
+        tmp_path / "buffer",
+        ["next", "reward"],
+        lambda t: t.index_fill(0, torch.tensor([40]), float("nan")),
+    )
+    load_buffer(_buffer(), tmp_path / "buffer", LAYOUT)
 
 
 def test_a_dump_of_another_frame_is_a_refill_note(tmp_path):
@@ -133,6 +214,40 @@ def test_a_buffer_dir_that_is_a_users_file_or_folder_is_never_displaced(tmp_path
     with pytest.raises(CheckpointError, match="holds files other than a buffer dump"):
         check_writable(tmp_path / "folder", "checkpoint.buffer_dir")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["folder", "notes.txt"]
+
+
+def test_a_dump_left_as_old_or_tmp_by_a_crash_does_not_block_saving(tmp_path):
+    directory = tmp_path / "buffer"
+    save_buffer(_filled(30), directory, frames=30)
+    shutil.copytree(directory, tmp_path / "buffer.old")  # a crash between the two renames
+    (tmp_path / "buffer.tmp").mkdir()  # a crash while the tensors were written
+    (tmp_path / "buffer.tmp" / "tensors.pt").write_bytes(b"partial")
+    (tmp_path / "buffer.tmp" / f".tensors.pt.tmp-{os.getpid()}").write_bytes(b"partial")
+    save_buffer(_filled(40), directory, frames=40)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["buffer"]
+    assert check_dump(directory, 40) is None
+    save_buffer(_filled(50), directory, frames=50)  # and every later one
+    assert check_dump(directory, 50) is None
+
+
+@pytest.mark.parametrize("side", ["buffer.old", "buffer.tmp"])
+def test_a_users_folder_named_like_the_dumps_side_is_never_deleted(tmp_path, side):
+    (tmp_path / side).mkdir()
+    (tmp_path / side / "thesis.tex").write_text("mine")
+    message = f"saving uses '{tmp_path / side}', which exists and is not a buffer dump"
+    with pytest.raises(CheckpointError, match=message):
+        check_writable(tmp_path / "buffer", "checkpoint.buffer_dir")
+    with pytest.raises(CheckpointError, match=message):
+        save_buffer(_filled(30), tmp_path / "buffer", frames=30)
+    assert (tmp_path / side / "thesis.tex").read_text() == "mine"
+    assert not (tmp_path / "buffer").exists()
+
+
+def test_a_path_where_no_file_can_be_created_is_refused_though_root_may_access_it():
+    with pytest.raises(CheckpointError, match=r"^checkpoint\.buffer_dir='/proc/xyz/buf' is inv"):
+        check_writable(Path("/proc/xyz/buf"), "checkpoint.buffer_dir")
+    with pytest.raises(CheckpointError, match=r"^hydra\.run\.dir='/proc/xyz/run' is invalid: a f"):
+        check_run_path(Path("/proc/xyz/run"), "hydra.run.dir")
 
 
 # ------------------------------------------------------------ the checkpoint checks (fast tier)
@@ -218,6 +333,27 @@ def test_a_damaged_checkpoint_is_refused_naming_the_entry(case, tmp_path):
     with pytest.raises(CheckpointError, match=message) as err:
         check_checkpoint(state, tmp_path / "last.pt", CHECKPOINT_VERSION)
     assert "last.pt" in str(err.value) and "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize(
+    ("entry", "value", "message"),
+    [
+        ("frames", 2**70, r"frames=1180591620717411303424 is beyond what a run reaches"),
+        (
+            "pending_updates",
+            1e12,
+            r"pending_updates=1000000000000.0 is more than one batch owes .* 101\)",
+        ),
+    ],
+)
+def test_counters_beyond_what_a_run_reaches_are_refused(tmp_path, entry, value, message):
+    cfg = OmegaConf.structured(Config(algo=CDPPConfig()))  # utd_ratio 1, batches of 100
+    state = _checkpoint(_trained_agent())
+    check_counters(state, cfg, tmp_path / "last.pt")
+    check_counters({**state, "pending_updates": 101.0}, cfg, tmp_path / "last.pt")
+    state[entry] = value
+    with pytest.raises(CheckpointError, match=message):
+        check_counters(state, cfg, tmp_path / "last.pt")
 
 
 def test_a_sound_checkpoint_passes_every_check(tmp_path):
@@ -368,6 +504,10 @@ RESUME_CASES = {
     "negative frames": (_edit_checkpoint(_set("frames", -500)), "frames=-500"),
     "other shapes": (_edit_checkpoint(_other_shapes), "expected torch.float32 of shape"),
     "NaN weights": (_edit_checkpoint(_nan_weight), "is not finite"),
+    "pending updates of a million batches": (
+        _edit_checkpoint(_set("pending_updates", 1e12)),
+        "pending_updates=1000000000000.0 is more than one batch owes",
+    ),
     # config.yaml (each names config.yaml).
     "unknown key": (_edit_config(lambda b: b + b"\nsurprise: 1\n"), "config.yaml"),
     "malformed YAML": (_edit_config(lambda b: b + b"\n  : [unclosed\n"), "config.yaml"),
@@ -391,6 +531,19 @@ RESUME_CASES = {
     "pickle as the dump's tensors": (
         _plant("checkpoints/buffer/tensors.pt", "torch"),
         "tensors.pt",
+    ),
+    # A dump unlike what the run stores (each names tensors.pt and the entry).
+    "a dump with a wider observation": (
+        lambda d: _rewrite_tensor(d / "checkpoints" / "buffer", ["observation"], _wider),
+        "entry observation is torch.float32 of shape (5,)",
+    ),
+    "a dump with a renamed key": (
+        lambda d: _rename_key(d / "checkpoints" / "buffer", ["observation"], ["obs"]),
+        "not stored by this run ['obs']",
+    ),
+    "a dump with NaN rewards": (
+        lambda d: _rewrite_tensor(d / "checkpoints" / "buffer", ["next", "reward"], _nan_in_row_0),
+        "entry next/reward holds NaN",
     ),
     "pickle as the dump's JSON": (
         _plant("checkpoints/buffer/buffer.json", "pickle"),
@@ -438,6 +591,22 @@ def test_a_buffer_dir_that_is_a_file_is_refused_before_the_run(tmp_path):
     )
     _one_named_line(proc, "checkpoint.buffer_dir")
     assert user_file.read_text() == "mine" and not (tmp_path / "notes.txt.old").exists()
+    assert not (run_dir / "metrics.csv").exists() and not (run_dir / "checkpoints").exists()
+
+
+@pytest.mark.slow
+def test_a_buffer_dir_where_nothing_can_be_written_is_refused_before_the_run(tmp_path):
+    run_dir = tmp_path / "run"
+    proc = _run(
+        TRAIN,
+        *SHORT,
+        "collector.total_frames=300",
+        "checkpoint.save_buffer=true",
+        "checkpoint.buffer_dir=/proc/xyz/buf",
+        f"hydra.run.dir={run_dir}",
+        cwd=tmp_path,
+    )
+    _one_named_line(proc, "checkpoint.buffer_dir='/proc/xyz/buf' is invalid")
     assert not (run_dir / "metrics.csv").exists() and not (run_dir / "checkpoints").exists()
 
 

@@ -27,7 +27,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import TensorDictReplayBuffer
 
-from torchrl_cdpp.app.atomic import fsync_dir, replace_file, write_text
+from torchrl_cdpp.app.atomic import fsync_dir, probe_writable, replace_file, write_text
 from torchrl_cdpp.app.checkpoint import CheckpointError
 
 __all__ = [
@@ -56,10 +56,14 @@ def buffer_dir(cfg: Any, run_dir: Path) -> Path:
 
 
 def check_writable(directory: Path, key: str) -> None:
-    """Refuses a dump folder that would displace something that is not a dump.
+    """Refuses a dump folder that would displace something that is not a dump, or cannot be made.
+
+    The dump is written as ``<directory>.tmp`` and the previous one moved to ``<directory>.old``
+    (:func:`save_buffer`): those too must be new, empty or a dump's.
 
     Raises:
-        CheckpointError: ``directory`` is an existing file, or a folder holding other files.
+        CheckpointError: ``directory`` is an existing file, or a folder holding other files; a
+            file cannot be created beside it; its ``.tmp`` or ``.old`` is not a dump's.
     """
     if directory.exists() and not directory.is_dir():
         raise CheckpointError(
@@ -71,6 +75,41 @@ def check_writable(directory: Path, key: str) -> None:
             f"{key}={str(directory)!r} is invalid: it is a folder that holds files other than a "
             "buffer dump, which saving would replace; pick an empty or new folder"
         )
+    for side in _sides(directory):
+        if side.exists() and not _is_leftover(side):
+            raise CheckpointError(
+                f"{key}={str(directory)!r} is invalid: saving uses {str(side)!r}, which exists "
+                "and is not a buffer dump; move it away or pick another checkpoint.buffer_dir"
+            )
+    try:
+        probe_writable(directory.parent)  # the dump is made beside the folder, then renamed
+    except OSError as err:
+        raise CheckpointError(
+            f"{key}={str(directory)!r} is invalid: a file cannot be created there "
+            f"({type(err).__name__}: {err.strerror or err})"
+        ) from None
+
+
+def _sides(directory: Path) -> tuple[Path, Path]:
+    """The new dump while it is written, and the previous one while it is swapped out."""
+    return (
+        directory.with_name(directory.name + ".tmp"),
+        directory.with_name(directory.name + ".old"),
+    )
+
+
+def _is_leftover(path: Path) -> bool:
+    """A ``.tmp`` or ``.old`` folder that a save of ours left: a dump, part of one, or empty."""
+    if not path.is_dir():
+        return False
+    if _is_dump(path):
+        return True
+    # A save cut short holds the tensors, or replace_file's temporary of either file.
+    ours = (_META, _TENSORS)
+    return all(
+        p.is_file() and (p.name in ours or any(p.name.startswith(f".{n}.tmp-") for n in ours))
+        for p in path.iterdir()
+    )
 
 
 def _is_dump(directory: Path) -> bool:
@@ -104,10 +143,11 @@ def save_buffer(buffer: TensorDictReplayBuffer, directory: Path, frames: int) ->
         "write_count": int(writer["_write_count"]),
         "keys": [[key] if isinstance(key, str) else list(key) for key in keys],
     }
-    tmp = directory.with_name(directory.name + ".tmp")
-    old = directory.with_name(directory.name + ".old")
-    shutil.rmtree(tmp, ignore_errors=True)
+    tmp, old = _sides(directory)
     try:
+        for side in (tmp, old):  # leftovers of a save cut short (check_writable: they are ours)
+            if side.exists():
+                shutil.rmtree(side)
         tmp.mkdir(parents=True)
         # Whole tensors, on the CPU: the storage's capacity, as TorchRL's own dump holds it.
         replace_file(
@@ -184,15 +224,27 @@ def _read_meta(directory: Path) -> dict:
     return meta
 
 
-def load_buffer(buffer: TensorDictReplayBuffer, directory: Path) -> None:
+#: What one stored transition holds: each entry's key path, dtype and shape after the batch
+#: dimension.
+Layout = dict[tuple[str, ...], tuple[torch.dtype, tuple[int, ...]]]
+
+#: The entries the collector and the replay buffer add to the env's and the policy's.
+STORED_EXTRAS: Layout = {
+    ("collector", "traj_ids"): (torch.int64, ()),
+    ("index",): (torch.int64, ()),  # TensorDictReplayBuffer writes each row's index
+}
+
+
+def load_buffer(buffer: TensorDictReplayBuffer, directory: Path, layout: Layout) -> None:
     """Restores ``buffer`` from the dump in ``directory`` (checked by :func:`check_dump` first).
 
     The storage gets the dump's tensors and length, the writer its cursor and write count: the
-    buffer samples as the one that was dumped.
+    buffer samples as the one that was dumped. ``layout`` is what the run stores per
+    transition; the dump must hold exactly those entries, and finite floats in its filled rows.
 
     Raises:
         CheckpointError: the tensors are unreadable, hold pickled objects, or do not match
-            ``buffer.json`` or the buffer's capacity.
+            ``buffer.json``, the buffer's capacity or ``layout``, or hold NaN or infinity.
     """
     meta = _read_meta(directory)
     path = directory / _TENSORS
@@ -226,6 +278,7 @@ def load_buffer(buffer: TensorDictReplayBuffer, directory: Path) -> None:
             raise refuse(f"tensor {name} must be a tensor of {meta['max_size']} rows")
     if not names:  # an empty buffer: nothing was ever written
         return
+    _check_layout(meta, tensors, layout, refuse)
     data = TensorDict(
         {tuple(key): tensors[name] for key, name in zip(meta["keys"], names, strict=True)},
         batch_size=[meta["max_size"]],
@@ -234,3 +287,25 @@ def load_buffer(buffer: TensorDictReplayBuffer, directory: Path) -> None:
         {"_storage": data.to(storage.device).state_dict(), "initialized": True, "_len": meta["len"]}
     )
     buffer.writer.load_state_dict({"_cursor": meta["cursor"], "_write_count": meta["write_count"]})
+
+
+def _check_layout(meta: dict, tensors: dict, layout: Layout, refuse) -> None:
+    """The dump's entries against ``layout``: the same keys, dtypes, trailing shapes; finite."""
+    dumped = {tuple(key): tensors[str(i)] for i, key in enumerate(meta["keys"])}
+    missing = sorted("/".join(k) for k in layout if k not in dumped)
+    extra = sorted("/".join(k) for k in dumped if k not in layout)
+    if missing or extra:
+        raise refuse(
+            f"its entries in {_META} are not the run's: missing {missing or 'none'}, "
+            f"not stored by this run {extra or 'none'}"
+        )
+    for key, value in dumped.items():
+        dtype, shape = layout[key]
+        if value.dtype != dtype or tuple(value.shape[1:]) != shape:
+            raise refuse(
+                f"entry {'/'.join(key)} is {value.dtype} of shape {tuple(value.shape[1:])} per "
+                f"row, the run stores {dtype} of shape {shape}"
+            )
+        # Rows [0, len) are the written ones, wrapped or not.
+        if value.is_floating_point() and not torch.isfinite(value[: meta["len"]]).all():
+            raise refuse(f"entry {'/'.join(key)} holds NaN or infinite values")

@@ -18,13 +18,15 @@ from typing import Any
 
 import torch
 
-from torchrl_cdpp.app.atomic import write_text
+from torchrl_cdpp.app.atomic import probe_writable, write_text
 from torchrl_cdpp.app.checkpoint import CheckpointError
+from torchrl_cdpp.app.config import MAX_FRAMES
 from torchrl_cdpp.app.metrics import HEADER, MetricsWriter
 
 __all__ = [
     "check_agent_state",
     "check_checkpoint",
+    "check_counters",
     "check_metrics",
     "check_run_path",
     "check_saved_config",
@@ -261,6 +263,32 @@ def agent_layout(agent) -> dict:
     return state
 
 
+def check_counters(state: dict, cfg: Any, path: Path) -> None:
+    """The checkpoint's ``frames`` and ``pending_updates`` within what a run of ``cfg`` reaches.
+
+    Frames: the schemas' ceiling on ``collector.total_frames``, plus the last batch (the
+    collector rounds the total up to whole batches). Pending updates: what one batch owes,
+    ``optim.utd_ratio * collector.frames_per_batch``, plus the fraction carried over.
+
+    Raises:
+        CheckpointError: naming ``path``, the entry and its bound.
+    """
+    per_batch = cfg.collector.frames_per_batch
+    most_frames = MAX_FRAMES + per_batch
+    if state["frames"] > most_frames:
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} is invalid: frames={state['frames']} is beyond what a run "
+            f"reaches ({most_frames}: at most 1e10 frames, plus a batch)"
+        )
+    most_owed = cfg.optim.utd_ratio * per_batch + 1
+    pending = state.get("pending_updates", 0)
+    if pending > most_owed:
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} is invalid: pending_updates={pending!r} is more than one "
+            f"batch owes (optim.utd_ratio * collector.frames_per_batch + 1 = {most_owed:g})"
+        )
+
+
 def check_saved_config(saved: dict, cfg: Any, path: Path) -> None:
     """The checkpoint's own config (``saved``) names the algorithm, task and network of ``cfg``.
 
@@ -333,14 +361,14 @@ def check_run_path(path: Path, key: str) -> None:
     Raises:
         CheckpointError: naming ``key`` and ``path``.
     """
-    import os
-
     if path.exists() and not path.is_dir():
         raise CheckpointError(
             f"{key}={str(path)!r} is invalid: it is an existing file, not a folder"
         )
-    probe = path
-    while not probe.exists():
-        probe = probe.parent
-    if not os.access(probe, os.W_OK | os.X_OK):
-        raise CheckpointError(f"{key}={str(path)!r} is invalid: {probe} is not writable")
+    try:
+        probe_writable(path)
+    except OSError as err:
+        raise CheckpointError(
+            f"{key}={str(path)!r} is invalid: a file cannot be created there "
+            f"({type(err).__name__}: {err.strerror or err})"
+        ) from None

@@ -29,7 +29,14 @@ from torchrl.envs import EnvBase, RewardScaling
 
 from torchrl_cdpp.app import evaluation
 from torchrl_cdpp.app.agents import Agent, make_agent
-from torchrl_cdpp.app.bufferdump import buffer_dir, check_dump, load_buffer, save_buffer
+from torchrl_cdpp.app.bufferdump import (
+    STORED_EXTRAS,
+    Layout,
+    buffer_dir,
+    check_dump,
+    load_buffer,
+    save_buffer,
+)
 from torchrl_cdpp.app.checkpoint import (
     CHECKPOINT_VERSION,
     load_checkpoint,
@@ -38,6 +45,7 @@ from torchrl_cdpp.app.checkpoint import (
     set_rng_state,
 )
 from torchrl_cdpp.app.collectors import make_collector
+from torchrl_cdpp.app.config import learns_from_batch
 from torchrl_cdpp.app.devices import resolve_device, seed_everything
 from torchrl_cdpp.app.diagnostics import (
     InertMechanismWarning,
@@ -54,6 +62,7 @@ from torchrl_cdpp.app.rundir import (
     agent_layout,
     check_agent_state,
     check_checkpoint,
+    check_counters,
     check_metrics,
     check_saved_config,
     commit_resume,
@@ -78,6 +87,7 @@ __all__ = [
     "restore",
     "save",
     "say",
+    "stored_layout",
     "update",
 ]
 
@@ -185,7 +195,7 @@ def restore(cfg, run_dir: Path, config_dict: dict) -> Run:
         )
         check_agent_state(agent_layout(agent), checkpoint["agent"], run.ckpt_path, hint)
         if missing is None:
-            load_buffer(run.buffer, run.buffer_dir)
+            load_buffer(run.buffer, run.buffer_dir, stored_layout(eval_env, agent, device))
         commit_resume(run_dir, OmegaConf.to_yaml(cfg, resolve=True), checkpoint["frames"])
         _load(run, checkpoint, missing)
     if cfg.compile:
@@ -208,6 +218,25 @@ def restore(cfg, run_dir: Path, config_dict: dict) -> Run:
     return run
 
 
+def stored_layout(env: EnvBase, agent: Agent, device: torch.device) -> Layout:
+    """What the run stores per transition: the env's entries, the policy's, the collector's.
+
+    One forward of the exploration policy on the env's fake data, with the RNG states put back
+    after it, so that the run draws the random numbers it would without it.
+    """
+    devices = [device] if device.type == "cuda" else []
+    with torch.random.fork_rng(devices=devices), torch.no_grad():
+        data = agent.exploration_policy(env.fake_tensordict().to(device))
+    key = agent.sampling_entropy_key  # taken out of the data before it is stored (collect)
+    if key is not None and key in data.keys():
+        data = data.exclude(key)
+    layout = {
+        (k,) if isinstance(k, str) else tuple(k): (v.dtype, tuple(v.shape))
+        for k, v in data.items(include_nested=True, leaves_only=True)
+    }
+    return {**layout, **STORED_EXTRAS}
+
+
 def _check_resume(cfg, run_dir: Path) -> tuple[dict, str | None]:
     """The checked checkpoint of the run to resume, and why its buffer dump is not restored.
 
@@ -222,6 +251,7 @@ def _check_resume(cfg, run_dir: Path) -> tuple[dict, str | None]:
     path = run_dir / "checkpoints" / "last.pt"
     checkpoint = check_checkpoint(load_checkpoint(path), path, CHECKPOINT_VERSION)
     check_saved_config(checkpoint["config"], cfg, path)
+    check_counters(checkpoint, cfg, path)
     check_metrics(run_dir / "metrics.csv")
     if not checkpoint.get("buffer_saved"):
         return checkpoint, "the replay buffer was not saved (checkpoint.save_buffer=false)"
@@ -324,7 +354,7 @@ def update(run: Run, batch: Batch) -> dict:
         train_log["train/return"] = returns.mean()
     if batch.sampling_entropy is not None:
         train_log["train/sampling_entropy"] = batch.sampling_entropy
-    if run.frames > run.learning_starts and len(run.buffer) >= cfg.optim.batch_size:
+    if learns_from_batch(run.frames, run.learning_starts, len(run.buffer), cfg.optim.batch_size):
         run.pending_updates += cfg.optim.utd_ratio * batch.data.numel()
         n_updates, run.pending_updates = int(run.pending_updates), run.pending_updates % 1
         losses = []
