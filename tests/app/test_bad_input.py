@@ -353,3 +353,21 @@ def test_evaluate_s_bad_command_lines_exit_2_on_one_line(tmp_path, overrides, na
     errors = [line for line in proc.stderr.splitlines() if line.startswith("error: ")]
     assert len(errors) == 1 and named in errors[0], proc.stderr
     assert "Traceback" not in proc.stderr and "HYDRA_FULL_ERROR" not in proc.stderr
+
+
+def test_a_value_error_while_the_run_is_built_becomes_the_apps_named_line(tmp_path):
+    # A task that only the environment can refuse (validation skipped here on purpose): train()
+    # names it as a ConfigError, which launch.main prints as one line with exit 2; a ValueError
+    # raised later, by the training itself, is not converted and keeps its traceback.
+    from omegaconf import OmegaConf
+
+    from torchrl_cdpp.app.config import config_with_current_defaults
+    from torchrl_cdpp.app.settings import ConfigError
+    from torchrl_cdpp.app.trainer import train
+
+    cfg = config_with_current_defaults(
+        OmegaConf.create({"algo": {"name": "ddpg"}, "env": {"name": "CartPole-v1"}})
+    )
+    with pytest.raises(ConfigError, match="CartPole-v1"):
+        train(cfg, tmp_path, {})
+    assert not (tmp_path / "metrics.csv").exists()

@@ -183,7 +183,13 @@ def main(cfg: DictConfig) -> dict:
         if not cfg.resume:  # a resumed run's algorithm is the saved config's
             check_algo_choice(cfg, hydra_cfg.runtime.choices.get("algo"))
         cfg, run_dir = prepare_run(cfg, hydra_cfg.runtime.output_dir, overrides)
-        print(f"run directory: {run_dir}", flush=True)
+    except (ValueError, CheckpointError) as err:  # ConfigError included; nothing was built
+        print(f"error: {_one_line(err)}", file=sys.stderr)
+        sys.exit(2)
+    print(f"run directory: {run_dir}", flush=True)
+    try:
+        # train() turns the core's and the environments' ValueErrors of its build phase into
+        # ConfigError; a ValueError from the training itself keeps its traceback.
         summary = train(cfg, run_dir, OmegaConf.to_container(cfg, resolve=True))
     except (ConfigError, CheckpointError) as err:
         print(f"error: {_one_line(err)}", file=sys.stderr)
@@ -191,10 +197,6 @@ def main(cfg: DictConfig) -> dict:
     except NonFiniteError as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(3)
-    except ValueError as err:
-        # The core's and the environments' checks of what the config could not say up front.
-        print(f"error: {_one_line(err)}", file=sys.stderr)
-        sys.exit(2)
     print(
         f"{summary['status']}: {summary['frames']} frames in {summary['wall_time_s']:.0f} s, "
         f"last eval/return {summary['last_eval_return']:.1f}; outputs in {run_dir}",

@@ -15,6 +15,7 @@ from torchrl import timeit
 from torchrl_cdpp.app import steps
 from torchrl_cdpp.app.faults import GracefulStop
 from torchrl_cdpp.app.plots import plot_learning_curve
+from torchrl_cdpp.app.settings import ConfigError
 from torchrl_cdpp.app.video import record_episode
 
 __all__ = ["train"]
@@ -40,7 +41,14 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
     """
     timeit.erase()  # this run's phases only
     with timeit("restore"):
-        run = steps.restore(cfg, Path(run_dir), config_dict or {})
+        try:
+            run = steps.restore(cfg, Path(run_dir), config_dict or {})
+        except ConfigError:
+            raise
+        except ValueError as err:
+            # What the config could not say up front: the core's and the environments' checks
+            # while the run is built, before anything of it is written.
+            raise ConfigError(" ".join(str(err).split()) or type(err).__name__) from err
     try:
         with GracefulStop() as stop:
             run.stop = stop  # steps.update polls it between updates
