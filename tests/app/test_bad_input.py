@@ -371,3 +371,25 @@ def test_a_value_error_while_the_run_is_built_becomes_the_apps_named_line(tmp_pa
     with pytest.raises(ConfigError, match="CartPole-v1"):
         train(cfg, tmp_path, {})
     assert not (tmp_path / "metrics.csv").exists()
+
+
+def test_an_evaluation_counts_only_the_networks_against_memory():
+    # evaluate.py builds no replay buffer and makes no update: a checkpoint trained with a buffer
+    # bigger than this machine's memory still evaluates, while its networks are still checked.
+    from torchrl_cdpp.app.algorithms import CDPPConfig
+    from torchrl_cdpp.app.budget import check_budget
+    from torchrl_cdpp.app.config import Config, NetworkConfig, OptimConfig, ReplayBufferConfig
+    from torchrl_cdpp.app.settings import ConfigError
+
+    big_buffer = Config(
+        algo=CDPPConfig(num_samples=4096),
+        replay_buffer=ReplayBufferConfig(size=10**9),
+        optim=OptimConfig(batch_size=4096),
+    )
+    with pytest.raises(ConfigError, match="replay_buffer.size"):
+        check_budget(big_buffer, 17, 6, available_bytes=10**10)
+    cost = check_budget(big_buffer, 17, 6, available_bytes=10**10, training=False)
+    assert cost.buffer_bytes == 0 and cost.mc_bytes == 0 and cost.network_bytes > 0
+    wide = Config(algo=CDPPConfig(), network=NetworkConfig(hidden_sizes=[65536, 65536]))
+    with pytest.raises(ConfigError, match="network.hidden_sizes"):
+        check_budget(wide, 17, 6, available_bytes=10**10, training=False)

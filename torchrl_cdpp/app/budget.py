@@ -23,7 +23,7 @@ Example:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -166,15 +166,24 @@ def _largest_driver(cfg: Any, mc_driven: bool) -> str:
 
 
 def check_budget(
-    cfg: Any, n_obs: int, n_act: int, available_bytes: int | None = None, where: str = ""
+    cfg: Any,
+    n_obs: int,
+    n_act: int,
+    available_bytes: int | None = None,
+    where: str = "",
+    *,
+    training: bool = True,
 ) -> Estimate:
     """Refuses ``cfg`` when its :func:`estimate` exceeds memory or the cost ceilings.
 
     ``available_bytes``: the memory to compare with (default: :func:`available_memory` of
-    ``cfg.device``). Raises :class:`~torchrl_cdpp.app.settings.ConfigError` naming the key that
+    ``cfg.device``). ``training=False`` (``examples/evaluate.py``): only the networks count,
+    since an evaluation builds no replay buffer and makes no update. Raises :class:`~torchrl_cdpp.app.settings.ConfigError` naming the key that
     drives the largest term; returns the estimate otherwise.
     """
     cost = estimate(cfg, n_obs, n_act)
+    if not training:
+        cost = replace(cost, buffer_bytes=0, mc_bytes=0)
     if available_bytes is None:
         found = available_memory(str(cfg.device))
         if found is not None:
@@ -193,6 +202,8 @@ def check_budget(
             f"the run needs about {cost.total_bytes / 1e9:.1f} GB ({cost.summary()}), but "
             f"{available_bytes / 1e9:.1f} GB is available{where}",
         )
+    if not training:
+        return cost
     if cost.update_flop > MAX_UPDATE_FLOP:
         mc_driven = cost.mc_flop > cost.update_flop / 2
         drivers = (
@@ -217,11 +228,12 @@ def check_budget(
     return cost
 
 
-def check_task_and_budget(cfg: Any) -> None:
+def check_task_and_budget(cfg: Any, *, training: bool = True) -> None:
     """Refuses a task the app cannot train on, and a run beyond memory or the cost ceilings.
 
     Reads the task's observation and action sizes from its library (no TorchRL env, network,
-    buffer or collector is built), then :func:`~torchrl_cdpp.app.budget.check_budget`.
+    buffer or collector is built), then :func:`~torchrl_cdpp.app.budget.check_budget` (with
+    ``training``).
 
     Raises:
         ConfigError: naming ``env.name`` or the key that drives the estimate.
@@ -232,4 +244,4 @@ def check_task_and_budget(cfg: Any) -> None:
         raise
     except ValueError as err:
         raise ConfigError(str(err)) from None
-    check_budget(cfg, n_obs, n_act)
+    check_budget(cfg, n_obs, n_act, training=training)

@@ -67,7 +67,7 @@ def checkpoint_config(state: dict, path: Path, device: str) -> DictConfig:
         cfg = config_with_current_defaults(state["config"])
         cfg.device, cfg.compile, cfg.cudagraphs = device, False, False
         validate_config(cfg)
-        check_task_and_budget(cfg)
+        check_task_and_budget(cfg, training=False)  # no buffer, no update: the networks
     except (ConfigError, OmegaConfBaseException) as err:
         first = str(err).strip().splitlines()[0]
         raise CheckpointError(
