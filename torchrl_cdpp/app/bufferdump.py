@@ -18,7 +18,6 @@ policy).
 from __future__ import annotations
 
 import json
-import pickle
 import shutil
 from pathlib import Path
 from typing import Any
@@ -28,7 +27,7 @@ from tensordict import TensorDict
 from torchrl.data import TensorDictReplayBuffer
 
 from torchrl_cdpp.app.atomic import fsync_dir, probe_writable, replace_file, write_text
-from torchrl_cdpp.app.checkpoint import CheckpointError
+from torchrl_cdpp.app.checkpoint import CheckpointError, load_tensors
 
 __all__ = [
     "DUMP_VERSION",
@@ -249,16 +248,7 @@ def load_buffer(buffer: TensorDictReplayBuffer, directory: Path, layout: Layout)
     meta = _read_meta(directory)
     path = directory / _TENSORS
     storage = buffer.storage
-    try:
-        tensors = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
-    except pickle.UnpicklingError as err:
-        raise CheckpointError(
-            f"buffer dump {str(path)!r} was refused: it holds objects other than tensors, and "
-            f"loading it could execute code; {_REFILL}"
-        ) from err
-    # torch.load of a file that is not a checkpoint raises many kinds (IndexError, ...).
-    except Exception as err:  # noqa: BLE001
-        raise CheckpointError(f"buffer dump {str(path)!r} is unreadable: {err}; {_REFILL}") from err
+    tensors = load_tensors(path, "buffer dump", mmap=True, remedy=_REFILL)
 
     def refuse(what: str) -> CheckpointError:
         return CheckpointError(f"buffer dump {str(path)!r}: {what}; {_REFILL}")

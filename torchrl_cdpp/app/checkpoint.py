@@ -22,6 +22,7 @@ __all__ = [
     "CHECKPOINT_VERSION",
     "CheckpointError",
     "load_checkpoint",
+    "load_tensors",
     "rng_state",
     "save_checkpoint",
     "set_rng_state",
@@ -70,6 +71,35 @@ def _reason(err: BaseException) -> str:
     return f"{type(err).__name__}: {text[0] if text else ''}"
 
 
+def load_tensors(
+    path: Path,
+    what: str,
+    *,
+    map_location: str | torch.device = "cpu",
+    mmap: bool = False,
+    remedy: str = "",
+) -> Any:
+    """``torch.load(weights_only=True)`` of ``path``, every failure one :class:`CheckpointError`.
+
+    The one safe load of the app's files (checkpoints, buffer dumps): pickled objects are
+    refused, never executed. ``what`` names the file in the message (``"checkpoint"``,
+    ``"buffer dump"``); ``remedy`` is appended to it (e.g. how to resume without the file).
+    """
+    suffix = f"; {remedy}" if remedy else ""
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True, mmap=mmap)
+    except pickle.UnpicklingError as err:
+        raise CheckpointError(
+            f"{what} {str(path)!r} was refused: it holds objects other than tensors and plain "
+            f"containers, and loading it could execute code{_unsafe_part(err)}{suffix}"
+        ) from err
+    # torch.load of a file that is not a checkpoint raises many kinds (IndexError, ...).
+    except Exception as err:  # noqa: BLE001
+        raise CheckpointError(
+            f"{what} {str(path)!r} is unreadable (not written by this app?): {_reason(err)}{suffix}"
+        ) from err
+
+
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:
     """Loads a checkpoint without executing code (``weights_only=True``).
 
@@ -79,18 +109,7 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint {str(path)!r} does not exist")
-    try:
-        return torch.load(path, map_location=map_location, weights_only=True)
-    except pickle.UnpicklingError as err:
-        raise CheckpointError(
-            f"checkpoint {str(path)!r} was refused: it holds objects other than tensors and "
-            f"plain containers, and loading it could execute code{_unsafe_part(err)}"
-        ) from err
-    # torch.load of a file that is not a checkpoint raises many kinds (IndexError, ...).
-    except Exception as err:  # noqa: BLE001
-        raise CheckpointError(
-            f"checkpoint {str(path)!r} is unreadable (not a checkpoint of this app?): {_reason(err)}"
-        ) from err
+    return load_tensors(path, "checkpoint", map_location=map_location)
 
 
 def rng_state() -> dict[str, Any]:
