@@ -41,9 +41,9 @@ test: install
 	$(BIN)/python -m pytest -q -n 2
 
 # The fast tier (no end-to-end runs of the app, no benchmark runs, one compiled update), on
-# TorchRL $(TORCHRL_PREVIOUS).
+# TorchRL $(TORCHRL_PREVIOUS), in two pytest-xdist workers.
 test-previous: install-previous
-	$(VENV_PREVIOUS)/bin/python -m pytest -q -m "not slow"
+	$(VENV_PREVIOUS)/bin/python -m pytest -q -n 2 -m "not slow"
 
 ci:
 	.ci/run

@@ -140,11 +140,41 @@ def test_saved_buffer_is_restored_on_resume(tmp_path):
 
 @pytest.mark.slow
 def test_non_finite_loss_stops_with_a_diagnostic_checkpoint(tmp_path):
-    run_dir = tmp_path / "run"
-    proc = run(run_dir, "collector.total_frames=2000", "algo.critic_lr=1e30", "algo.actor_lr=1e30")
-    assert proc.returncode == 3, proc.stderr[-3000:]
-    assert "not finite at frame" in proc.stderr
-    assert (run_dir / "checkpoints" / "nonfinite.pt").is_file()
+    # Every key is bounded, so no valid config diverges within a test's budget (a learning rate
+    # of 1e30 is refused up front now): the run's critic is made non-finite after it is built,
+    # and the loop's own check must stop it at the next update, with its diagnostic checkpoint.
+    from omegaconf import OmegaConf
+
+    from torchrl_cdpp.app import steps
+    from torchrl_cdpp.app.config import config_with_current_defaults
+    from torchrl_cdpp.app.faults import NonFiniteError
+
+    cfg = config_with_current_defaults(
+        OmegaConf.create(
+            {
+                "algo": {"name": "cdpp", "num_samples": 4, "policy_num_samples": 8},
+                "env": {"name": "Pendulum-v1"},
+                "collector": {
+                    "init_random_frames": 200,
+                    "frames_per_batch": 100,
+                    "total_frames": 600,
+                },
+                "network": {"hidden_sizes": [32, 32]},
+                "logger": {"eval_iter": 400, "eval_episodes": 1},
+            }
+        )
+    )
+    run = steps.restore(cfg, tmp_path, {})
+    try:
+        with torch.no_grad():
+            next(iter(run.agent.critic_params.values(True, True))).fill_(float("nan"))
+        batches = iter(run.collector)
+        with pytest.raises(NonFiniteError, match="is not finite at frame"):
+            while (batch := steps.collect(run, batches)) is not None:
+                steps.update(run, batch)
+    finally:
+        steps.close(run)
+    assert (tmp_path / "checkpoints" / "nonfinite.pt").is_file()
 
 
 @pytest.mark.slow

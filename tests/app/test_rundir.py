@@ -552,24 +552,67 @@ RESUME_CASES = {
 }
 
 
+#: Cases also run through the command line in a subprocess (exit code, stderr, no traceback): one
+#: of each kind. Every case runs in-process through launch.main, as examples/cdpp.py calls it.
+SUBPROCESS_CASES = ("pickle as last.pt", "malformed YAML", "a dump with NaN rewards")
+
+
+class _Refusal:
+    """What _one_named_line reads of a finished process: its exit code and its stderr."""
+
+    def __init__(self, returncode: int, stderr: str) -> None:
+        self.returncode, self.stderr = returncode, stderr
+
+
+def _main_in_process(overrides: list[str], output_dir: Path, capsys) -> _Refusal:
+    """``launch.main`` on the config Hydra composes from ``overrides``, in this process.
+
+    The same body as ``examples/cdpp.py`` runs (Hydra's runtime config is set as a Hydra run
+    sets it), without a new interpreter per case: seconds saved per damaged directory.
+    """
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.hydra_config import HydraConfig
+    from omegaconf import open_dict
+
+    from torchrl_cdpp.app.config import config_dir, register_configs
+    from torchrl_cdpp.app.launch import main
+
+    register_configs()
+    GlobalHydra.instance().clear()
+    try:
+        with initialize_config_dir(str(config_dir()), version_base="1.3"):
+            cfg = compose("config", overrides=overrides, return_hydra_config=True)
+        with open_dict(cfg):
+            cfg.hydra.runtime.output_dir = str(output_dir)
+            HydraConfig.instance().set_config(cfg)
+            del cfg["hydra"]
+        capsys.readouterr()
+        code = 0
+        try:
+            main(cfg)
+        except SystemExit as err:
+            code = err.code
+    finally:
+        GlobalHydra.instance().clear()
+    return _Refusal(code, capsys.readouterr().err)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("case", list(RESUME_CASES))
 def test_a_damaged_run_directory_is_refused_by_name_and_left_unchanged(
-    finished_run, tmp_path, case
+    finished_run, tmp_path, case, capsys
 ):
     damage, name = RESUME_CASES[case]
     run_dir = tmp_path / "run"
     shutil.copytree(finished_run, run_dir)
     damage(run_dir)
     before = _snapshot(run_dir)
-    proc = _run(
-        TRAIN,
-        f"resume={run_dir}",
-        "collector.total_frames=400",
-        f"hydra.run.dir={tmp_path / 'u'}",
-        cwd=tmp_path,
-    )
-    _one_named_line(proc, name)
+    overrides = [f"resume={run_dir}", "collector.total_frames=400"]
+    _one_named_line(_main_in_process(overrides, tmp_path / "u", capsys), name)
+    if case in SUBPROCESS_CASES:
+        proc = _run(TRAIN, *overrides, f"hydra.run.dir={tmp_path / 'u'}", cwd=tmp_path)
+        _one_named_line(proc, name)
     assert _snapshot(run_dir) == before
     assert not (tmp_path / "executed").exists()
     assert not (tmp_path / "u" / "metrics.csv").exists()
