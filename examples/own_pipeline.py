@@ -30,9 +30,8 @@ critic = ValueOperator(
 loss = CDPPLoss(actor, critic)  # swap 1: was DDPGLoss(actor, critic); bounds from the TanhModule
 loss.make_value_estimator(gamma=0.99)
 updater = SoftUpdate(loss, tau=5e-3)
-policy = BoltzmannSamplingActor.from_loss(
-    loss
-)  # swap 2: was TensorDictSequential(actor, AdditiveGaussianModule(...))
+# swap 2: was TensorDictSequential(actor, AdditiveGaussianModule(...))
+policy = BoltzmannSamplingActor.from_loss(loss)
 
 optim_actor = torch.optim.Adam(loss.actor_network_params.values(True, True), lr=5e-5)
 optim_critic = torch.optim.Adam(loss.value_network_params.values(True, True), lr=5e-4)
