@@ -219,19 +219,23 @@ def type_of(annotation: Any) -> tuple[Any, bool]:
     return annotation, False
 
 
-def doc_of(schema: type, name: str) -> str | None:
-    """The one-line doc of field ``name``: its own, else that of the nearest base declaring one."""
+def _inherited(schema: type, name: str, entry: str) -> Any:
+    """Metadata ``entry`` of field ``name``: its own, else that of the nearest base declaring it.
+
+    A subclass that only changes a default (``name: type = value``) keeps its base's rule and doc.
+    """
     for cls in schema.__mro__:
         declared = getattr(cls, "__dataclass_fields__", {}).get(name)
-        if declared is not None and "doc" in declared.metadata:
-            return declared.metadata["doc"]
+        if declared is not None and entry in declared.metadata:
+            return declared.metadata[entry]
     return None
+
+
+def doc_of(schema: type, name: str) -> str | None:
+    """The one-line doc of field ``name``: its own, else that of the nearest base declaring one."""
+    return _inherited(schema, name, "doc")
 
 
 def rule_of(schema: type, name: str) -> Rule | None:
     """The rule of field ``name``: its own, else that of the nearest base class declaring one."""
-    for cls in schema.__mro__:
-        declared = getattr(cls, "__dataclass_fields__", {}).get(name)
-        if declared is not None and "rule" in declared.metadata:
-            return declared.metadata["rule"]
-    return None
+    return _inherited(schema, name, "rule")
