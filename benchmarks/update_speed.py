@@ -240,9 +240,13 @@ def rate(fn: Callable, batches: list, seconds: float, device: torch.device | str
 
 
 def matmul_peak(
-    seconds: float = 1.0, dtype: torch.dtype = torch.float32, device: torch.device | str = "cpu"
+    seconds: float = 1.0,
+    dtype: torch.dtype = torch.float32,
+    device: torch.device | str = "cpu",
+    size: int = 2048,
 ) -> float:
-    a, b = torch.randn(2048, 2048).to(dtype), torch.randn(2048, 2048).to(dtype)
+    """GFLOP/s of a ``size``^3 matmul in ``dtype``, timed for ``seconds`` after one warm-up call."""
+    a, b = torch.randn(size, size).to(dtype), torch.randn(size, size).to(dtype)
     if torch.device(device).type != "cpu":
         a, b = a.to(device), b.to(device)
     a @ b
@@ -252,7 +256,16 @@ def matmul_peak(
         a @ b
         n += 1
     synchronize(device)
-    return 2 * 2048**3 * n / (time.perf_counter() - start) / 1e9
+    return 2 * size**3 * n / (time.perf_counter() - start) / 1e9
+
+
+def bf16_peak_size(device: torch.device) -> int:
+    """The matmul size of the bfloat16 peak: 2048, or 512 where bfloat16 matmuls are emulated.
+
+    An emulated 2048^3 bfloat16 matmul runs at about 0.1 GFLOP/s (AMD EPYC, no AVX-512 BF16):
+    minutes per call, for a number that only says "emulated".
+    """
+    return 2048 if device.type != "cpu" or bf16_matmul_units(device) else 512
 
 
 class _FlopCounter(TorchDispatchMode):
@@ -418,7 +431,9 @@ def bench_updates(args) -> None:
     peak = matmul_peak(device=device)
     print(f"float32 matmul peak (2048^3): {peak:.1f} GFLOP/s", end="")
     if "bfloat16" in args.mc_dtypes:
-        print(f"; bfloat16: {matmul_peak(dtype=torch.bfloat16, device=device):.1f} GFLOP/s", end="")
+        size = bf16_peak_size(device)
+        bf16 = matmul_peak(dtype=torch.bfloat16, device=device, size=size)
+        print(f"; bfloat16: {bf16:.1f} GFLOP/s" + (f" ({size}^3)" if size != 2048 else ""), end="")
     print(" (% of peak below: of the float32 one)")
     print()
     print(

@@ -20,6 +20,15 @@ if "PYTEST_XDIST_WORKER" in os.environ:
     torch.set_num_threads(1)
 
 
+def pytest_collection_modifyitems(config, items):
+    """The slow tests first, each tier in its collected order (a stable sort).
+
+    pytest-xdist hands tests out in this order: a slow test started last would keep one worker
+    busy for a minute after the other has finished.
+    """
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+
+
 def make_spec(n_act: int = N_ACT, low: float = -1.0, high: float = 1.0) -> Bounded:
     return Bounded(torch.full((n_act,), low), torch.full((n_act,), high), (n_act,))
 

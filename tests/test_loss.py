@@ -396,6 +396,7 @@ def test_torch_compile_of_a_whole_update_step():
     assert not (compiled[0].target_value_network_params == initial).all()
 
 
+@pytest.mark.slow  # compiles (~10 s); the fast tier keeps the whole update step above
 def test_compiled_loss_matches_eager_with_zero_noise():
     from torch._dynamo.testing import CompileCounterWithBackend
 

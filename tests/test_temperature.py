@@ -189,9 +189,17 @@ def test_auto_eta_is_exactly_reward_scale_invariant():
     torch.testing.assert_close(small.eta_tuner.log_t, large.eta_tuner.log_t, rtol=0, atol=1e-4)
 
 
-@pytest.mark.parametrize("scale", [1e-3, 1e3])
-@pytest.mark.parametrize("target", [0.5, 0.9])
-def test_auto_eta_reaches_its_target_within_1000_updates_from_any_scale(scale, target):
+# 1000 loss updates each (~10 s): one case in the fast tier, the other three in the full suite.
+@pytest.mark.parametrize(
+    ("target", "scale"),
+    [
+        (0.5, 1e3),
+        pytest.param(0.5, 1e-3, marks=pytest.mark.slow),
+        pytest.param(0.9, 1e-3, marks=pytest.mark.slow),
+        pytest.param(0.9, 1e3, marks=pytest.mark.slow),
+    ],
+)
+def test_auto_eta_reaches_its_target_within_1000_updates_from_any_scale(target, scale):
     loss = _auto_loss(scale, eta_target_entropy=target)
     out = _run_loss(loss, 1000)
     assert out["mellowmax_entropy"].item() == pytest.approx(target, abs=0.02)
@@ -336,6 +344,7 @@ def test_bad_temperatures_are_value_errors_naming_the_parameter(make, match):
         make()
 
 
+@pytest.mark.slow  # compiles (~10 s); tests/test_loss.py keeps one compiled update in the fast tier
 def test_auto_temperatures_under_torch_compile_match_eager():
     # Inductor draws its own random numbers unless told to use eager's: same noise, same result.
     # (config.patch, not monkeypatch.setattr: undoing the latter deletes the option, and every

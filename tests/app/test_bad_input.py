@@ -28,6 +28,8 @@ from torchrl_cdpp.app.config import (
 )
 from torchrl_cdpp.app.envs import check_gym_spaces
 
+from .command_line import EVALUATE, TRAIN, run_command_line
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -294,65 +296,102 @@ def test_an_added_key_is_refused_at_any_level() -> None:
             validate_config(cfg)
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize(
-    ("overrides", "named"),
-    [
-        (["algo.num_samples=1000000"], "algo.num_samples"),
-        (["+extra_key=1"], "extra_key"),
-        (["env.name=CartPole-v1"], "CartPole-v1 has Discrete(2)"),
-        (["network.hidden_sizes=[100000,100000]"], "network.hidden_sizes"),
-        (["network.hidden_sizes=[60000,60000]"], "network.hidden_sizes"),
-        (["algo=td3", "algo.name=ddpg"], "algo.name"),
-        (["algo.eta=inf"], "algo.eta"),
-        (["algo=td3", "algo.policy_noise=inf"], "algo.policy_noise"),
-        (["algo.actor_lr=inf"], "algo.actor_lr"),
-        (["env.reward_scale=1e30"], "env.reward_scale"),
-        (["compile=2"], "compile"),
-        (["algo.num_samples=abc"], "algo.num_samples"),
-    ],
-)
-def test_bad_command_lines_exit_2_on_one_line_before_any_work(tmp_path, overrides, named):
-    run_dir = tmp_path / "run"
+#: Bad command lines of examples/cdpp.py and the key (or text) their one error line names.
+BAD_TRAIN_COMMANDS = {
+    "too many samples": (["algo.num_samples=1000000"], "algo.num_samples"),
+    "an added key": (["+extra_key=1"], "extra_key"),
+    "a discrete task": (["env.name=CartPole-v1"], "CartPole-v1 has Discrete(2)"),
+    "a network beyond memory": (["network.hidden_sizes=[100000,100000]"], "network.hidden_sizes"),
+    "a network beyond the FLOP ceiling": (
+        ["network.hidden_sizes=[60000,60000]"],
+        "network.hidden_sizes",
+    ),
+    "another algorithm's name": (["algo=td3", "algo.name=ddpg"], "algo.name"),
+    "an infinite eta": (["algo.eta=inf"], "algo.eta"),
+    "an infinite policy noise": (["algo=td3", "algo.policy_noise=inf"], "algo.policy_noise"),
+    "an infinite learning rate": (["algo.actor_lr=inf"], "algo.actor_lr"),
+    "a huge reward scale": (["env.reward_scale=1e30"], "env.reward_scale"),
+    "an int for a bool": (["compile=2"], "compile"),
+    "text for an int": (["algo.num_samples=abc"], "algo.num_samples"),
+    "cudagraphs without a GPU": (["cudagraphs=true"], "cudagraphs"),
+    "no frames": (["collector.total_frames=0"], "collector.total_frames"),
+    "a negative eta": (["algo.eta=-1"], "algo.eta"),
+    "an empty batch": (["optim.batch_size=0"], "optim.batch_size"),
+    "an unknown task": (["env.name=cheetah-sprint"], "env.name"),
+    "a misspelt key": (["algo.etaa=1"], "etaa"),
+}
+#: Also run through a real interpreter: one composition error, one refused by the budget, one
+#: that only building the task finds.
+TRAIN_SUBPROCESS = ("an added key", "a network beyond memory", "a discrete task")
+
+BAD_EVALUATE_COMMANDS = {
+    "text for an int": (["episodes=abc"], "episodes"),
+    "an added key": (["checkpoint=missing.pt", "+extra_key=1"], "extra_key"),
+    "an int for a bool": (
+        ["checkpoint=missing.pt", "video=2"],
+        "video='2' is invalid: must be true or false",
+    ),
+    "no checkpoint": ([], "checkpoint"),
+}
+EVALUATE_SUBPROCESS = ("an int for a bool",)
+
+
+def _subprocess(script: Path, args: list[str], cwd: Path) -> subprocess.CompletedProcess:
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
     env.pop("HYDRA_FULL_ERROR", None)
-    args = [
-        sys.executable,
-        str(ROOT / "examples" / "cdpp.py"),
-        "env=Pendulum-v1",
-        f"hydra.run.dir={run_dir}",
-        *overrides,
-    ]
-    proc = subprocess.run(args, capture_output=True, text=True, env=env, timeout=60, cwd=tmp_path)
+    return subprocess.run(
+        [sys.executable, str(script), *args],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=60,
+        cwd=cwd,
+    )
+
+
+def _one_error_line(proc, named: str) -> None:
     assert proc.returncode == 2, proc.stderr[-2000:]
     errors = [line for line in proc.stderr.splitlines() if line.startswith("error: ")]
     assert len(errors) == 1 and named in errors[0], proc.stderr
     assert "Traceback" not in proc.stderr and "HYDRA_FULL_ERROR" not in proc.stderr
+
+
+@pytest.mark.parametrize("case", list(BAD_TRAIN_COMMANDS))
+def test_bad_command_lines_exit_2_on_one_line_before_any_work(tmp_path, case, monkeypatch):
+    overrides, named = BAD_TRAIN_COMMANDS[case]
+    run_dir = tmp_path / "run"
+    args = ["env=Pendulum-v1", f"hydra.run.dir={run_dir}", *overrides]
+    _one_error_line(run_command_line(TRAIN, *args, monkeypatch=monkeypatch), named)
     assert not (run_dir / "metrics.csv").exists() and not (run_dir / "checkpoints").exists()
     assert not (run_dir / "config.yaml").exists()
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    ("overrides", "named"),
-    [
-        (["episodes=abc"], "episodes"),
-        (["checkpoint=missing.pt", "+extra_key=1"], "extra_key"),
-        (["checkpoint=missing.pt", "video=2"], "video='2' is invalid: must be true or false"),
-        ([], "checkpoint"),
-    ],
-)
-def test_evaluate_s_bad_command_lines_exit_2_on_one_line(tmp_path, overrides, named):
+@pytest.mark.parametrize("case", TRAIN_SUBPROCESS)
+def test_bad_command_lines_exit_2_on_one_line_in_a_real_process(tmp_path, case):
+    overrides, named = BAD_TRAIN_COMMANDS[case]
+    run_dir = tmp_path / "run"
+    args = ["env=Pendulum-v1", f"hydra.run.dir={run_dir}", *overrides]
+    _one_error_line(_subprocess(TRAIN, args, tmp_path), named)
+    assert not (run_dir / "metrics.csv").exists() and not (run_dir / "checkpoints").exists()
+    assert not (run_dir / "config.yaml").exists()
+
+
+@pytest.mark.parametrize("case", list(BAD_EVALUATE_COMMANDS))
+def test_evaluate_s_bad_command_lines_exit_2_on_one_line(tmp_path, case, monkeypatch):
     # examples/evaluate.py goes through the same run_hydra wrapper as examples/cdpp.py.
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
-    env.pop("HYDRA_FULL_ERROR", None)
-    args = [sys.executable, str(ROOT / "examples" / "evaluate.py"), *overrides]
-    args += [f"hydra.run.dir={tmp_path / 'eval'}"]
-    proc = subprocess.run(args, capture_output=True, text=True, env=env, timeout=60, cwd=tmp_path)
-    assert proc.returncode == 2, proc.stderr[-2000:]
-    errors = [line for line in proc.stderr.splitlines() if line.startswith("error: ")]
-    assert len(errors) == 1 and named in errors[0], proc.stderr
-    assert "Traceback" not in proc.stderr and "HYDRA_FULL_ERROR" not in proc.stderr
+    overrides, named = BAD_EVALUATE_COMMANDS[case]
+    args = [*overrides, f"hydra.run.dir={tmp_path / 'eval'}"]
+    finished = run_command_line(EVALUATE, *args, monkeypatch=monkeypatch)
+    _one_error_line(finished, named)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", EVALUATE_SUBPROCESS)
+def test_evaluate_s_bad_command_lines_exit_2_on_one_line_in_a_real_process(tmp_path, case):
+    overrides, named = BAD_EVALUATE_COMMANDS[case]
+    args = [*overrides, f"hydra.run.dir={tmp_path / 'eval'}"]
+    _one_error_line(_subprocess(EVALUATE, args, tmp_path), named)
 
 
 def test_a_value_error_while_the_run_is_built_becomes_the_apps_named_line(tmp_path):

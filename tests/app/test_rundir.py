@@ -45,6 +45,8 @@ from torchrl_cdpp.app.rundir import (
     check_run_path,
 )
 
+from .command_line import run_command_line
+
 ROOT = Path(__file__).resolve().parents[2]
 TRAIN = ROOT / "examples" / "cdpp.py"
 EVALUATE = ROOT / "examples" / "evaluate.py"
@@ -187,14 +189,62 @@ def test_a_dump_unlike_the_runs_buffer_is_refused_by_entry(tmp_path, case):
     assert "tensors.pt" in str(err.value) and "\n" not in str(err.value)
 
 
-def test_nan_beyond_the_filled_rows_is_no_reason_to_refuse(tmp_path):
-    save_buffer(_filled(30), tmp_path / "buffer", frames=30)
-    _rewrite_tensor(
+def test_the_dump_holds_the_filled_rows_only(tmp_path):
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(1_000_000), batch_size=8)
+    buffer.extend(
+        TensorDict(
+            {"observation": torch.randn(30, 3), ("next", "reward"): torch.randn(30, 1)}, [30]
+        )
+    )
+    save_buffer(buffer, tmp_path / "buffer", frames=30)
+    tensors = torch.load(tmp_path / "buffer" / "tensors.pt", weights_only=True)
+    assert {t.shape[0] for t in tensors.values()} == {30}
+    assert (tmp_path / "buffer" / "tensors.pt").stat().st_size < 50_000  # not 1e6 rows
+    restored = TensorDictReplayBuffer(storage=LazyTensorStorage(1_000_000), batch_size=8)
+    load_buffer(restored, tmp_path / "buffer", LAYOUT)
+    assert len(restored) == 30 and restored.storage._storage.batch_size == (1_000_000,)
+    for key in buffer.storage._storage.keys(True, True):
+        assert torch.equal(restored.storage._storage[key][:30], buffer.storage._storage[key][:30])
+    torch.manual_seed(1)
+    a = buffer.sample()
+    torch.manual_seed(1)
+    assert (a == restored.sample().select(*a.keys(True, True))).all()
+
+
+def _as_version_1(directory: Path, capacity: int = 50) -> None:
+    """Rewrites a dump as version 1 wrote it: every tensor the storage's whole capacity."""
+    tensors = torch.load(directory / "tensors.pt", weights_only=True)
+    padded = {}
+    for name, t in tensors.items():
+        padded[name] = torch.zeros((capacity, *t.shape[1:]), dtype=t.dtype)
+        padded[name][: t.shape[0]] = t
+    torch.save(padded, directory / "tensors.pt")
+    meta = json.loads((directory / "buffer.json").read_text())
+    (directory / "buffer.json").write_text(json.dumps({**meta, "version": 1}))
+
+
+def test_a_version_1_dump_still_loads_and_ignores_its_unfilled_rows(tmp_path):
+    buffer = _filled(30)
+    save_buffer(buffer, tmp_path / "buffer", frames=30)
+    _as_version_1(tmp_path / "buffer")
+    _rewrite_tensor(  # NaN beyond the filled rows is no reason to refuse
         tmp_path / "buffer",
         ["next", "reward"],
         lambda t: t.index_fill(0, torch.tensor([40]), float("nan")),
     )
-    load_buffer(_buffer(), tmp_path / "buffer", LAYOUT)
+    restored = _buffer()
+    load_buffer(restored, tmp_path / "buffer", LAYOUT)
+    assert len(restored) == 30
+    assert torch.equal(
+        restored.storage._storage["observation"][:30], buffer.storage._storage["observation"][:30]
+    )
+
+
+def test_a_dump_whose_rows_are_not_its_len_is_refused(tmp_path):
+    save_buffer(_filled(30), tmp_path / "buffer", frames=30)
+    _rewrite_tensor(tmp_path / "buffer", ["observation"], lambda t: t[:20])
+    with pytest.raises(CheckpointError, match=r"tensor \d+ must be a tensor of 30 rows"):
+        load_buffer(_buffer(), tmp_path / "buffer", LAYOUT)
 
 
 def test_a_dump_of_another_frame_is_a_refill_note(tmp_path):
@@ -763,15 +813,20 @@ def _evaluate_cases(run_dir: Path) -> dict:
 
 
 @pytest.mark.slow
-def test_evaluate_refuses_what_a_resume_refuses(finished_run, tmp_path):
-    for case, (content, name) in _evaluate_cases(finished_run).items():
+def test_evaluate_refuses_what_a_resume_refuses(finished_run, tmp_path, monkeypatch):
+    # Each case in this process (tests/app/command_line.py); the first also as a real process.
+    for i, (case, (content, name)) in enumerate(_evaluate_cases(finished_run).items()):
         if isinstance(content, Path):
             path = content
         else:
             path = tmp_path / f"{case.replace(' ', '_')}.pt"
             save_checkpoint(content, path)
-        proc = _run(EVALUATE, f"checkpoint={path}", "episodes=1", cwd=tmp_path)
-        assert proc.returncode == 2, (case, proc.stderr[-3000:])
-        assert "Traceback" not in proc.stderr, (case, proc.stderr[-3000:])
-        errors = [line for line in proc.stderr.splitlines() if line.startswith("error: ")]
-        assert len(errors) == 1 and name in errors[0], (case, proc.stderr[-3000:])
+        args = (f"checkpoint={path}", "episodes=1", f"hydra.run.dir={tmp_path / 'eval'}")
+        runs = [run_command_line(EVALUATE, *args, monkeypatch=monkeypatch)]
+        if i == 0:
+            runs.append(_run(EVALUATE, *args, cwd=tmp_path))
+        for proc in runs:
+            assert proc.returncode == 2, (case, proc.stderr[-3000:])
+            assert "Traceback" not in proc.stderr, (case, proc.stderr[-3000:])
+            errors = [line for line in proc.stderr.splitlines() if line.startswith("error: ")]
+            assert len(errors) == 1 and name in errors[0], (case, proc.stderr[-3000:])

@@ -165,29 +165,6 @@ def test_ddpg_on_a_gymnasium_mujoco_task_with_wandb_offline(tmp_path):
     assert any(f.suffix == ".wandb" for f in offline_runs[0].iterdir())
 
 
-@pytest.mark.parametrize(
-    "override, key",
-    [
-        ("algo.eta=-1", "algo.eta"),
-        ("optim.batch_size=0", "optim.batch_size"),
-        ("env.name=cheetah-sprint", "env.name"),
-        ("collector.total_frames=0", "collector.total_frames"),
-    ],
-)
-@pytest.mark.slow
-def test_bad_config_values_fail_fast_naming_the_key(tmp_path, override, key):
-    run_dir, proc = train(tmp_path, override)
-    assert proc.returncode == 2
-    assert key in proc.stderr
-    assert not (run_dir / "metrics.csv").exists()
-
-
-@pytest.mark.slow
-def test_unknown_keys_fail_at_composition(tmp_path):
-    _, proc = train(tmp_path, "algo.etaa=1")
-    assert proc.returncode != 0 and "etaa" in proc.stderr
-
-
 class Payload:
     """Any pickled object: a safe load must refuse it (it could run code on unpickling)."""
 
@@ -231,12 +208,6 @@ def test_compile_true_compiles_both_update_steps_and_trains(tmp_path, algo):
     for key in ("train/loss_value", "train/loss_actor"):
         values = df[df["key"] == key]["value"]
         assert len(values) == 4 and values.map(math.isfinite).all(), (key, values)
-
-
-@pytest.mark.slow
-def test_cudagraphs_without_a_gpu_is_refused(tmp_path):
-    _, proc = train(tmp_path, "cudagraphs=true")
-    assert proc.returncode == 2 and "cudagraphs" in proc.stderr
 
 
 def test_a_config_saved_by_an_older_version_resumes_with_new_defaults():

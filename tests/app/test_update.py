@@ -100,16 +100,10 @@ def test_each_step_that_compile_wraps_takes_only_the_batch(monkeypatch):
     assert_td3_cadence(agent)
 
 
+# Compiled, the same cadence is checked by benchmarks/td3_cudagraph_check.py, which the dry run
+# of benchmarks/gpu_check.sh runs on the CPU (tests/test_gpu_check.py::test_gpu_check_dry_run).
 def test_td3_updates_actor_and_targets_every_second_update_eager():
     assert_td3_cadence(make("td3"))
-
-
-@pytest.mark.slow  # compiles both steps of TD3: ~20 s; the eager test above is the fast check
-def test_td3_updates_actor_and_targets_every_second_update_compiled():
-    torch._dynamo.reset()
-    agent = make("td3")
-    agent.compile()
-    assert_td3_cadence(agent)
 
 
 @pytest.mark.parametrize("name", names())

@@ -49,6 +49,7 @@ A suite with a primary endpoint, such as the HalfCheetah-v5 ablation, adds:
 from __future__ import annotations
 
 import argparse
+import math
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
@@ -1241,14 +1242,22 @@ _PROBE = ("diag/action_grad_norm", "diag/local_curvature")
 
 def _significance_section(task: str, task_df, reference: str, args) -> list[str]:
     """The summary's significance table against one reference, with its explanation."""
+    # The seeds per algorithm most runs have: what bounds the intervals and p below.
+    counts = task_df.groupby("algo")["seed"].nunique()
+    n = int(counts.mode().max()) if len(counts) else 0
+    coverage = (
+        "is the seeds' range and covers the mean only about 75% of the time"
+        if n == 3
+        else "covers the mean less often than its nominal 95%"
+    )
+    floor = 2 / math.comb(2 * n, n) if n else 1.0  # the exact test's smallest two-sided p
     return [
         f"The return at each budget and each run's score (its mean over its last {args.last} "
         "evaluations), with two 95% intervals of the mean over seeds (SciPy's percentile "
-        "bootstrap, which with 3 seeds is the seeds' range and covers the mean only about 75% "
-        "of the time, and Student's t), Welch's t-test and the probability of improvement "
-        f"against `{reference}` with the exact Mann-Whitney p (3 runs against 3 cannot "
-        "go below p = 0.1); no correction for multiple comparisons "
-        f"(plot: `scores_{task}.png`):",
+        f"bootstrap, which with {n} seeds {coverage}, and Student's t), Welch's t-test and the "
+        f"probability of improvement against `{reference}` with the exact Mann-Whitney p ({n} "
+        f"runs against {n} cannot go below p = {floor:.2g}); no correction for multiple "
+        f"comparisons (plot: `scores_{task}.png`):",
         "",
         significance_table(task_df, reference, args.last, budgets=args.budgets, area=args.area),
         "",

@@ -2,8 +2,9 @@
 
 A dump is a folder with two files:
 
-- ``tensors.pt``: the storage's tensors, a flat ``{"0": tensor, "1": tensor, ...}`` dict written
-  with ``torch.save`` and read with ``torch.load(weights_only=True, mmap=True)``;
+- ``tensors.pt``: the storage's filled rows, a flat ``{"0": tensor, "1": tensor, ...}`` dict
+  written with ``torch.save`` and read with ``torch.load(weights_only=True, mmap=True)``: a dump
+  of 300 transitions is 300 rows whatever ``replay_buffer.size`` is;
 - ``buffer.json``: the format version, the frame count of the checkpoint the dump belongs to,
   the storage's capacity and length, the writer's cursor and write count, and the TensorDict
   key of each tensor.
@@ -28,6 +29,7 @@ from torchrl.data import TensorDictReplayBuffer
 
 from torchrl_cdpp.app.atomic import fsync_dir, probe_writable, replace_file, write_text
 from torchrl_cdpp.app.checkpoint import CheckpointError, load_tensors
+from torchrl_cdpp.app.settings import first_line
 
 __all__ = [
     "DUMP_VERSION",
@@ -38,7 +40,9 @@ __all__ = [
     "save_buffer",
 ]
 
-DUMP_VERSION = 1
+#: Version 2 holds the storage's ``len`` filled rows; version 1 (still read) held its capacity.
+DUMP_VERSION = 2
+_VERSIONS = (1, 2)
 _META = "buffer.json"
 _TENSORS = "tensors.pt"
 # What TorchRL's storage checkpointer writes at a dump's top level (never read here).
@@ -125,7 +129,8 @@ def save_buffer(buffer: TensorDictReplayBuffer, directory: Path, frames: int) ->
     storage = buffer.storage
     data = storage._storage  # the TensorDict TorchRL allocates on the first write
     keys = [] if data is None else list(data.keys(include_nested=True, leaves_only=True))
-    tensors = {str(i): data.get(key) for i, key in enumerate(keys)}
+    # Rows [0, len) are the written ones (the writer wraps to row 0 once the storage is full).
+    tensors = {str(i): data.get(key)[: len(storage)] for i, key in enumerate(keys)}
     for key, value in zip(keys, tensors.values(), strict=True):
         if not isinstance(value, torch.Tensor):
             raise CheckpointError(
@@ -148,10 +153,9 @@ def save_buffer(buffer: TensorDictReplayBuffer, directory: Path, frames: int) ->
             if side.exists():
                 shutil.rmtree(side)
         tmp.mkdir(parents=True)
-        # Whole tensors, on the CPU: the storage's capacity, as TorchRL's own dump holds it.
-        replace_file(
-            tmp / _TENSORS, lambda f: torch.save({k: v.cpu() for k, v in tensors.items()}, f)
-        )
+        # Copies: torch.save of a slice would write the whole storage underneath it.
+        rows = {k: v.to("cpu", copy=True) for k, v in tensors.items()}
+        replace_file(tmp / _TENSORS, lambda f: torch.save(rows, f))
         write_text(tmp / _META, json.dumps(meta))
         if directory.exists():
             directory.rename(old)
@@ -159,9 +163,9 @@ def save_buffer(buffer: TensorDictReplayBuffer, directory: Path, frames: int) ->
         fsync_dir(directory.parent)
     except (OSError, RuntimeError) as err:
         shutil.rmtree(tmp, ignore_errors=True)
-        first = str(err).strip().splitlines()[0] if str(err).strip() else ""
         raise CheckpointError(
-            f"buffer dump {str(directory)!r} could not be written: {type(err).__name__}: {first}"
+            f"buffer dump {str(directory)!r} could not be written: {type(err).__name__}: "
+            f"{first_line(err)}"
         ) from err
     shutil.rmtree(old, ignore_errors=True)
 
@@ -208,10 +212,10 @@ def _read_meta(directory: Path) -> dict:
                 f"buffer dump {str(path)!r}: {key}={value!r} is invalid: must be an int >= 0; "
                 f"{_REFILL}"
             )
-    if meta["version"] != DUMP_VERSION:
+    if meta["version"] not in _VERSIONS:
         raise CheckpointError(
             f"buffer dump {str(path)!r}: version={meta['version']} is invalid: this version "
-            f"reads {DUMP_VERSION}; {_REFILL}"
+            f"reads {' or '.join(map(str, _VERSIONS))}; {_REFILL}"
         )
     keys = meta.get("keys")
     if not isinstance(keys, list) or not all(
@@ -262,21 +266,32 @@ def load_buffer(buffer: TensorDictReplayBuffer, directory: Path, layout: Layout)
     names = [str(i) for i in range(len(meta["keys"]))]
     if not isinstance(tensors, dict) or sorted(tensors) != sorted(names):
         raise refuse(f"it must hold the tensors {names} named in {_META}")
+    rows = meta["max_size"] if meta["version"] == 1 else meta["len"]
     for name in names:
         value = tensors[name]
-        if not isinstance(value, torch.Tensor) or value.shape[:1] != (meta["max_size"],):
-            raise refuse(f"tensor {name} must be a tensor of {meta['max_size']} rows")
+        if not isinstance(value, torch.Tensor) or value.shape[:1] != (rows,):
+            raise refuse(f"tensor {name} must be a tensor of {rows} rows")
     if not names:  # an empty buffer: nothing was ever written
         return
     _check_layout(meta, tensors, layout, refuse)
     data = TensorDict(
-        {tuple(key): tensors[name] for key, name in zip(meta["keys"], names, strict=True)},
+        {
+            tuple(key): _full(tensors[name], meta["len"], meta["max_size"], storage.device)
+            for key, name in zip(meta["keys"], names, strict=True)
+        },
         batch_size=[meta["max_size"]],
     )
     storage.load_state_dict(
-        {"_storage": data.to(storage.device).state_dict(), "initialized": True, "_len": meta["len"]}
+        {"_storage": data.state_dict(), "initialized": True, "_len": meta["len"]}
     )
     buffer.writer.load_state_dict({"_cursor": meta["cursor"], "_write_count": meta["write_count"]})
+
+
+def _full(rows: torch.Tensor, filled: int, capacity: int, device) -> torch.Tensor:
+    """The storage's tensor of ``capacity`` rows: the dump's ``filled`` rows, zeros after them."""
+    full = torch.zeros((capacity, *rows.shape[1:]), dtype=rows.dtype, device=device)
+    full[:filled] = rows[:filled]
+    return full
 
 
 def _check_layout(meta: dict, tensors: dict, layout: Layout, refuse) -> None:

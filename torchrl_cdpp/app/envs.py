@@ -20,6 +20,7 @@ import re
 from typing import TYPE_CHECKING
 
 from torchrl_cdpp.app.render import configure_gl_backend
+from torchrl_cdpp.app.settings import first_line
 
 if TYPE_CHECKING:
     import torch
@@ -213,9 +214,9 @@ def task_sizes(name: str, backend: str = "auto") -> tuple[int, int]:
     except ValueError:
         raise
     except Exception as err:  # a missing extra (Box2D), a broken plugin: named, on one line
-        first = str(err).strip().splitlines()[0] if str(err).strip() else ""
         raise ValueError(
-            f"env.name={name!r} is invalid: it cannot be built here ({type(err).__name__}: {first})"
+            f"env.name={name!r} is invalid: it cannot be built here "
+            f"({type(err).__name__}: {first_line(err)})"
         ) from None
     try:
         return check_gym_spaces(name, env.observation_space, env.action_space)

@@ -28,6 +28,7 @@ from torchrl_cdpp.app.devices import resolve_device
 from torchrl_cdpp.app.envs import env_from_config
 from torchrl_cdpp.app.render import configure_gl_backend
 from torchrl_cdpp.app.rundir import agent_layout, check_agent_state, check_checkpoint
+from torchrl_cdpp.app.settings import first_line
 from torchrl_cdpp.app.video import record_episode
 
 __all__ = ["checkpoint_config", "evaluate", "evaluate_checkpoint", "main"]
@@ -69,9 +70,8 @@ def checkpoint_config(state: dict, path: Path, device: str) -> DictConfig:
         validate_config(cfg)
         check_task_and_budget(cfg, training=False)  # no buffer, no update: the networks
     except (ConfigError, OmegaConfBaseException) as err:
-        first = str(err).strip().splitlines()[0]
         raise CheckpointError(
-            f"checkpoint {str(path)!r}: its 'config' is invalid: {first}"
+            f"checkpoint {str(path)!r}: its 'config' is invalid: {first_line(err)}"
         ) from err
     return cfg
 

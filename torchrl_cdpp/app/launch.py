@@ -26,6 +26,7 @@ from torchrl_cdpp.app.devices import resolve_device, resolve_mc_dtype
 from torchrl_cdpp.app.faults import NonFiniteError
 from torchrl_cdpp.app.render import configure_gl_backend
 from torchrl_cdpp.app.rundir import check_run_path
+from torchrl_cdpp.app.settings import first_line
 from torchrl_cdpp.app.trainer import train
 
 __all__ = [
@@ -124,7 +125,7 @@ def _load_saved_config(path: Path) -> DictConfig:
     try:
         loaded = OmegaConf.load(path)
     except (YAMLError, UnicodeDecodeError, OmegaConfBaseException, ValueError) as err:
-        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        first = first_line(err) or type(err).__name__
         raise ConfigError(f"resume: {str(path)!r} is not valid YAML: {first}") from err
     if not isinstance(loaded, DictConfig):
         raise ConfigError(
@@ -136,8 +137,7 @@ def _load_saved_config(path: Path) -> DictConfig:
     except ConfigError as err:
         raise ConfigError(f"resume: {str(path)!r}: {err}") from err
     except OmegaConfBaseException as err:
-        first = str(err).strip().splitlines()[0]
-        raise ConfigError(f"resume: {str(path)!r} is invalid: {first}") from err
+        raise ConfigError(f"resume: {str(path)!r} is invalid: {first_line(err)}") from err
     return saved
 
 

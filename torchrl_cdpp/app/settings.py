@@ -37,6 +37,7 @@ __all__ = [
     "Rule",
     "doc_of",
     "fail",
+    "first_line",
     "is_int",
     "is_list",
     "is_number",
@@ -56,6 +57,18 @@ class ConfigError(ValueError):
 def fail(key: str, value: Any, allowed: str) -> NoReturn:
     """Raises the :class:`ConfigError` ``key=value is invalid: allowed``."""
     raise ConfigError(f"{key}={value!r} is invalid: {allowed}")
+
+
+def first_line(err: BaseException) -> str:
+    """The first non-empty line of an error's message, stripped ("" when it has none).
+
+    A library's message may span several lines; the app's errors are one line each.
+
+    Example:
+        >>> first_line(ValueError("  bad value" + chr(10) + "  detail for developers"))
+        'bad value'
+    """
+    return next((line.strip() for line in str(err).splitlines() if line.strip()), "")
 
 
 def is_int(value: Any) -> bool:
