@@ -38,12 +38,12 @@ train: install
 
 # The full suite, on TorchRL $(TORCHRL_CURRENT), in two pytest-xdist workers (CI has 2 cores).
 test: install
-	$(BIN)/python -m pytest -q -n 2
+	$(BIN)/python -m pytest -q -n 2 --dist worksteal
 
 # The fast tier (no end-to-end runs of the app, no benchmark runs, one compiled update), on
 # TorchRL $(TORCHRL_PREVIOUS), in two pytest-xdist workers.
 test-previous: install-previous
-	$(VENV_PREVIOUS)/bin/python -m pytest -q -n 2 -m "not slow"
+	$(VENV_PREVIOUS)/bin/python -m pytest -q -n 2 --dist worksteal -m "not slow"
 
 ci:
 	.ci/run
