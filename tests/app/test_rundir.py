@@ -826,7 +826,4 @@ def test_evaluate_refuses_what_a_resume_refuses(finished_run, tmp_path, monkeypa
         if i == 0:
             runs.append(_run(EVALUATE, *args, cwd=tmp_path))
         for proc in runs:
-            assert proc.returncode == 2, (case, proc.stderr[-3000:])
-            assert "Traceback" not in proc.stderr, (case, proc.stderr[-3000:])
-            errors = [line for line in proc.stderr.splitlines() if line.startswith("error: ")]
-            assert len(errors) == 1 and name in errors[0], (case, proc.stderr[-3000:])
+            _one_named_line(proc, name)
