@@ -1,6 +1,6 @@
 seed: 0
 device: cpu
-resume: null
+resume: /work/main/benchmarks/results/ablation60k/HalfCheetah-v5/null/seed0
 compile: true
 cudagraphs: false
 env:
