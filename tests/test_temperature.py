@@ -189,15 +189,11 @@ def test_auto_eta_is_exactly_reward_scale_invariant():
     torch.testing.assert_close(small.eta_tuner.log_t, large.eta_tuner.log_t, rtol=0, atol=1e-4)
 
 
-# 1000 loss updates each (~10 s): one case in the fast tier, the other three in the full suite.
+# 1000 loss updates each (~10-20 s): one target per case, the scales six decades apart. The other
+# two pairings would add nothing: the test above shows the tuner exactly invariant to the scale.
 @pytest.mark.parametrize(
     ("target", "scale"),
-    [
-        (0.5, 1e3),
-        pytest.param(0.5, 1e-3, marks=pytest.mark.slow),
-        pytest.param(0.9, 1e-3, marks=pytest.mark.slow),
-        pytest.param(0.9, 1e3, marks=pytest.mark.slow),
-    ],
+    [(0.5, 1e3), pytest.param(0.9, 1e-3, marks=pytest.mark.slow)],
 )
 def test_auto_eta_reaches_its_target_within_1000_updates_from_any_scale(target, scale):
     loss = _auto_loss(scale, eta_target_entropy=target)

@@ -196,15 +196,8 @@ def test_unreachable_wandb_falls_back_to_offline(tmp_path):
     assert list((run_dir / "wandb").glob("offline-run-*"))
 
 
-@pytest.mark.slow
-def test_same_seed_one_thread_gives_identical_metrics(tmp_path):
-    runs = []
-    for name in ("a", "b"):
-        proc = run(tmp_path / name, "collector.total_frames=600", "seed=3")
-        assert proc.returncode == 0, proc.stderr[-3000:]
-        df = pd.read_csv(tmp_path / name / "metrics.csv")
-        runs.append(df[~df["key"].str.startswith("time/")].reset_index(drop=True))
-    pd.testing.assert_frame_equal(runs[0], runs[1])
+# Same seed, one thread, same metrics: test_behaviour's runs are compared row by row, bit for bit,
+# with recorded ones (or, where those do not apply, with runs of the recorded commit here).
 
 
 def test_a_crash_while_saving_keeps_the_previous_checkpoint(tmp_path, monkeypatch):

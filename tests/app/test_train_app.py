@@ -197,8 +197,15 @@ def test_baselines_train_with_diagnostics(tmp_path, algo):
 _COMPILED_RUN_ARGS = {"cdpp": ["algo.num_samples=4", "algo.eta=auto", "algo.beta=auto"]}
 
 
+# Compiled elsewhere, so not a second time here (about 80 s each): TD3's agent in the GPU check's
+# dry run (td3_cudagraph_check: the app's make_agent and agent.compile, 16 updates, the policy
+# delay checked), and DDPGLoss's update in test_gpu_check's cudagraph-contender test. The app's
+# two steps are the same base.Algorithm code for DDPG and TD3.
+COMPILED_RUN_ALGOS = [name for name in names() if name not in ("ddpg", "td3")]
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("algo", names())
+@pytest.mark.parametrize("algo", COMPILED_RUN_ALGOS)
 def test_compile_true_compiles_both_update_steps_and_trains(tmp_path, algo):
     # 400 learning frames at 0.05 updates per frame: 20 updates, 5 per batch (TD3: 2 actor steps).
     args = ["env=Pendulum-v1", f"algo={algo}", "compile=true", "optim.utd_ratio=0.05"]
