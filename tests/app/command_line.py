@@ -94,3 +94,15 @@ def _restore_logging(state: dict[str, tuple]) -> None:
         lg.handlers[:] = handlers
         lg.setLevel(level)
         lg.propagate, lg.disabled = propagate, disabled
+
+
+def assert_one_error_line(proc, named: str) -> None:
+    """Exit code 2 and one ``error: `` line naming ``named``: no traceback, no Hydra hint.
+
+    ``proc`` is what :func:`run_command_line` or ``subprocess.run`` returned.
+    """
+    assert proc.returncode == 2, proc.stderr[-3000:]
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("error: ")]
+    assert len(errors) == 1 and named in errors[0], proc.stderr[-3000:]
+    assert "Traceback" not in proc.stderr, proc.stderr[-3000:]
+    assert "HYDRA_FULL_ERROR" not in proc.stderr, proc.stderr[-3000:]

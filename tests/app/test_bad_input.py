@@ -28,7 +28,7 @@ from torchrl_cdpp.app.config import (
 )
 from torchrl_cdpp.app.envs import check_gym_spaces
 
-from .command_line import EVALUATE, TRAIN, run_command_line
+from .command_line import EVALUATE, TRAIN, assert_one_error_line, run_command_line
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -349,19 +349,12 @@ def _subprocess(script: Path, args: list[str], cwd: Path) -> subprocess.Complete
     )
 
 
-def _one_error_line(proc, named: str) -> None:
-    assert proc.returncode == 2, proc.stderr[-2000:]
-    errors = [line for line in proc.stderr.splitlines() if line.startswith("error: ")]
-    assert len(errors) == 1 and named in errors[0], proc.stderr
-    assert "Traceback" not in proc.stderr and "HYDRA_FULL_ERROR" not in proc.stderr
-
-
 @pytest.mark.parametrize("case", list(BAD_TRAIN_COMMANDS))
 def test_bad_command_lines_exit_2_on_one_line_before_any_work(tmp_path, case, monkeypatch):
     overrides, named = BAD_TRAIN_COMMANDS[case]
     run_dir = tmp_path / "run"
     args = ["env=Pendulum-v1", f"hydra.run.dir={run_dir}", *overrides]
-    _one_error_line(run_command_line(TRAIN, *args, monkeypatch=monkeypatch), named)
+    assert_one_error_line(run_command_line(TRAIN, *args, monkeypatch=monkeypatch), named)
     assert not (run_dir / "metrics.csv").exists() and not (run_dir / "checkpoints").exists()
     assert not (run_dir / "config.yaml").exists()
 
@@ -372,7 +365,7 @@ def test_bad_command_lines_exit_2_on_one_line_in_a_real_process(tmp_path, case):
     overrides, named = BAD_TRAIN_COMMANDS[case]
     run_dir = tmp_path / "run"
     args = ["env=Pendulum-v1", f"hydra.run.dir={run_dir}", *overrides]
-    _one_error_line(_subprocess(TRAIN, args, tmp_path), named)
+    assert_one_error_line(_subprocess(TRAIN, args, tmp_path), named)
     assert not (run_dir / "metrics.csv").exists() and not (run_dir / "checkpoints").exists()
     assert not (run_dir / "config.yaml").exists()
 
@@ -383,7 +376,7 @@ def test_evaluate_s_bad_command_lines_exit_2_on_one_line(tmp_path, case, monkeyp
     overrides, named = BAD_EVALUATE_COMMANDS[case]
     args = [*overrides, f"hydra.run.dir={tmp_path / 'eval'}"]
     finished = run_command_line(EVALUATE, *args, monkeypatch=monkeypatch)
-    _one_error_line(finished, named)
+    assert_one_error_line(finished, named)
 
 
 @pytest.mark.slow
@@ -391,7 +384,7 @@ def test_evaluate_s_bad_command_lines_exit_2_on_one_line(tmp_path, case, monkeyp
 def test_evaluate_s_bad_command_lines_exit_2_on_one_line_in_a_real_process(tmp_path, case):
     overrides, named = BAD_EVALUATE_COMMANDS[case]
     args = [*overrides, f"hydra.run.dir={tmp_path / 'eval'}"]
-    _one_error_line(_subprocess(EVALUATE, args, tmp_path), named)
+    assert_one_error_line(_subprocess(EVALUATE, args, tmp_path), named)
 
 
 def test_a_value_error_while_the_run_is_built_becomes_the_apps_named_line(tmp_path):

@@ -45,7 +45,7 @@ from torchrl_cdpp.app.rundir import (
     check_run_path,
 )
 
-from .command_line import run_command_line
+from .command_line import assert_one_error_line, run_command_line
 
 ROOT = Path(__file__).resolve().parents[2]
 TRAIN = ROOT / "examples" / "cdpp.py"
@@ -484,13 +484,6 @@ def _snapshot(run_dir: Path) -> dict[str, bytes]:
     return {str(p.relative_to(run_dir)): p.read_bytes() for p in files if p.is_file()}
 
 
-def _one_named_line(proc, name: str) -> None:
-    assert proc.returncode == 2, proc.stderr[-3000:]
-    assert "Traceback" not in proc.stderr, proc.stderr[-3000:]
-    errors = [line for line in proc.stderr.splitlines() if line.startswith("error: ")]
-    assert len(errors) == 1 and name in errors[0], proc.stderr[-3000:]
-
-
 @pytest.fixture(scope="module")
 def finished_run(tmp_path_factory) -> Path:
     """One real run of 300 frames with its buffer saved; each case damages a copy of it."""
@@ -659,10 +652,10 @@ def test_a_damaged_run_directory_is_refused_by_name_and_left_unchanged(
     damage(run_dir)
     before = _snapshot(run_dir)
     overrides = [f"resume={run_dir}", "collector.total_frames=400"]
-    _one_named_line(_main_in_process(overrides, tmp_path / "u", capsys), name)
+    assert_one_error_line(_main_in_process(overrides, tmp_path / "u", capsys), name)
     if case in SUBPROCESS_CASES:
         proc = _run(TRAIN, *overrides, f"hydra.run.dir={tmp_path / 'u'}", cwd=tmp_path)
-        _one_named_line(proc, name)
+        assert_one_error_line(proc, name)
     assert _snapshot(run_dir) == before
     assert not (tmp_path / "executed").exists()
     assert not (tmp_path / "u" / "metrics.csv").exists()
@@ -682,7 +675,7 @@ def test_a_buffer_dir_that_is_a_file_is_refused_before_the_run(tmp_path):
         f"hydra.run.dir={run_dir}",
         cwd=tmp_path,
     )
-    _one_named_line(proc, "checkpoint.buffer_dir")
+    assert_one_error_line(proc, "checkpoint.buffer_dir")
     assert user_file.read_text() == "mine" and not (tmp_path / "notes.txt.old").exists()
     assert not (run_dir / "metrics.csv").exists() and not (run_dir / "checkpoints").exists()
 
@@ -699,7 +692,7 @@ def test_a_buffer_dir_where_nothing_can_be_written_is_refused_before_the_run(tmp
         f"hydra.run.dir={run_dir}",
         cwd=tmp_path,
     )
-    _one_named_line(proc, "checkpoint.buffer_dir='/proc/xyz/buf' is invalid")
+    assert_one_error_line(proc, "checkpoint.buffer_dir='/proc/xyz/buf' is invalid")
     assert not (run_dir / "metrics.csv").exists() and not (run_dir / "checkpoints").exists()
 
 
@@ -826,4 +819,4 @@ def test_evaluate_refuses_what_a_resume_refuses(finished_run, tmp_path, monkeypa
         if i == 0:
             runs.append(_run(EVALUATE, *args, cwd=tmp_path))
         for proc in runs:
-            _one_named_line(proc, name)
+            assert_one_error_line(proc, name)
