@@ -77,7 +77,7 @@ def logged_steps(run_dir: Path, key: str) -> list[int]:
 @pytest.mark.slow
 def test_kill_9_then_resume_continues_with_one_history(tmp_path):
     run_dir = tmp_path / "run"
-    proc = start(run_dir, "collector.total_frames=2000", "checkpoint.interval=400")
+    proc = start(run_dir, "collector.total_frames=1200", "checkpoint.interval=400")
     ckpt = run_dir / "checkpoints" / "last.pt"
     # Kill -9 once a checkpoint exists and the run has moved past it.
     wait_for(lambda: ckpt.exists() and len(logged_steps(run_dir, "time/fps")) >= 6, proc)
@@ -85,11 +85,11 @@ def test_kill_9_then_resume_continues_with_one_history(tmp_path):
     proc.wait(timeout=30)
     saved = load_checkpoint(ckpt)["frames"]  # the previous checkpoint is intact and loadable
     assert saved >= 400
-    resumed = run(tmp_path / "unused", f"resume={run_dir}", "collector.total_frames=2000")
+    resumed = run(tmp_path / "unused", f"resume={run_dir}", "collector.total_frames=1200")
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert "refilling" in resumed.stdout  # the buffer was not saved: a note says so
-    assert load_checkpoint(ckpt)["frames"] == 2000
-    assert logged_steps(run_dir, "eval/return") == [400, 800, 1200, 1600, 2000]
+    assert load_checkpoint(ckpt)["frames"] == 1200
+    assert logged_steps(run_dir, "eval/return") == [400, 800, 1200]
     df = pd.read_csv(run_dir / "metrics.csv")
     assert df.groupby(["step", "key"]).size().max() == 1
 

@@ -20,12 +20,13 @@ from torchrl_cdpp.app.config import ConfigError, config_dir, register_configs, v
 ROOT = Path(__file__).resolve().parents[2]
 TRAIN = ROOT / "examples" / "cdpp.py"
 
+# Two evaluations and 600 updates: each collector kind's whole loop, with its processes, quickly.
 SMALL = [
     "env=Pendulum-v1",
-    "collector.total_frames=1600",
-    "collector.init_random_frames=400",
+    "collector.total_frames=800",
+    "collector.init_random_frames=200",
     "collector.frames_per_batch=200",
-    "logger.eval_iter=800",
+    "logger.eval_iter=400",
     "logger.eval_episodes=1",
     "network.hidden_sizes=[32,32]",
     "algo.num_samples=4",
@@ -49,7 +50,7 @@ def train(tmp_path: Path, *args: str) -> tuple[Path, subprocess.CompletedProcess
 def check_trained(run_dir: Path, proc: subprocess.CompletedProcess) -> pd.DataFrame:
     assert proc.returncode == 0, proc.stderr[-3000:]
     df = pd.read_csv(run_dir / "metrics.csv")
-    assert df[df["key"] == "eval/return"]["step"].tolist() == [800, 1600]
+    assert df[df["key"] == "eval/return"]["step"].tolist() == [400, 800]
     assert df[df["key"] == "train/loss_value"]["value"].notna().all()
     # The sampling entropy travels in the collected rows, from every collector kind.
     entropy = df[df["key"] == "train/sampling_entropy"]["value"]
@@ -61,7 +62,7 @@ def check_trained(run_dir: Path, proc: subprocess.CompletedProcess) -> pd.DataFr
 def test_batched_envs_with_the_boltzmann_policy(tmp_path):
     run_dir, proc = train(tmp_path, "collector.env_per_collector=2")
     df = check_trained(run_dir, proc)
-    # Two envs of 200-step episodes: returns of finished episodes are logged.
+    # Two envs of 200-step episodes, 400 frames each: returns of finished episodes are logged.
     assert "train/return" in set(df["key"])
 
 
