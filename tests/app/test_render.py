@@ -97,33 +97,6 @@ def test_configure_warns_when_too_late(monkeypatch: pytest.MonkeyPatch) -> None:
         assert configure_gl_backend() is None
 
 
-@pytest.mark.slow  # renders in subprocesses, several seconds each
-@pytest.mark.parametrize("name", list(_PIXEL_SHAPES))
-def test_pixel_env_renders_frames(gl_backend: str, name: str, tmp_path: Path) -> None:
-    script = (
-        "import json\n"
-        "from torchrl_cdpp.app.envs import make_env\n"
-        f"td = make_env({name!r}, from_pixels=True, seed=0).rollout(2)\n"
-        "px = td['next', 'pixels']\n"
-        "print(json.dumps({'shape': list(px.shape[1:]), 'dtype': str(px.dtype),\n"
-        "    'mean': px.float().mean().item(), 'obs_dim': td['observation'].shape[-1]}))\n"
-    )
-    env = dict(os.environ, MUJOCO_GL=gl_backend, PYOPENGL_PLATFORM=gl_backend)
-    result = subprocess.run(
-        [sys.executable, "-c", script],
-        env=env,
-        cwd=tmp_path,  # MuJoCo writes MUJOCO_LOG.TXT into the cwd
-        capture_output=True,
-        text=True,
-        timeout=180,
-    )
-    assert result.returncode == 0, result.stderr[-2000:]
-    frame = json.loads(result.stdout.strip().splitlines()[-1])
-    assert frame["shape"] == list(_PIXEL_SHAPES[name]) and frame["dtype"] == "torch.uint8"
-    assert frame["mean"] > 0, "rendered frames are black"
-    assert frame["obs_dim"] == 17, "the state observation must be kept beside the pixels"
-
-
 def _run(script: str, gl_backend: str, cwd: Path, *args: str) -> dict:
     """Runs ``script`` in a fresh interpreter with the backend set; returns its last JSON line."""
     env = dict(os.environ, MUJOCO_GL=gl_backend, PYOPENGL_PLATFORM=gl_backend)
@@ -185,25 +158,38 @@ def agent_share(env, x):
     return float((np.abs(shown - hidden).sum(-1) > 30).mean())
 
 # One env per process: a second MuJoCo renderer in the same process may take over the GL context.
+out = {}
 if sys.argv[2] == "app":
     env = make_env(name, from_pixels=True, seed=0)
+    td = env.rollout(2)  # first, on the freshly seeded env: what the app's pixel env gives
+    px = td["next", "pixels"]
+    out["pixels"] = {"shape": list(px.shape[1:]), "dtype": str(px.dtype),
+                     "mean": px.float().mean().item(), "obs_dim": td["observation"].shape[-1]}
 else:
     env = TransformedEnv(GymEnv(name, from_pixels=True, pixels_only=False))
-print(json.dumps({x: agent_share(env, x) for x in (0.0, 5.0, 20.0)}))
+out["share"] = {x: agent_share(env, x) for x in (0.0, 5.0, 20.0)}
+print(json.dumps(out))
 """
 
 
 @pytest.mark.slow  # renders in subprocesses, several seconds each
-@pytest.mark.parametrize("name", ["HalfCheetah-v5", "cheetah-run"])
-def test_videos_follow_the_agent_far_along_x(gl_backend: str, name: str, tmp_path: Path) -> None:
-    share = _run(_FOLLOW_SCRIPT, gl_backend, tmp_path, name, "app")
+@pytest.mark.parametrize("name", list(_PIXEL_SHAPES))
+def test_pixel_envs_render_frames_that_follow_the_agent_far_along_x(
+    gl_backend: str, name: str, tmp_path: Path
+) -> None:
+    out = _run(_FOLLOW_SCRIPT, gl_backend, tmp_path, name, "app")
+    frame = out["pixels"]
+    assert frame["shape"] == list(_PIXEL_SHAPES[name]) and frame["dtype"] == "torch.uint8"
+    assert frame["mean"] > 0, "rendered frames are black"
+    assert frame["obs_dim"] == 17, "the state observation must be kept beside the pixels"
+    share = out["share"]
     # The cheetah covers a few percent of the frame wherever it is: the camera follows it.
     for x in ("0.0", "5.0", "20.0"):
         assert share[x] > 0.01, f"{name}: the agent is out of the frame at x={x} ({share})"
     if name == "HalfCheetah-v5":
         # Gymnasium's default view (a fixed free camera) sees it at the origin, not at x=20:
         # the check above would fail with that camera.
-        default = _run(_FOLLOW_SCRIPT, gl_backend, tmp_path, name, "plain")
+        default = _run(_FOLLOW_SCRIPT, gl_backend, tmp_path, name, "plain")["share"]
         assert default["0.0"] > 0.01 and default["20.0"] == 0.0, default
 
 

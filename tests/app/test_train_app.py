@@ -15,6 +15,8 @@ import torch
 from torchrl_cdpp.app.algorithms import names
 from torchrl_cdpp.app.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 
+from .command_line import run_command_line
+
 ROOT = Path(__file__).resolve().parents[2]
 TRAIN = ROOT / "examples" / "cdpp.py"
 EVALUATE = ROOT / "examples" / "evaluate.py"
@@ -104,14 +106,16 @@ def test_resume_continues_the_frame_count(cheetah_run, tmp_path):
 
 
 @pytest.mark.slow
-def test_resume_refuses_a_different_task(cheetah_run, tmp_path):
+def test_resume_refuses_a_different_task(cheetah_run, tmp_path, monkeypatch):
     run_dir, _ = cheetah_run
-    proc = run(
+    monkeypatch.chdir(tmp_path)
+    # In this process (a refusal before any work; a real process's refusals: test_rundir).
+    proc = run_command_line(
         TRAIN,
         f"resume={run_dir}",
         "env.name=walker-walk",
         f"hydra.run.dir={tmp_path / 'x'}",
-        cwd=tmp_path,
+        monkeypatch=monkeypatch,
     )
     assert proc.returncode == 2
     assert "env.name" in proc.stderr and "resuming" in proc.stderr
