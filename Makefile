@@ -14,15 +14,18 @@ ARGS ?=
 .PHONY: install install-previous train test test-previous ci
 
 # torch first, with pip, pinned to the local CPU build: the project's range then installs nothing
-# bigger. The rest with uv (installed into the venv by pip), which resolves and installs the same
-# packages as pip would, about ten times faster (CI builds two venvs from scratch); uv keeps the
-# torch already there, as it is in range. Without make, plain pip does the same (docs/APP.md).
-# $(1): the venv, $(2): the TorchRL / tensordict release.
+# bigger. The rest with uv (installed into the venv by pip), about ten times faster than pip (CI
+# builds two venvs from scratch). uv reads PyPI and its own settings, not pip's (pip.conf's
+# find-links, indexes and constraints): torch==2.13.0 is repeated so that it keeps the build pip
+# put there whatever else asks for torch, and --native-tls takes the system's certificates as
+# pip.conf's cert does. Should uv fail, pip installs the same requirements. Without make, plain pip
+# does the same (docs/APP.md). $(1): the venv, $(2): the TorchRL / tensordict release.
 define make_venv
 	$(PYTHON) -m venv $(1)
 	$(1)/bin/pip install --upgrade pip
-	$(1)/bin/pip install torch==2.13.0 uv
-	$(1)/bin/uv pip install --python $(1)/bin/python -e ".[app,dev]" "torchrl==$(2).*" "tensordict==$(2).*"
+	$(1)/bin/pip install torch==2.13.0 "uv>=0.5"
+	$(1)/bin/uv pip install --native-tls --python $(1)/bin/python torch==2.13.0 -e ".[app,dev]" "torchrl==$(2).*" "tensordict==$(2).*" \
+		|| $(1)/bin/pip install -e ".[app,dev]" "torchrl==$(2).*" "tensordict==$(2).*"
 	touch $(1)/.installed
 endef
 

@@ -197,7 +197,9 @@ def test_unreachable_wandb_falls_back_to_offline(tmp_path):
 
 
 # Same seed, one thread, same metrics: test_behaviour's runs are compared row by row, bit for bit,
-# with recorded ones (or, where those do not apply, with runs of the recorded commit here).
+# with recorded ones (or, where those do not apply, with runs of the recorded commit here; it
+# skips only in a shallow clone on a machine unlike the recorded ones). test_update checks the
+# same seed gives the same parameters for every algorithm, in the fast tier.
 
 
 def test_a_crash_while_saving_keeps_the_previous_checkpoint(tmp_path, monkeypatch):

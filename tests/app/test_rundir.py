@@ -601,7 +601,7 @@ SUBPROCESS_CASES = ("pickle as last.pt", "malformed YAML", "a dump with NaN rewa
 
 
 class _Refusal:
-    """What _one_named_line reads of a finished process: its exit code and its stderr."""
+    """What assert_one_error_line reads of a finished process: its exit code and its stderr."""
 
     def __init__(self, returncode: int, stderr: str) -> None:
         self.returncode, self.stderr = returncode, stderr

@@ -201,17 +201,17 @@ def test_baselines_train_with_diagnostics(tmp_path, algo):
 _COMPILED_RUN_ARGS = {"cdpp": ["algo.num_samples=4", "algo.eta=auto", "algo.beta=auto"]}
 
 
-# Compiled elsewhere, so not a second time here (about 80 s each): TD3's agent in the GPU check's
-# dry run (td3_cudagraph_check: the app's make_agent and agent.compile, 16 updates, the policy
-# delay checked), and DDPGLoss's update in test_gpu_check's cudagraph-contender test. The app's
-# two steps are the same base.Algorithm code for DDPG and TD3.
-COMPILED_RUN_ALGOS = [name for name in names() if name not in ("ddpg", "td3")]
+# TD3's compiled update runs in the GPU check's dry run (td3_cudagraph_check: the app's make_agent
+# and agent.compile, 16 updates, the policy delay checked), so it is not compiled a second time
+# here (about 80 s). DDPG stays: its steps are base.Algorithm's, and with TD3 it is the only user
+# of the compiled Gaussian exploration policy (compile=true compiles the collector's policy too).
+COMPILED_RUN_ALGOS = [name for name in names() if name != "td3"]
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("algo", COMPILED_RUN_ALGOS)
 def test_compile_true_compiles_both_update_steps_and_trains(tmp_path, algo):
-    # 400 learning frames at 0.05 updates per frame: 20 updates, 5 per batch (TD3: 2 actor steps).
+    # 400 learning frames at 0.05 updates per frame: 20 updates, 5 per batch.
     args = ["env=Pendulum-v1", f"algo={algo}", "compile=true", "optim.utd_ratio=0.05"]
     run_dir, proc = train(tmp_path, *args, *_COMPILED_RUN_ARGS.get(algo, []), timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
