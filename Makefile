@@ -20,12 +20,14 @@ ARGS ?=
 # put there whatever else asks for torch, and --native-tls takes the system's certificates as
 # pip.conf's cert does. Should uv fail, pip installs the same requirements. Without make, plain pip
 # does the same (docs/APP.md). $(1): the venv, $(2): the TorchRL / tensordict release.
+project_requirements = -e ".[app,dev]" "torchrl==$(1).*" "tensordict==$(1).*"
+
 define make_venv
 	$(PYTHON) -m venv $(1)
 	$(1)/bin/pip install --upgrade pip
 	$(1)/bin/pip install torch==2.13.0 "uv>=0.5"
-	$(1)/bin/uv pip install --native-tls --python $(1)/bin/python torch==2.13.0 -e ".[app,dev]" "torchrl==$(2).*" "tensordict==$(2).*" \
-		|| $(1)/bin/pip install -e ".[app,dev]" "torchrl==$(2).*" "tensordict==$(2).*"
+	$(1)/bin/uv pip install --native-tls --python $(1)/bin/python torch==2.13.0 $(call project_requirements,$(2)) \
+		|| $(1)/bin/pip install $(call project_requirements,$(2))
 	touch $(1)/.installed
 endef
 

@@ -15,11 +15,7 @@ import torch
 from torchrl_cdpp.app.algorithms import names
 from torchrl_cdpp.app.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 
-from .command_line import run_command_line
-
-ROOT = Path(__file__).resolve().parents[2]
-TRAIN = ROOT / "examples" / "cdpp.py"
-EVALUATE = ROOT / "examples" / "evaluate.py"
+from .command_line import EVALUATE, TRAIN, run_command_line
 
 # A few hundred frames, short episodes and small networks: every phase runs, quickly.
 SMALL = [
