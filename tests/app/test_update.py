@@ -84,15 +84,26 @@ def assert_td3_cadence(agent: Agent, updates: int = 4) -> None:
 
 
 def test_each_step_that_compile_wraps_takes_only_the_batch(monkeypatch):
-    seen = []
-    monkeypatch.setattr(torch, "compile", lambda fn, **kwargs: seen.append(fn) or fn)
+    import tensordict.nn
+
+    compiled, captured = [], []
+    monkeypatch.setattr(torch, "compile", lambda fn, **kwargs: compiled.append(fn) or fn)
+    graph_module = tensordict.nn.CudaGraphModule
+
+    def capture(fn, **kwargs):
+        captured.append(fn)
+        return graph_module(fn, **kwargs)
+
+    monkeypatch.setattr(tensordict.nn, "CudaGraphModule", capture)
     agent = make("td3")
     with warnings.catch_warnings():
         # CudaGraphModule without CUDA warns and calls the function as it is.
         warnings.filterwarnings("ignore", "This module is instantiated on a machine without CUDA")
         agent.compile(cudagraphs=True)
-    assert seen == [agent.critic_step, agent.actor_step]
-    for step in seen:
+    # Compiled: each step's loss terms; captured as a CUDA graph: each whole step.
+    assert compiled == [agent._critic_terms, agent._actor_terms]
+    assert captured == [agent.critic_step, agent.actor_step]
+    for step in compiled + captured:
         parameters = list(inspect.signature(step).parameters.values())
         assert [p.name for p in parameters] == ["batch"]
         assert parameters[0].annotation != "bool" and parameters[0].default is inspect._empty
@@ -248,3 +259,29 @@ def test_cdpp_without_noise_updates_as_the_control_does():
     for mine, theirs in pairs:
         for a, b in zip(mine.values(True, True), theirs.values(True, True), strict=True):
             torch.testing.assert_close(a, b)
+
+
+@pytest.mark.slow
+def test_a_compiled_cdpp_agent_updates_as_the_eager_one():
+    # compile() compiles each step's loss terms; backward, Adam, the targets and beta="auto"
+    # stay eager. On a CPU the compiled terms draw eager's random numbers (fallback_random), so
+    # from the same seed the two agents take the same steps, up to float rounding.
+    batches = [make_batch() for _ in range(3)]
+    agents = []
+    for compiled in (False, True):
+        torch.manual_seed(0)
+        agent = make("cdpp")
+        if compiled:
+            agent.compile()
+        outs = [agent.update(batch.clone()) for batch in batches]
+        agents.append((agent, outs))
+    (eager, eager_outs), (comp, comp_outs) = agents
+    for a, b in zip(eager_outs, comp_outs, strict=True):
+        assert set(a.keys()) == set(b.keys())
+        for key in a.keys():
+            torch.testing.assert_close(a[key], b[key], rtol=1e-4, atol=1e-5, msg=key)
+    # Every network, online and target, and the temperatures' state.
+    torch.testing.assert_close(
+        eager.loss.state_dict(), comp.loss.state_dict(), rtol=1e-5, atol=1e-6
+    )
+    assert eager.current_beta() == pytest.approx(float(comp.current_beta()), rel=1e-5)

@@ -71,6 +71,9 @@ class Agent:
     max_grad_norm: float | None = None
 
     def __post_init__(self) -> None:
+        # The loss terms of each step (compiled by :meth:`compile`) and the steps themselves.
+        self._critic_forward = self._critic_terms
+        self._actor_forward = self._actor_terms
         self._critic_update = self.critic_step
         self._actor_update = self.actor_step
         self._cudagraphs = False
@@ -82,10 +85,17 @@ class Agent:
         )
 
     def compile(self, *, cudagraphs: bool = False) -> None:
-        """Compiles each step of the update (loss term, backward, Adam, targets), as LeanRL.
+        """Compiles the loss terms of each step (forward and, through AOTAutograd, backward).
 
-        With ``cudagraphs``, each compiled step is also captured as a CUDA graph
-        (tensordict's ``CudaGraphModule``, after 4 warm-up calls of that step).
+        The rest of a step runs eagerly: ``backward()`` is a graph break for Dynamo and the
+        fused Adam is never traced (torch disables tracing into it), so compiling the whole
+        step bought no fused code for them and made Dynamo trace each step's loss twice (once
+        to find the break, once to compile up to it), plus the optimiser's wrappers: about
+        half of a ``compile=true`` run's start-up on a CPU (docs/PERFORMANCE.md).
+
+        With ``cudagraphs``, each whole step (compiled terms, backward, Adam, targets) is
+        captured as a CUDA graph (tensordict's ``CudaGraphModule``, after 4 warm-up calls of
+        that step).
 
         On a CPU learner this also sets Inductor's ``fallback_random`` (process-wide): compiled
         code then draws its random numbers with eager's generator. Inductor's own CPU normals
@@ -96,16 +106,27 @@ class Agent:
         device = next(self.loss.parameters()).device
         if device.type == "cpu":
             compile_with_eager_random()
-        self._critic_update = _compiled(self.critic_step, cudagraphs, device)
-        self._actor_update = _compiled(self.actor_step, cudagraphs, device)
+        # Methods, not functools.partial: torch.compile runs a callable without source code
+        # through one shared wrapper frame (as it does the collector's compiled policy), and
+        # the terms would then share that frame's compiled entries and its recompile limit.
+        self._critic_forward = torch.compile(self._critic_terms)
+        self._actor_forward = torch.compile(self._actor_terms)
+        self._critic_update = _captured(self.critic_step, cudagraphs, device)
+        self._actor_update = _captured(self.actor_step, cudagraphs, device)
         self._cudagraphs = cudagraphs
+
+    def _critic_terms(self, batch: TensorDictBase) -> dict:
+        return self.critic_terms(self.loss, batch)
+
+    def _actor_terms(self, batch: TensorDictBase) -> dict:
+        return self.actor_terms(self.loss, batch)
 
     def critic_step(self, batch: TensorDictBase) -> TensorDict:
         """One step of the critic on its own loss; the critic's terms and diagnostics, detached.
 
         Also writes the batch's ``td_error`` (the losses' priority), as the losses' forward does.
         """
-        out = self.critic_terms(self.loss, batch)
+        out = self._critic_forward(batch)
         self.critic_loss(out).backward()
         self._clip_grads("critic", self.critic_params, out)
         self._step(["critic"])
@@ -126,7 +147,7 @@ class Agent:
         targets by default), which move only in this step. Only CDPP adapts beta, and its
         ``policy_delay`` is 1, so this is every update.
         """
-        out = self.actor_terms(self.loss, batch)
+        out = self._actor_forward(batch)
         names = [name for name in self.optimizers if name != "critic"]
         # The actor's and the temperature's losses reach disjoint parameters: one backward.
         sum(out[self.loss_keys[name]] for name in names).backward()
@@ -222,9 +243,8 @@ class Agent:
                 module.load_state_dict(saved[name])
 
 
-def _compiled(step: Callable, cudagraphs: bool, device: torch.device) -> Callable:
-    """``torch.compile(step)``, captured as a CUDA graph on ``device`` with ``cudagraphs``."""
-    step = torch.compile(step)
+def _captured(step: Callable, cudagraphs: bool, device: torch.device) -> Callable:
+    """``step``, captured as a CUDA graph on ``device`` with ``cudagraphs``."""
     if cudagraphs:
         from tensordict.nn import CudaGraphModule
 
