@@ -5,8 +5,8 @@ observation 17, action 6, 256x256 MLPs) in three layouts: eager; ``Agent.compile
 loss terms compiled, backward, Adam and the targets eager); and the layout before it, each whole
 step compiled. It prints:
 
-- start-up: the CPU seconds of the first ``--warmup`` updates, when Dynamo traces and Inductor
-  compiles, each layout in a fresh process with an empty Inductor cache (CPU seconds, not wall:
+- start-up: the CPU seconds of the first ``--warmup`` updates in the measuring process, when
+  Dynamo traces and Inductor compiles (its C++ compiler's subprocesses are not counted), each layout in a fresh process with an empty Inductor cache (CPU seconds, not wall:
   the figure two runs sharing a machine still agree on), with the Dynamo frames compiled and the
   graph breaks met (``torch._dynamo.utils.counters``);
 - steady state: ms per update, the median over ``--rounds`` of ``--updates`` updates, the three

@@ -179,7 +179,16 @@ def run_ddpg_script(swap: str) -> dict:
     }
 
 
-@pytest.mark.parametrize("swap", ["ddpg", "online", "target"])
+# The fast tier keeps the paper's swap (the target networks explore); the published script and
+# the online variant run in the full suite (each ~5-9 s of HalfCheetah steps and updates).
+@pytest.mark.parametrize(
+    "swap",
+    [
+        pytest.param("ddpg", marks=pytest.mark.slow),
+        pytest.param("online", marks=pytest.mark.slow),
+        "target",
+    ],
+)
 def test_sota_ddpg_script_trains_with_only_the_two_swaps(swap: str) -> None:
     out = run_ddpg_script(swap)
     expected_updates = (TOTAL_FRAMES - INIT_RANDOM_FRAMES) // FRAMES_PER_BATCH + 1

@@ -85,6 +85,9 @@ def _readme_block(section: str) -> str:
     return body.split("```python", 1)[1].split("```", 1)[0]
 
 
+# ~17 s of Pendulum steps and updates: in the full suite. The fast tier keeps the same TorchRL
+# pieces (collector, replay buffer, SoftUpdate) in test_collector_buffer_and_updates_on_pendulum.
+@pytest.mark.slow
 def test_readme_pipeline_example_is_the_example_file_and_runs(capsys):
     example = ROOT / "examples" / "own_pipeline.py"
     code = example.read_text()

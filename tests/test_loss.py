@@ -1,5 +1,7 @@
 """CDPPLoss: the TorchRL LossModule contract and the CDPP-specific behaviour."""
 
+import functools
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -350,8 +352,8 @@ def test_batch_shapes():
     assert loss(make_batch((1,)))["loss_value"].shape == ()
 
 
-def _update_step(loss, optim, updater, data):
-    out = loss(data)
+def _update_step(loss, optim, updater, data, forward=None):
+    out = (loss if forward is None else forward)(data)
     (out["loss_actor"] + out["loss_value"]).backward()
     optim.step()
     optim.zero_grad(set_to_none=True)
@@ -359,9 +361,7 @@ def _update_step(loss, optim, updater, data):
     return out.detach()
 
 
-# Compiles a whole update (~10 s): kept in the fast tier, the one compiled update that CI runs on
-# both TorchRL releases.
-def test_torch_compile_of_a_whole_update_step():
+def _check_compiled_update(compile_whole_step: bool, backend: str):
     # Inductor draws its own random numbers unless told to use eager's: with eager's, the
     # compiled update must give what the eager one gives, step after step.
     import torch._inductor.config as inductor_config
@@ -376,8 +376,12 @@ def test_torch_compile_of_a_whole_update_step():
 
     eager, compiled = build(), build()
     initial = eager[0].value_network_params.clone()
-    counter = CompileCounterWithBackend("inductor")
-    step = torch.compile(_update_step, backend=counter)
+    counter = CompileCounterWithBackend(backend)
+    if compile_whole_step:
+        step = torch.compile(_update_step, backend=counter)
+    else:  # the app's layout: the loss compiled, backward, Adam and the targets eager
+        forward = torch.compile(compiled[0], backend=counter)
+        step = functools.partial(_update_step, forward=forward)
     data = make_batch((16,))
     with inductor_config.patch(fallback_random=True):
         for i in range(3):
@@ -396,19 +400,20 @@ def test_torch_compile_of_a_whole_update_step():
     assert not (compiled[0].target_value_network_params == initial).all()
 
 
-@pytest.mark.slow  # compiles (~10 s); the fast tier keeps the whole update step above
-def test_compiled_loss_matches_eager_with_zero_noise():
-    from torch._dynamo.testing import CompileCounterWithBackend
+# The fast tier's compiled update, on both TorchRL releases: Dynamo traces the loss (TorchRL's
+# and tensordict's code, what differs between releases) and AOTAutograd its backward, in the
+# app's layout (compile=true: the loss compiled, backward, Adam and the targets eager), without
+# Inductor's code generation (~10 s more). Inductor runs in the full suite: the whole step below,
+# and tests/app/test_update.py's compiled agent.
+def test_torch_compile_of_the_loss_in_an_update_step():
+    _check_compiled_update(compile_whole_step=False, backend="aot_eager")
 
-    torch._dynamo.reset()
-    loss = make_loss(noise_std=0.0)
-    data = make_batch((16,))
-    eager = loss(data.clone())
-    counter = CompileCounterWithBackend("inductor")
-    compiled = torch.compile(loss, backend=counter)(data.clone())
-    assert counter.frame_count >= 1
-    for k in OUT_KEYS:
-        torch.testing.assert_close(compiled[k], eager[k], rtol=1e-5, atol=1e-5)
+
+@pytest.mark.slow  # Inductor, and a step with graph breaks (backward, Adam): ~25 s
+def test_torch_compile_of_a_whole_update_step():
+    # The layout of a user who compiles the whole step, as LeanRL does, with Inductor drawing
+    # eager's random numbers (fallback_random).
+    _check_compiled_update(compile_whole_step=True, backend="inductor")
 
 
 def test_lazy_keyword_call_with_tensordict_free_modules():

@@ -309,6 +309,7 @@ def test_exploration_policy_stays_float32_whatever_the_loss_mc_dtype():
     assert not torch.equal(psi, psi16)  # which would show on these sets
 
 
+@pytest.mark.slow  # Inductor's code generation, twice (~3-4 s each)
 @pytest.mark.parametrize("blocks", [1, 3])
 def test_compiled_bfloat16_target_matches_eager(monkeypatch, blocks):
     import torchrl_cdpp.sampling as sampling

@@ -179,8 +179,12 @@ def _run_loss(loss: CDPPLoss, steps: int) -> TensorDict:
 
 
 def test_auto_eta_is_exactly_reward_scale_invariant():
+    # The tuner has no warm-up beyond its first step: 60 updates show the invariance as well as
+    # 200 did, once log_t has moved away from where it started.
     small, large = _auto_loss(0.01), _auto_loss(100.0)
-    out_small, out_large = _run_loss(small, 200), _run_loss(large, 200)
+    start = small.eta_tuner.log_t.clone()
+    out_small, out_large = _run_loss(small, 60), _run_loss(large, 60)
+    assert (small.eta_tuner.log_t - start).abs().item() > 0.05  # 60 steps: 0.089
     # The temperatures differ by the scale factor, the entropies agree.
     torch.testing.assert_close(out_small["eta"] * 0.01, out_large["eta"] * 100, rtol=1e-4, atol=0)
     torch.testing.assert_close(
@@ -189,12 +193,11 @@ def test_auto_eta_is_exactly_reward_scale_invariant():
     torch.testing.assert_close(small.eta_tuner.log_t, large.eta_tuner.log_t, rtol=0, atol=1e-4)
 
 
-# 1000 loss updates each (~10-20 s): one target per case, the scales six decades apart. The other
-# two pairings would add nothing: the test above shows the tuner exactly invariant to the scale.
-@pytest.mark.parametrize(
-    ("target", "scale"),
-    [(0.5, 1e3), pytest.param(0.9, 1e-3, marks=pytest.mark.slow)],
-)
+# 1000 loss updates each (~10-20 s, so in the full suite only): one target per case, the scales
+# six decades apart. The other two pairings would add nothing: the test above shows the tuner
+# exactly invariant to the scale.
+@pytest.mark.slow
+@pytest.mark.parametrize(("target", "scale"), [(0.5, 1e3), (0.9, 1e-3)])
 def test_auto_eta_reaches_its_target_within_1000_updates_from_any_scale(target, scale):
     loss = _auto_loss(scale, eta_target_entropy=target)
     out = _run_loss(loss, 1000)

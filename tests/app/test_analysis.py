@@ -79,7 +79,8 @@ def test_several_thresholds_get_a_pair_of_columns_each(suite):
     table = threshold_table(load_suite(suite), [300, 550])
     assert "| cdpp | 2 of 2 | 10000 +- 0 (n=2) | 2 of 2 | 20000 +- 0 (n=2) |" in table
     assert "| ddpg | 0 of 2 | - | 0 of 2 | - |" in table
-    summary = (main([str(suite), "--threshold", "300", "550"]) / "summary.md").read_text()
+    args = [str(suite), "--threshold", "300", "550", "--no-plots"]
+    summary = (main(args) / "summary.md").read_text()
     assert "Steps to the thresholds 300, 550" in summary and table in summary
 
 
@@ -114,6 +115,13 @@ def test_main_writes_plots_and_summary(suite):
     assert "Steps to the threshold" in summary
     # Policy shifts are small fractions of the action range: two digits in the summary.
     assert "| ddpg | 2 | 4.00 +- 0.00 (n=2) |" in summary
+    # --no-plots: the same summary, and no figure drawn.
+    for png in out.glob("*.png"):
+        png.unlink()
+    assert (
+        main([str(suite), "--budgets", "10000", "20000", "--no-plots"]) / "summary.md"
+    ).read_text() == summary
+    assert not list(out.glob("*.png"))
 
 
 def test_overestimation_table_means_per_run_then_over_seeds(suite):
@@ -154,7 +162,8 @@ def test_runs_in_progress_are_left_out_and_listed(suite):
         ("ddpg", 0),
         ("ddpg", 1),
     }
-    summary = (main([str(suite), "--budgets", "10000", "20000"]) / "summary.md").read_text()
+    args = [str(suite), "--budgets", "10000", "20000", "--no-plots"]
+    summary = (main(args) / "summary.md").read_text()
     assert "cdpp seed2 at 10000" in summary
     assert "| cdpp | 2 | 305.0 +- 5.0 (n=2)" in summary  # seed 2 is not averaged in
     # With an explicit budget no run is complete yet.
@@ -319,9 +328,10 @@ def add_left_out_runs(root: Path) -> None:
 FAMILY = ["control:cdpp", "cdpp_alpha0:cdpp", "cdpp_noise0:cdpp"]
 
 
-def ablation_args(root: Path, *extra: str) -> list[str]:
+def ablation_args(root: Path, *extra: str, plots: bool = False) -> list[str]:
     return [
         str(root),
+        *(() if plots else ("--no-plots",)),
         *("--frames", "30000", "--budgets", "15000", "30000", "--threshold", "100", "200"),
         *("--area", "10000", "20000", "--reference", "cdpp", "control"),
         *("--family", *FAMILY),
@@ -505,7 +515,7 @@ def test_landscape_table_late_evaluations_or_given_steps(ablation):
     cdpp = table_rows(at, "cdpp")[0]
     assert cdpp[2:5] == ["1.300 +- 0.082 (n=3)", "0.040 +- 0.000 (n=3)", "2.000 +- 0.000 (n=3)"]
     # The CLI writes it (and the probe's plots) whenever the runs logged the probe.
-    out = main(ablation_args(ablation, "--landscape-at", "10000", "30000"))
+    out = main(ablation_args(ablation, "--landscape-at", "10000", "30000", plots=True))
     assert at in (out / "summary.md").read_text()
     assert (out / "action_grad_norm_HalfCheetah-v5.png").stat().st_size > 1000
 

@@ -273,7 +273,10 @@ def test_a_compiled_cdpp_agent_updates_as_the_eager_one():
         agent = make("cdpp")
         if compiled:
             agent.compile()
+        frames = torch._dynamo.utils.counters["frames"]["ok"]
         outs = [agent.update(batch.clone()) for batch in batches]
+        # Compiled: Dynamo compiled both steps' terms (no silent fallback to eager).
+        assert torch._dynamo.utils.counters["frames"]["ok"] - frames >= (2 if compiled else 0)
         agents.append((agent, outs))
     (eager, eager_outs), (comp, comp_outs) = agents
     for a, b in zip(eager_outs, comp_outs, strict=True):
@@ -285,3 +288,30 @@ def test_a_compiled_cdpp_agent_updates_as_the_eager_one():
         eager.loss.state_dict(), comp.loss.state_dict(), rtol=1e-5, atol=1e-6
     )
     assert eager.current_beta() == pytest.approx(float(comp.current_beta()), rel=1e-5)
+
+
+def test_cuda_graph_runs_make_adam_capturable_and_checkpoints_do_not_carry_it():
+    from torchrl_cdpp.app.agents import _set_capturable
+
+    # SAC: a fused Adam per network and a plain one for the temperature.
+    agent = make("sac")
+    agent.update(make_batch())  # the optimisers now have state (their step counters)
+    _set_capturable(agent.optimizers, True)  # as compile(cudagraphs=True) does on a GPU
+    groups = [g for optim in agent.optimizers.values() for g in optim.param_groups]
+    assert groups and all(g["capturable"] for g in groups)
+    steps = [s["step"] for optim in agent.optimizers.values() for s in optim.state.values()]
+    assert steps and all(step.dtype == torch.float32 for step in steps)
+    # A checkpoint of that run, resumed: compile() decides, and on a CPU Adam can step again.
+    other = make("sac")
+    other.load_state_dict(agent.state_dict())
+    assert not any(
+        g["capturable"] for optim in other.optimizers.values() for g in optim.param_groups
+    )
+    other.update(make_batch())
+    # The CPU pass-through of compile(cudagraphs=True) leaves the optimisers as they are.
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "This module is instantiated on a machine without CUDA")
+        other.compile(cudagraphs=True)
+    assert not any(
+        g["capturable"] for optim in other.optimizers.values() for g in optim.param_groups
+    )

@@ -52,7 +52,7 @@ class Agent:
     the gradient of the updated critic, then the targets), Fujimoto's TD3 and LeanRL's:
     :meth:`critic_step` on every update, :meth:`actor_step` (actor, SAC's temperature, targets,
     and ``beta="auto"``) on every ``policy_delay``-th one (TD3: 2; the others: 1). Each step
-    takes only the batch, so each can be compiled and captured as its own CUDA graph: a graph
+    takes only the batch, so each can be captured as its own CUDA graph: a graph
     replays the branch it was captured with, so one graph of an update with an ``update_actor``
     flag would never move the actor again after a capture on a critic-only update.
     """
@@ -90,8 +90,8 @@ class Agent:
         The rest of a step runs eagerly: ``backward()`` is a graph break for Dynamo and the
         fused Adam is never traced (torch disables tracing into it), so compiling the whole
         step bought no fused code for them and made Dynamo trace each step's loss twice (once
-        to find the break, once to compile up to it), plus the optimiser's wrappers: about
-        half of a ``compile=true`` run's start-up on a CPU (docs/PERFORMANCE.md).
+        to find the break, once to compile up to it), plus the optimiser's wrappers
+        (docs/PERFORMANCE.md, section 7).
 
         With ``cudagraphs``, each whole step (compiled terms, backward, Adam, targets) is
         captured as a CUDA graph (tensordict's ``CudaGraphModule``, after 4 warm-up calls of
@@ -111,6 +111,10 @@ class Agent:
         # the terms would then share that frame's compiled entries and its recompile limit.
         self._critic_forward = torch.compile(self._critic_terms)
         self._actor_forward = torch.compile(self._actor_terms)
+        if cudagraphs and device.type == "cuda":
+            # Adam now steps eagerly inside the captured graph, where torch refuses a
+            # non-capturable optimiser (Dynamo used to flip the flag while tracing its step).
+            _set_capturable(self.optimizers, True)
         self._critic_update = _captured(self.critic_step, cudagraphs, device)
         self._actor_update = _captured(self.actor_step, cudagraphs, device)
         self._cudagraphs = cudagraphs
@@ -180,7 +184,7 @@ class Agent:
         actor_step = self._num_updates % self.policy_delay == 0
         # The actor step gets the batch as sampled: the critic step writes ``td_error`` into
         # its input, except on a CUDA-graph replay, and a key that comes and goes would make
-        # the compiled actor step recompile, or its graph copy its inputs key by key.
+        # the compiled actor terms recompile, or its graph copy its inputs key by key.
         actor_batch = batch.copy() if actor_step else None
         out = self._run(self._critic_update, batch)
         if actor_step:
@@ -236,11 +240,28 @@ class Agent:
         self.loss.load_state_dict(state["loss"])
         for name, optim in self.optimizers.items():
             optim.load_state_dict(state["optimizers"][name])
+        # A checkpoint of a CUDA-graph run saved its groups capturable; whether this run's are
+        # is for compile() to say, not the checkpoint (a capturable Adam cannot step on a CPU).
+        _set_capturable(self.optimizers, False)
         self._num_updates = int(state.get("num_updates", 0))
         saved = state.get("policy_temperatures", {})
         for name, module in self._policy_temperatures().items():
             if name in saved:
                 module.load_state_dict(saved[name])
+
+
+def _set_capturable(optimizers: dict[str, torch.optim.Optimizer], capturable: bool) -> None:
+    """Makes every Adam group capturable in a CUDA graph (or not), with its step counters where
+    torch keeps them then: on the parameter's device when capturable or fused, else on the CPU."""
+    for optim in optimizers.values():
+        for group in optim.param_groups:
+            group["capturable"] = capturable
+            on_device = capturable or bool(group.get("fused"))
+            for param in group["params"]:
+                state = optim.state.get(param, {})
+                if torch.is_tensor(state.get("step")):
+                    device = param.device if on_device else torch.device("cpu")
+                    state["step"] = state["step"].to(device, torch.float32)
 
 
 def _captured(step: Callable, cudagraphs: bool, device: torch.device) -> Callable:

@@ -19,7 +19,8 @@ Only complete runs enter the plots and tables: those whose last evaluation is at
 listed in ``summary.md`` with the step it reached, as "unfinished" (in progress or stopped) or
 "diverged" (its stdout.log has the app's non-finite stop, exit 3, or it has a
 ``checkpoints/nonfinite.pt``), with a table of each algorithm's finished, unfinished and
-diverged seeds, so a partial suite cannot pass for a finished one.
+diverged seeds, so a partial suite cannot pass for a finished one. ``--no-plots`` writes
+``summary.md`` alone (the same tables, no figure drawn: seconds faster).
 
 A suite with a primary endpoint, such as the HalfCheetah-v5 ablation, adds:
 
@@ -1061,6 +1062,12 @@ def _parse_args(argv: list[str] | None) -> argparse.Namespace:
         default=None,
         help="decomposition rows from a YAML or JSON mapping, effect name: [arm A, arm B]",
     )
+    parser.add_argument(
+        "--no-plots",
+        dest="plots",
+        action="store_false",
+        help="write summary.md only (the tables; no figure is drawn)",
+    )
     window = parser.add_mutually_exclusive_group()
     window.add_argument(
         "--landscape-after",
@@ -1175,26 +1182,27 @@ def main(argv: list[str] | None = None) -> Path:
 
 
 def _task_section(task: str, task_df, left_out: dict, args, out: Path) -> list[str]:
-    """One task's plots (written to ``out``) and its section of ``summary.md``."""
-    _plot_bands(
-        task_df,
-        "eval/return",
-        "evaluation return",
-        f"{task}: evaluation return",
-        out / f"curves_{task}.png",
-    )
+    """One task's plots (written to ``out``, unless ``--no-plots``) and its ``summary.md`` part."""
     thresholds = [default_threshold(task_df)] if args.threshold is None else args.threshold
-    _plot_threshold(
-        task_df, thresholds, f"{task}: steps to return", out / f"steps_to_threshold_{task}.png"
-    )
-    _plot_intervals(
-        task_df,
-        args.budgets,
-        args.last,
-        f"{task}: returns and scores",
-        out / f"scores_{task}.png",
-        area=args.area,
-    )
+    if args.plots:
+        _plot_bands(
+            task_df,
+            "eval/return",
+            "evaluation return",
+            f"{task}: evaluation return",
+            out / f"curves_{task}.png",
+        )
+        _plot_threshold(
+            task_df, thresholds, f"{task}: steps to return", out / f"steps_to_threshold_{task}.png"
+        )
+        _plot_intervals(
+            task_df,
+            args.budgets,
+            args.last,
+            f"{task}: returns and scores",
+            out / f"scores_{task}.png",
+            area=args.area,
+        )
     complete = sorted(set(zip(task_df["algo"], task_df["seed"], strict=True)))
     sections = [
         f"## {task}",
@@ -1233,7 +1241,7 @@ def _task_section(task: str, task_df, left_out: dict, args, out: Path) -> list[s
     after = max(args.budgets) // 2
     if any((task_df["key"] == key).any() for key in _PROBE):
         sections += _landscape_section(task_df, args, after)
-    return sections + _diagnostic_sections(task, task_df, after, out)
+    return sections + _diagnostic_sections(task, task_df, after, out if args.plots else None)
 
 
 # The landscape probe's metrics (every algorithm logs them at each evaluation).
@@ -1361,19 +1369,20 @@ def _landscape_section(task_df, args, after: int) -> list[str]:
     ]
 
 
-def _diagnostic_sections(task: str, task_df, after: int, out: Path) -> list[str]:
-    """The plot and table of each diagnostic the task's runs logged."""
+def _diagnostic_sections(task: str, task_df, after: int, out: Path | None) -> list[str]:
+    """The table of each diagnostic the task's runs logged, and its plot in ``out`` (if any)."""
     sections = []
     for diag in _DIAGNOSTICS:
         if not (task_df["key"] == diag.key).any():
             continue
-        _plot_bands(
-            task_df,
-            diag.key,
-            diag.ylabel,
-            f"{task}: {diag.title}",
-            out / f"{diag.name}_{task}.png",
-        )
+        if out is not None:
+            _plot_bands(
+                task_df,
+                diag.key,
+                diag.ylabel,
+                f"{task}: {diag.title}",
+                out / f"{diag.name}_{task}.png",
+            )
         sections += [
             diag.heading,
             "",
