@@ -400,11 +400,10 @@ def _check_compiled_update(compile_whole_step: bool, backend: str):
     assert not (compiled[0].target_value_network_params == initial).all()
 
 
-# The fast tier's compiled update, on both TorchRL releases: Dynamo traces the loss (TorchRL's
-# and tensordict's code, what differs between releases) and AOTAutograd its backward, in the
-# app's layout (compile=true: the loss compiled, backward, Adam and the targets eager), without
-# Inductor's code generation (~10 s more). Inductor runs in the full suite: the whole step below,
-# and tests/app/test_update.py's compiled agent.
+# A user's update with the loss compiled (backward, Adam and the targets eager), traced by
+# Dynamo and AOTAutograd without Inductor's code generation. In the full suite: the fast tier's
+# compiled update is tests/app/test_update.py's compiled agent, the same tracing of CDPPLoss.
+@pytest.mark.slow
 def test_torch_compile_of_the_loss_in_an_update_step():
     _check_compiled_update(compile_whole_step=False, backend="aot_eager")
 

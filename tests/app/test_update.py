@@ -261,17 +261,31 @@ def test_cdpp_without_noise_updates_as_the_control_does():
             torch.testing.assert_close(a, b)
 
 
-@pytest.mark.slow
-def test_a_compiled_cdpp_agent_updates_as_the_eager_one():
+# aot_eager (Dynamo and AOTAutograd: what depends on the TorchRL release) in the fast tier, which
+# CI runs on both releases; Inductor, whose compiled terms draw eager's random numbers only with
+# fallback_random (dropping compile_with_eager_random makes it fail), in the full suite.
+@pytest.mark.parametrize("backend", ["aot_eager", pytest.param("inductor", marks=pytest.mark.slow)])
+def test_a_compiled_cdpp_agent_updates_as_the_eager_one(monkeypatch, backend):
     # compile() compiles each step's loss terms; backward, Adam, the targets and beta="auto"
-    # stay eager. On a CPU the compiled terms draw eager's random numbers (fallback_random), so
-    # from the same seed the two agents take the same steps, up to float rounding.
+    # stay eager. From the same seed the two agents take the same steps, up to float rounding.
+    import torch._inductor.config as inductor_config
+
+    real_compile = torch.compile
+    monkeypatch.setattr(torch, "compile", lambda fn, **kw: real_compile(fn, backend=backend, **kw))
+    # compile() sets fallback_random process-wide: put it back after the test (config.patch:
+    # monkeypatch's undo would delete the option).
+    with inductor_config.patch(fallback_random=inductor_config.fallback_random):
+        _compare_compiled_and_eager_cdpp_agents()
+
+
+def _compare_compiled_and_eager_cdpp_agents():
     batches = [make_batch() for _ in range(3)]
     agents = []
     for compiled in (False, True):
         torch.manual_seed(0)
         agent = make("cdpp")
         if compiled:
+            torch._dynamo.reset()
             agent.compile()
         frames = torch._dynamo.utils.counters["frames"]["ok"]
         outs = [agent.update(batch.clone()) for batch in batches]
