@@ -115,12 +115,12 @@ def test_main_writes_plots_and_summary(suite):
     assert "Steps to the threshold" in summary
     # Policy shifts are small fractions of the action range: two digits in the summary.
     assert "| ddpg | 2 | 4.00 +- 0.00 (n=2) |" in summary
-    # --no-plots: the same summary, and no figure drawn.
+    # --no-plots: the same tables, no figure drawn, and no pointer to one.
     for png in out.glob("*.png"):
         png.unlink()
-    assert (
-        main([str(suite), "--budgets", "10000", "20000", "--no-plots"]) / "summary.md"
-    ).read_text() == summary
+    without = main([str(suite), "--budgets", "10000", "20000", "--no-plots"]) / "summary.md"
+    pointer = " (plot: `scores_cheetah-run.png`)"
+    assert pointer in summary and without.read_text() == summary.replace(pointer, "")
     assert not list(out.glob("*.png"))
 
 

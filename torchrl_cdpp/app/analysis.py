@@ -1161,7 +1161,8 @@ def _suite_algos(results: Path, df) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> Path:
-    """Writes ``<results>/analysis/``: the plots and ``summary.md`` (see the module docstring)."""
+    """Writes ``<results>/analysis/``: the plots (none with ``--no-plots``; figures an earlier
+    run drew there are left as they are) and ``summary.md`` (see the module docstring)."""
     args = _parse_args(argv)
     df = load_suite(args.results)
     args.family_pairs, args.effects = _check_args(args, _suite_algos(args.results, df))
@@ -1265,7 +1266,7 @@ def _significance_section(task: str, task_df, reference: str, args) -> list[str]
         f"bootstrap, which with {n} seeds {coverage}, and Student's t), Welch's t-test and the "
         f"probability of improvement against `{reference}` with the exact Mann-Whitney p ({n} "
         f"runs against {n} cannot go below p = {floor:.2g}); no correction for multiple "
-        f"comparisons (plot: `scores_{task}.png`):",
+        f"comparisons{f' (plot: `scores_{task}.png`)' if args.plots else ''}:",
         "",
         significance_table(task_df, reference, args.last, budgets=args.budgets, area=args.area),
         "",
