@@ -206,7 +206,7 @@ COMPILED_RUN_ALGOS = [name for name in names() if name != "td3"]
 
 @pytest.mark.slow
 @pytest.mark.parametrize("algo", COMPILED_RUN_ALGOS)
-def test_compile_true_compiles_both_update_steps_and_trains(tmp_path, algo):
+def test_compile_true_trains_with_both_steps_loss_terms_compiled(tmp_path, algo):
     # 400 learning frames at 0.05 updates per frame: 20 updates, 5 per batch.
     args = ["env=Pendulum-v1", f"algo={algo}", "compile=true", "optim.utd_ratio=0.05"]
     run_dir, proc = train(tmp_path, *args, *_COMPILED_RUN_ARGS.get(algo, []), timeout=600)
