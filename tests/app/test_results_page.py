@@ -7,6 +7,7 @@ analysis change nor an edited log can leave a published table behind.
 
 from __future__ import annotations
 
+import re
 import shutil
 from pathlib import Path
 
@@ -36,9 +37,11 @@ def test_committed_summary_is_the_analysis_of_the_committed_logs(suite, tmp_path
         copy = tmp_path / suite / log.relative_to(RESULTS / suite)
         copy.parent.mkdir(parents=True)
         shutil.copy(log, copy)
-    out = main([str(tmp_path / suite), *SUITES[suite]])
+    # --no-plots: the tables are the point here (the committed page also points to its figures).
+    out = main([str(tmp_path / suite), *SUITES[suite], "--no-plots"])
     committed = RESULTS / suite / "analysis" / "summary.md"
-    assert (out / "summary.md").read_text() == committed.read_text(), (
+    expected = re.sub(r" \(plot: `scores_[^`]+\.png`\)", "", committed.read_text())
+    assert (out / "summary.md").read_text() == expected, (
         f"{committed} is stale: regenerate it with `python -m torchrl_cdpp.app.analysis "
         f"benchmarks/results/{suite} {' '.join(SUITES[suite])}`"
     )
