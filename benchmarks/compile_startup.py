@@ -39,6 +39,11 @@ def _batches(batch_size: int) -> list:
     return [make_batch(batch_size, seed) for seed in range(4)]
 
 
+def _updates(agent, batches: list, n: int) -> None:
+    for i in range(n):
+        agent.update(batches[i % len(batches)].clone())
+
+
 def _agent(algo: str, layout: str):
     """The app's agent for ``algo``: eager, ``Agent.compile()`` ("terms"), or "whole"."""
     import torch
@@ -71,8 +76,7 @@ def startup(algo: str, layout: str, batch_size: int, warmup: int) -> dict:
     batches = _batches(batch_size)
     agent = _agent(algo, layout)
     start = time.process_time()
-    for i in range(warmup):
-        agent.update(batches[i % len(batches)].clone())
+    _updates(agent, batches, warmup)
     return {
         "startup_cpu_s": time.process_time() - start,
         "frames": counters["frames"]["ok"],
@@ -85,14 +89,12 @@ def steady(algo: str, batch_size: int, warmup: int, updates: int, rounds: int) -
     batches = _batches(batch_size)
     agents = {layout: _agent(algo, layout) for layout in LAYOUTS}
     for agent in agents.values():
-        for i in range(warmup):
-            agent.update(batches[i % len(batches)].clone())
+        _updates(agent, batches, warmup)
     times = {layout: [] for layout in LAYOUTS}
     for _ in range(rounds):
         for layout, agent in agents.items():
             start = time.perf_counter()
-            for i in range(updates):
-                agent.update(batches[i % len(batches)].clone())
+            _updates(agent, batches, updates)
             times[layout].append((time.perf_counter() - start) / updates * 1e3)
     return {layout: statistics.median(ms) for layout, ms in times.items()}
 

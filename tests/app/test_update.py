@@ -304,6 +304,10 @@ def _compare_compiled_and_eager_cdpp_agents():
     assert eager.current_beta() == pytest.approx(float(comp.current_beta()), rel=1e-5)
 
 
+def _capturable(agent: Agent) -> list[bool]:
+    return [g["capturable"] for optim in agent.optimizers.values() for g in optim.param_groups]
+
+
 def test_cuda_graph_runs_make_adam_capturable_and_checkpoints_do_not_carry_it():
     from torchrl_cdpp.app.agents import _set_capturable
 
@@ -311,21 +315,16 @@ def test_cuda_graph_runs_make_adam_capturable_and_checkpoints_do_not_carry_it():
     agent = make("sac")
     agent.update(make_batch())  # the optimisers now have state (their step counters)
     _set_capturable(agent.optimizers, True)  # as compile(cudagraphs=True) does on a GPU
-    groups = [g for optim in agent.optimizers.values() for g in optim.param_groups]
-    assert groups and all(g["capturable"] for g in groups)
+    assert _capturable(agent) and all(_capturable(agent))
     steps = [s["step"] for optim in agent.optimizers.values() for s in optim.state.values()]
     assert steps and all(step.dtype == torch.float32 for step in steps)
     # A checkpoint of that run, resumed: compile() decides, and on a CPU Adam can step again.
     other = make("sac")
     other.load_state_dict(agent.state_dict())
-    assert not any(
-        g["capturable"] for optim in other.optimizers.values() for g in optim.param_groups
-    )
+    assert not any(_capturable(other))
     other.update(make_batch())
     # The CPU pass-through of compile(cudagraphs=True) leaves the optimisers as they are.
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", "This module is instantiated on a machine without CUDA")
         other.compile(cudagraphs=True)
-    assert not any(
-        g["capturable"] for optim in other.optimizers.values() for g in optim.param_groups
-    )
+    assert not any(_capturable(other))

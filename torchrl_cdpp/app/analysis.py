@@ -1185,23 +1185,27 @@ def main(argv: list[str] | None = None) -> Path:
 def _task_section(task: str, task_df, left_out: dict, args, out: Path) -> list[str]:
     """One task's plots (written to ``out``, unless ``--no-plots``) and its ``summary.md`` part."""
     thresholds = [default_threshold(task_df)] if args.threshold is None else args.threshold
-    if args.plots:
+    plot_dir = out if args.plots else None  # None: --no-plots, no figure drawn
+    if plot_dir is not None:
         _plot_bands(
             task_df,
             "eval/return",
             "evaluation return",
             f"{task}: evaluation return",
-            out / f"curves_{task}.png",
+            plot_dir / f"curves_{task}.png",
         )
         _plot_threshold(
-            task_df, thresholds, f"{task}: steps to return", out / f"steps_to_threshold_{task}.png"
+            task_df,
+            thresholds,
+            f"{task}: steps to return",
+            plot_dir / f"steps_to_threshold_{task}.png",
         )
         _plot_intervals(
             task_df,
             args.budgets,
             args.last,
             f"{task}: returns and scores",
-            out / f"scores_{task}.png",
+            plot_dir / f"scores_{task}.png",
             area=args.area,
         )
     complete = sorted(set(zip(task_df["algo"], task_df["seed"], strict=True)))
@@ -1242,7 +1246,7 @@ def _task_section(task: str, task_df, left_out: dict, args, out: Path) -> list[s
     after = max(args.budgets) // 2
     if any((task_df["key"] == key).any() for key in _PROBE):
         sections += _landscape_section(task_df, args, after)
-    return sections + _diagnostic_sections(task, task_df, after, out if args.plots else None)
+    return sections + _diagnostic_sections(task, task_df, after, plot_dir)
 
 
 # The landscape probe's metrics (every algorithm logs them at each evaluation).

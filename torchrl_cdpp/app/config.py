@@ -313,7 +313,9 @@ class Config:
         doc="the learner's device: cpu, cuda, cuda:N or auto (CUDA when available)",
     )
     resume: str | None = setting(None, doc="a run directory to continue from (null: a new run)")
-    compile: bool = setting(False, doc="torch.compile each update step's loss terms and the exploration policy")
+    compile: bool = setting(
+        False, doc="torch.compile each update step's loss terms and the exploration policy"
+    )
     cudagraphs: bool = setting(
         False, doc="with compile, capture the updates as CUDA graphs; needs a CUDA device"
     )
