@@ -1,6 +1,6 @@
 seed: 1
 device: cpu
-resume: null
+resume: /work/main/benchmarks/results/ablation60k/HalfCheetah-v5/null/seed1
 compile: true
 cudagraphs: false
 env:
