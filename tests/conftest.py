@@ -4,6 +4,13 @@ from __future__ import annotations
 
 import os
 
+# Inductor compiles in a pool of subprocesses by default (one per core), each of which starts and
+# imports torch: with two pytest-xdist workers on two cores the pool buys no parallelism and costs
+# that start-up in every process that compiles, the app's subprocess runs included (they inherit
+# this). Measured on a 2-core AMD EPYC under load, one cold Inductor test: 79 -> 63 CPU s.
+# Set before torch is imported: Inductor reads it once.
+os.environ.setdefault("TORCHINDUCTOR_COMPILE_THREADS", "1")
+
 import pytest
 import torch
 from tensordict import TensorDict

@@ -255,13 +255,20 @@ def test_update_speed_cpu_run_prints_the_legacy_rows():
 
 
 @pytest.mark.slow
-def test_update_speed_cudagraph_contender_runs_as_a_plain_call_without_cuda():
+def test_update_speed_cudagraph_contender_runs_as_a_plain_call_without_cuda(monkeypatch):
     # Without CUDA, CudaGraphModule calls the compiled function directly: the tensor-only update
-    # and its wiring run, and move the networks, as they will under a graph on a GPU.
+    # and its wiring run, and move the networks, as they will under a graph on a GPU. The wiring
+    # is what is tested, so Dynamo and AOTAutograd trace it but Inductor generates no code (its
+    # cold code generation of a whole DDPG step cost about a minute of CI; Inductor's rows are
+    # the GPU check's own, and compiled == eager is tests/app/test_update.py's).
     import warnings
 
     import torch
 
+    real_compile = torch.compile
+    monkeypatch.setattr(
+        torch, "compile", lambda fn, **kw: real_compile(fn, backend="aot_eager", **kw)
+    )
     update_speed = load("update_speed")
     update_speed.compile_with_eager_random()
     with warnings.catch_warnings():
