@@ -14,7 +14,7 @@ ARGS ?=
 .PHONY: install install-previous train test test-previous ci
 
 # torch first, with pip, pinned to the local CPU build: the project's range then installs nothing
-# bigger. The rest with uv (installed into the venv by pip), about ten times faster than pip (CI
+# bigger. The rest with uv (installed into the venv by pip), much faster than pip (CI
 # builds two venvs from scratch). uv reads PyPI and its own settings, not pip's (pip.conf's
 # find-links, indexes and constraints): torch==2.13.0 is repeated so that it keeps the build pip
 # put there whatever else asks for torch, and --native-tls takes the system's certificates as

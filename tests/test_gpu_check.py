@@ -270,7 +270,6 @@ def test_update_speed_cudagraph_contender_runs_as_a_plain_call_without_cuda(monk
         torch, "compile", lambda fn, **kw: real_compile(fn, backend="aot_eager", **kw)
     )
     update_speed = load("update_speed")
-    update_speed.compile_with_eager_random()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         fns = update_speed.make_mode_updates("ddpg", 4, 8, ["compiled", "compiled+cudagraphs"])
