@@ -70,6 +70,12 @@ def make_batch(
     )
 
 
+def compile_with_backend(monkeypatch, backend: str) -> None:
+    """Make every ``torch.compile`` call of the test use ``backend`` (undone after the test)."""
+    real_compile = torch.compile
+    monkeypatch.setattr(torch, "compile", lambda fn, **kw: real_compile(fn, backend=backend, **kw))
+
+
 @pytest.fixture(autouse=True)
 def _seed():
     torch.manual_seed(0)

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pytest
 
+from conftest import compile_with_backend
+
 ROOT = Path(__file__).resolve().parents[1]
 BENCH = ROOT / "benchmarks"
 
@@ -265,10 +267,7 @@ def test_update_speed_cudagraph_contender_runs_as_a_plain_call_without_cuda(monk
 
     import torch
 
-    real_compile = torch.compile
-    monkeypatch.setattr(
-        torch, "compile", lambda fn, **kw: real_compile(fn, backend="aot_eager", **kw)
-    )
+    compile_with_backend(monkeypatch, "aot_eager")
     update_speed = load("update_speed")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

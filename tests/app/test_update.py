@@ -21,6 +21,8 @@ from torchrl_cdpp.app.algorithms import names
 from torchrl_cdpp.app.launch import config_with_current_defaults
 from torchrl_cdpp.app.steps import mean_over_updates
 
+from conftest import compile_with_backend
+
 SPEC = Bounded(-torch.ones(2), torch.ones(2), (2,))
 N_OBS, BATCH = 3, 8
 
@@ -270,8 +272,7 @@ def test_a_compiled_cdpp_agent_updates_as_the_eager_one(monkeypatch, backend):
     # stay eager. From the same seed the two agents take the same steps, up to float rounding.
     import torch._inductor.config as inductor_config
 
-    real_compile = torch.compile
-    monkeypatch.setattr(torch, "compile", lambda fn, **kw: real_compile(fn, backend=backend, **kw))
+    compile_with_backend(monkeypatch, backend)
     # compile() sets fallback_random process-wide: put it back after the test (config.patch:
     # monkeypatch's undo would delete the option).
     with inductor_config.patch(fallback_random=inductor_config.fallback_random):
