@@ -1,6 +1,6 @@
 seed: 2
 device: cpu
-resume: null
+resume: /work/main/benchmarks/results/ablation60k/HalfCheetah-v5/cdpp_beta0/seed2
 compile: true
 cudagraphs: false
 env:
