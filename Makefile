@@ -19,17 +19,18 @@ ARGS ?=
 # find-links, indexes and constraints): torch==2.13.0 is repeated so that it keeps the build pip
 # put there whatever else asks for torch, and --native-tls takes the system's certificates as
 # pip.conf's cert does. Should uv fail, pip installs the same requirements. Without make, plain pip
-# does the same (docs/APP.md). uv writes no bytecode unless asked (pip does): where
-# PYTHONDONTWRITEBYTECODE is set, as on CI, every process would then parse TorchRL, Ray, W&B,
-# pandas and the rest from source again (measured: the app's imports 35-40 s -> 20-23 s on a loaded
-# 2-core machine), so --compile-bytecode. $(1): the venv, $(2): the TorchRL / tensordict release.
+# does the same (docs/APP.md). uv writes no bytecode (pip does): compiling all of site-packages
+# doubled the install (about 90 s -> 210 s a venv on a loaded 2-core machine), more than it saved
+# the suite, which writes the bytecode of what it imports (tests/conftest.py); Python writes the
+# rest on first import where PYTHONDONTWRITEBYTECODE is unset. $(1): the venv, $(2): the TorchRL /
+# tensordict release.
 project_requirements = -e ".[app,dev]" "torchrl==$(1).*" "tensordict==$(1).*"
 
 define make_venv
 	$(PYTHON) -m venv $(1)
 	$(1)/bin/pip install --upgrade pip
 	$(1)/bin/pip install torch==2.13.0 "uv>=0.5"
-	$(1)/bin/uv pip install --native-tls --compile-bytecode --python $(1)/bin/python torch==2.13.0 $(call project_requirements,$(2)) \
+	$(1)/bin/uv pip install --native-tls --python $(1)/bin/python torch==2.13.0 $(call project_requirements,$(2)) \
 		|| $(1)/bin/pip install $(call project_requirements,$(2))
 	touch $(1)/.installed
 endef

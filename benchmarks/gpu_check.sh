@@ -23,7 +23,8 @@
 # Settings (environment): GPU_CHECK_BUDGET (seconds for the whole script; GPU 300, dry 900),
 # GPU_CHECK_COMMIT (the commit to report where the copy has no .git), PYTHON (GPU: python3),
 # GPU_CHECK_UPDATE_BATCHES ("256"; "256 64" if time allows), GPU_CHECK_E2E_FRAMES (20000),
-# GPU_CHECK_DRY_COMPILE=1 (dry: compile the update benchmark's contenders too; minutes on a CPU).
+# GPU_CHECK_DRY_COMPILE=1 (dry: compile the update benchmark's contenders and TD3's update with
+# Inductor, as on the GPU; minutes on a CPU).
 set -euo pipefail
 
 MODE=gpu
@@ -79,8 +80,14 @@ else
   E2E_SKIP=0
   E2E_ARGS=(device=cpu compile=false)
   UPDATE_ARGS=(--device cpu --all-modes --batch-sizes 64 --rounds 1 --seconds 0.2 --threads 1)
-  [[ ${GPU_CHECK_DRY_COMPILE:-0} == 1 ]] || UPDATE_ARGS+=(--no-compile)
   TD3_ARGS=(--device cpu)
+  # Inductor's code generation on a CPU takes minutes for these graphs: by default the dry run
+  # times the eager contenders only, and traces TD3's update with aot_eager (the same Dynamo
+  # graphs and guards, which decide whether the policy delay holds; no code generated).
+  if [[ ${GPU_CHECK_DRY_COMPILE:-0} != 1 ]]; then
+    UPDATE_ARGS+=(--no-compile)
+    TD3_ARGS+=(--backend aot_eager)
+  fi
 fi
 
 if [[ -n ${GPU_CHECK_COMMIT:-} ]]; then

@@ -13,6 +13,7 @@ this check is there to see it. Only the public API is used (``make_agent``, ``ag
     python benchmarks/td3_cudagraph_check.py                 # CUDA if available, else CPU
     python benchmarks/td3_cudagraph_check.py --device cpu    # compile only (no CUDA graphs)
     python benchmarks/td3_cudagraph_check.py --no-compile    # the eager update
+    python benchmarks/td3_cudagraph_check.py --device cpu --backend aot_eager  # traced, no codegen
 
 Prints one line per update and a last line ``TD3 policy-delay check: PASS ...`` or ``... FAIL
 ...``; exits 1 on FAIL.
@@ -126,6 +127,8 @@ def judge(pattern: dict[str, list[bool]], delay: int) -> tuple[bool, str]:
 
 
 def main() -> int:
+    from torchrl_cdpp.app.config import COMPILE_BACKENDS
+
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -136,11 +139,19 @@ def main() -> int:
     parser.add_argument(
         "--no-cudagraphs", action="store_true", help="on CUDA: compile without CUDA graphs"
     )
+    parser.add_argument(
+        "--backend",
+        default="inductor",
+        choices=COMPILE_BACKENDS,
+        help="torch.compile's backend, as the app's compile_backend (default: inductor)",
+    )
     args = parser.parse_args()
     device = torch.device(args.device)
     compiled = not args.no_compile
     cudagraphs = compiled and device.type == "cuda" and not args.no_cudagraphs
     mode = "eager" if not compiled else "compile + CUDA graphs" if cudagraphs else "compile"
+    if compiled and args.backend != "inductor":
+        mode += f" with {args.backend}"
     print(f"device {device}; torch {torch.__version__}; {mode}; {args.updates} updates", flush=True)
     torch.manual_seed(0)
     try:
@@ -153,7 +164,7 @@ def main() -> int:
         spec = Bounded(-torch.ones(N_ACT), torch.ones(N_ACT), (N_ACT,))
         agent = make_agent(cfg, N_OBS, spec, device)
         if compiled:
-            agent.compile(cudagraphs=cudagraphs)
+            agent.compile(cudagraphs=cudagraphs, backend=args.backend)
         batches = make_batches(4, args.batch_size, device)
         pattern: dict[str, list[bool]] = {role: [] for role in WATCHED}
         with warnings.catch_warnings(record=True) as caught:

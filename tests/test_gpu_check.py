@@ -330,7 +330,7 @@ def test_gpu_check_dry_run(tmp_path):
         row = next(line for line in text.splitlines() if line.startswith(f"| {algo} | ok | 400 |"))
         assert float(row.split(" | ")[4]) > 0, row
     assert "CDPP / DDPG end to end: **" in text and "not judged: a dry run" in text
-    assert "TD3 check: **PASS (compile on cpu)" in text
+    assert "TD3 check: **PASS (compile with aot_eager on cpu)" in text
     assert (tmp_path / "out" / "gpu_check.log").is_file()
     assert (tmp_path / "out" / "e2e_cdpp_metrics.csv").is_file()
     assert not list(tmp_path.glob("gpu_check.*"))  # the scratch folder is removed

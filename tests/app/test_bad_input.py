@@ -314,6 +314,7 @@ BAD_TRAIN_COMMANDS = {
     "an int for a bool": (["compile=2"], "compile"),
     "text for an int": (["algo.num_samples=abc"], "algo.num_samples"),
     "cudagraphs without a GPU": (["cudagraphs=true"], "cudagraphs"),
+    "a misspelt compile backend": (["compile=true", "compile_backend=inducter"], "compile_backend"),
     "no frames": (["collector.total_frames=0"], "collector.total_frames"),
     "a negative eta": (["algo.eta=-1"], "algo.eta"),
     "an empty batch": (["optim.batch_size=0"], "optim.batch_size"),

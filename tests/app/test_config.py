@@ -246,6 +246,10 @@ def test_sweep_dir_is_under_multirun() -> None:
         (["seed=-1"], "seed=-1 is invalid"),
         (["device=gpu"], "device='gpu' is invalid: must be 'cpu', 'cuda', 'cuda:N' or 'auto'"),
         (["cudagraphs=true"], "cudagraphs=True is invalid: needs a CUDA device"),
+        (
+            ["compile=true", "compile_backend=tensorrt"],
+            "compile_backend='tensorrt' is invalid: must be one of 'inductor', 'aot_eager', 'eager'",
+        ),
         (["resume=''"], "resume='' is invalid: must be null or a non-empty string"),
         (["env.name=chetah-run"], "env.name='chetah-run' is invalid: unknown task"),
         (["env.backend=brax"], "env.backend='brax' is invalid: must be one of"),

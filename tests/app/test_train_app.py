@@ -193,15 +193,14 @@ def test_baselines_train_with_diagnostics(tmp_path, algo):
     assert len(shifts) > 0 and shifts.gt(0).all()
 
 
-# CDPP with both temperatures automatic: the compiled actor step also adapts beta.
+# CDPP compiles with Inductor, as users run it, with both temperatures automatic (the compiled
+# actor step also adapts beta). The baselines trace the same way with compile_backend=aot_eager
+# (Dynamo and AOTAutograd, as Inductor gets them; no code generated): each Inductor compile costs
+# 50-140 s cold on a 2-core machine, and what the baselines add (their steps and guards under
+# Dynamo, TD3's policy delay, the compiled Gaussian exploration policy) is tracing, not code
+# generation. Inductor's code for the update is checked against eager in test_update.
 _COMPILED_RUN_ARGS = {"cdpp": ["algo.num_samples=4", "algo.eta=auto", "algo.beta=auto"]}
-
-
-# TD3's compiled update runs in the GPU check's dry run (td3_cudagraph_check: the app's make_agent
-# and agent.compile, 16 updates, the policy delay checked), so it is not compiled a second time
-# here (about 80 s). DDPG stays: its steps are base.Algorithm's, and with TD3 it is the only user
-# of the compiled Gaussian exploration policy (compile=true compiles the collector's policy too).
-COMPILED_RUN_ALGOS = [name for name in names() if name != "td3"]
+COMPILED_RUN_ALGOS = names()
 
 
 @pytest.mark.slow
@@ -209,7 +208,8 @@ COMPILED_RUN_ALGOS = [name for name in names() if name != "td3"]
 def test_compile_true_trains_with_both_steps_loss_terms_compiled(tmp_path, algo):
     # 400 learning frames at 0.05 updates per frame: 20 updates, 5 per batch.
     args = ["env=Pendulum-v1", f"algo={algo}", "compile=true", "optim.utd_ratio=0.05"]
-    run_dir, proc = train(tmp_path, *args, *_COMPILED_RUN_ARGS.get(algo, []), timeout=600)
+    extra = _COMPILED_RUN_ARGS.get(algo, ["compile_backend=aot_eager"])
+    run_dir, proc = train(tmp_path, *args, *extra, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     df = metrics(run_dir)
     for key in ("train/loss_value", "train/loss_actor"):

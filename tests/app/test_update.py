@@ -21,8 +21,6 @@ from torchrl_cdpp.app.algorithms import names
 from torchrl_cdpp.app.launch import config_with_current_defaults
 from torchrl_cdpp.app.steps import mean_over_updates
 
-from conftest import compile_with_backend
-
 SPEC = Bounded(-torch.ones(2), torch.ones(2), (2,))
 N_OBS, BATCH = 3, 8
 
@@ -267,19 +265,25 @@ def test_cdpp_without_noise_updates_as_the_control_does():
 # CI runs on both releases; Inductor, whose compiled terms draw eager's random numbers only with
 # fallback_random (dropping compile_with_eager_random makes it fail), in the full suite.
 @pytest.mark.parametrize("backend", ["aot_eager", pytest.param("inductor", marks=pytest.mark.slow)])
-def test_a_compiled_cdpp_agent_updates_as_the_eager_one(monkeypatch, backend):
+def test_a_compiled_cdpp_agent_updates_as_the_eager_one(backend):
     # compile() compiles each step's loss terms; backward, Adam, the targets and beta="auto"
     # stay eager. From the same seed the two agents take the same steps, up to float rounding.
     import torch._inductor.config as inductor_config
 
-    compile_with_backend(monkeypatch, backend)
     # compile() sets fallback_random process-wide: put it back after the test (config.patch:
     # monkeypatch's undo would delete the option).
     with inductor_config.patch(fallback_random=inductor_config.fallback_random):
-        _compare_compiled_and_eager_cdpp_agents()
+        _compare_compiled_and_eager_cdpp_agents(backend)
 
 
-def _compare_compiled_and_eager_cdpp_agents():
+def _inductor_graphs() -> int:
+    """Graphs Inductor has generated code for (or taken from its cache) in this process."""
+    counters = torch._dynamo.utils.counters["inductor"]
+    return counters["fxgraph_cache_miss"] + counters["fxgraph_cache_hit"]
+
+
+def _compare_compiled_and_eager_cdpp_agents(backend: str):
+    counters = torch._dynamo.utils.counters
     batches = [make_batch() for _ in range(3)]
     agents = []
     for compiled in (False, True):
@@ -287,11 +291,15 @@ def _compare_compiled_and_eager_cdpp_agents():
         agent = make("cdpp")
         if compiled:
             torch._dynamo.reset()
-            agent.compile()
-        frames = torch._dynamo.utils.counters["frames"]["ok"]
+            agent.compile(backend=backend)
+        frames = counters["frames"]["ok"]
+        inductor_graphs = _inductor_graphs()
         outs = [agent.update(batch.clone()) for batch in batches]
-        # Compiled: Dynamo compiled both steps' terms (no silent fallback to eager).
-        assert torch._dynamo.utils.counters["frames"]["ok"] - frames >= (2 if compiled else 0)
+        # Compiled: Dynamo compiled both steps' terms (no silent fallback to eager), and only
+        # Inductor, the default backend, generated code for them.
+        assert counters["frames"]["ok"] - frames >= (2 if compiled else 0)
+        inductor_graphs = _inductor_graphs() - inductor_graphs
+        assert (inductor_graphs > 0) == (compiled and backend == "inductor"), inductor_graphs
         agents.append((agent, outs))
     (eager, eager_outs), (comp, comp_outs) = agents
     for a, b in zip(eager_outs, comp_outs, strict=True):

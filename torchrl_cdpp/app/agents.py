@@ -84,7 +84,7 @@ class Agent:
             isinstance(policy, BoltzmannSamplingActor) and policy[-1].beta_tuner is not None
         )
 
-    def compile(self, *, cudagraphs: bool = False) -> None:
+    def compile(self, *, cudagraphs: bool = False, backend: str = "inductor") -> None:
         """Compiles the loss terms of each step (forward and, through AOTAutograd, backward).
 
         The rest of a step runs eagerly: ``backward()`` is a graph break for Dynamo and the
@@ -97,20 +97,23 @@ class Agent:
         captured as a CUDA graph (tensordict's ``CudaGraphModule``, after 4 warm-up calls of
         that step).
 
-        On a CPU learner this also sets Inductor's ``fallback_random`` (process-wide): compiled
-        code then draws its random numbers with eager's generator. Inductor's own CPU normals
-        cost about 2 ms per CDPP update at batch 64 (the 2 x 64 x 30 x 6 Monte Carlo noise;
-        eager's ``torch.randn``: 0.09 ms, docs/PERFORMANCE.md), and the compiled update then
-        draws the same noise as the eager one.
+        ``backend`` is ``torch.compile``'s (the app's ``compile_backend``): ``"aot_eager"`` or
+        ``"eager"`` trace the same terms without generating code.
+
+        With Inductor on a CPU learner this also sets its ``fallback_random`` (process-wide):
+        compiled code then draws its random numbers with eager's generator. Inductor's own CPU
+        normals cost about 2 ms per CDPP update at batch 64 (the 2 x 64 x 30 x 6 Monte Carlo
+        noise; eager's ``torch.randn``: 0.09 ms, docs/PERFORMANCE.md), and the compiled update
+        then draws the same noise as the eager one.
         """
         device = next(self.loss.parameters()).device
-        if device.type == "cpu":
+        if device.type == "cpu" and backend == "inductor":
             compile_with_eager_random()
         # Methods, not functools.partial: torch.compile runs a callable without source code
         # through one shared wrapper frame (as it does the collector's compiled policy), and
         # the terms would then share that frame's compiled entries and its recompile limit.
-        self._critic_forward = torch.compile(self._critic_terms)
-        self._actor_forward = torch.compile(self._actor_terms)
+        self._critic_forward = torch.compile(self._critic_terms, backend=backend)
+        self._actor_forward = torch.compile(self._actor_terms, backend=backend)
         if cudagraphs and device.type == "cuda":
             # Adam now steps eagerly inside the captured graph, where torch refuses a
             # non-capturable optimiser (Dynamo used to flip the flag while tracing its step).

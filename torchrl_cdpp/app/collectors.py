@@ -73,12 +73,13 @@ def make_collector(
         from torchrl.collectors import Collector
 
         # compile=true also compiles the exploration policy (the Boltzmann actor's candidate
-        # scoring); cudagraphs=true captures it in a CUDA graph (GPU only, validated earlier).
+        # scoring), with the update's backend; cudagraphs=true captures it in a CUDA graph (GPU
+        # only, validated earlier).
         return Collector(
             make_train_env(cfg, seed),
             policy,
             device="cpu",
-            compile_policy=bool(cfg.compile),
+            compile_policy={"backend": cfg.compile_backend} if cfg.compile else False,
             cudagraph_policy=bool(cfg.cudagraphs),
             **common,
         )

@@ -61,7 +61,12 @@ from torchrl_cdpp.app.settings import (
 )
 from torchrl_cdpp.app.settings import fail as _fail
 
+#: The torch.compile backends ``compile_backend`` allows: the default, and the two that trace as it
+#: does without generating code (torch's debugging backends, cheap to compile).
+COMPILE_BACKENDS = ("inductor", "aot_eager", "eager")
+
 __all__ = [
+    "COMPILE_BACKENDS",
     "CROSS_FIELD_RULES",
     "CheckpointConfig",
     "CollectorConfig",
@@ -315,6 +320,15 @@ class Config:
     resume: str | None = setting(None, doc="a run directory to continue from (null: a new run)")
     compile: bool = setting(
         False, doc="torch.compile each update step's loss terms and the exploration policy"
+    )
+    compile_backend: str = setting(
+        "inductor",
+        choices=COMPILE_BACKENDS,
+        doc=(
+            "with compile, torch.compile's backend: inductor generates fused code; aot_eager "
+            "(Dynamo and AOTAutograd) and eager (Dynamo only) run the traced graphs as they are: "
+            "no code generation to wait for, and a tracing problem told from a code-generation one"
+        ),
     )
     cudagraphs: bool = setting(
         False, doc="with compile, capture the updates as CUDA graphs; needs a CUDA device"

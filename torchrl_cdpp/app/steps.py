@@ -199,7 +199,7 @@ def restore(cfg, run_dir: Path, config_dict: dict) -> Run:
         commit_resume(run_dir, OmegaConf.to_yaml(cfg, resolve=True), checkpoint["frames"])
         _load(run, checkpoint, missing)
     if cfg.compile:
-        agent.compile(cudagraphs=cfg.cudagraphs)
+        agent.compile(cudagraphs=cfg.cudagraphs, backend=cfg.compile_backend)
     run.collector = make_collector(
         cfg,
         agent.exploration_policy,
