@@ -127,7 +127,7 @@ def judge(pattern: dict[str, list[bool]], delay: int) -> tuple[bool, str]:
 
 
 def main() -> int:
-    from torchrl_cdpp.app.config import COMPILE_BACKENDS
+    from torchrl_cdpp.app.devices import COMPILE_BACKENDS
 
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -141,9 +141,9 @@ def main() -> int:
     )
     parser.add_argument(
         "--backend",
-        default="inductor",
+        default=COMPILE_BACKENDS[0],
         choices=COMPILE_BACKENDS,
-        help="torch.compile's backend, as the app's compile_backend (default: inductor)",
+        help="torch.compile's backend, as the app's compile_backend (default: %(default)s)",
     )
     args = parser.parse_args()
     device = torch.device(args.device)

@@ -12,7 +12,8 @@ import sys
 # 2-core AMD EPYC under load, the app's imports in a venv installed without bytecode: about 14.4
 # CPU s a process; 9.5 once written (the same as a venv installed with uv --compile-bytecode).
 # The app's subprocesses inherit the environment (an empty value counts as unset); this process
-# writes what it imports after the imports below.
+# writes what it imports after the imports below (set before them, it would be an import after
+# code for the linter; the first app subprocess writes torch's, TorchRL's and tensordict's).
 os.environ["PYTHONDONTWRITEBYTECODE"] = ""
 
 # Inductor compiles in a pool of subprocesses by default (one per core), each of which starts and
@@ -86,7 +87,9 @@ def make_batch(
 def compile_with_backend(monkeypatch, backend: str) -> None:
     """Make every ``torch.compile`` call of the test use ``backend`` (undone after the test)."""
     real_compile = torch.compile
-    monkeypatch.setattr(torch, "compile", lambda fn, **kw: real_compile(fn, backend=backend, **kw))
+    monkeypatch.setattr(
+        torch, "compile", lambda fn, **kw: real_compile(fn, **{**kw, "backend": backend})
+    )
 
 
 @pytest.fixture(autouse=True)

@@ -11,8 +11,6 @@ def test_the_app_processes_write_bytecode_and_compile_in_process():
     # The app's subprocesses inherit the suite's environment: bytecode is written whatever
     # PYTHONDONTWRITEBYTECODE said when pytest started, and Inductor compiles without a pool.
     code = "import os, sys; print(sys.dont_write_bytecode, os.environ['TORCHINDUCTOR_COMPILE_THREADS'])"
-    proc = subprocess.run(
-        [sys.executable, "-c", code], env=dict(os.environ), capture_output=True, text=True
-    )
+    assert os.environ.get("PYTHONDONTWRITEBYTECODE") == "" and not sys.dont_write_bytecode
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert proc.stdout.split() == ["False", "1"], proc.stderr
-    assert not sys.dont_write_bytecode

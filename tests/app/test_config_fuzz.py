@@ -95,8 +95,18 @@ def _all_fields():
 
 
 FIELDS = list(_all_fields())
+#: The fast tier keeps one bad value of every key (the wrong type); the full suite has all four
+#: (about 350 cases, each building the structured config: some 20 s of the fast tier's worker time).
+FAST_CASE = "wrong_type"
 FUZZ = [
-    pytest.param(algo, key, kind, case, id=f"{algo}:{key}={case}")
+    pytest.param(
+        algo,
+        key,
+        kind,
+        case,
+        id=f"{algo}:{key}={case}",
+        marks=() if case == FAST_CASE else pytest.mark.slow,
+    )
     for algo, key, _, _, kind in FIELDS
     for case in CASES[kind]
 ]

@@ -195,12 +195,16 @@ def test_baselines_train_with_diagnostics(tmp_path, algo):
 
 # CDPP compiles with Inductor, as users run it, with both temperatures automatic (the compiled
 # actor step also adapts beta). The baselines trace the same way with compile_backend=aot_eager
-# (Dynamo and AOTAutograd, as Inductor gets them; no code generated): each Inductor compile costs
-# 50-140 s cold on a 2-core machine, and what the baselines add (their steps and guards under
-# Dynamo, TD3's policy delay, the compiled Gaussian exploration policy) is tracing, not code
-# generation. Inductor's code for the update is checked against eager in test_update.
+# (Dynamo and AOTAutograd, as Inductor gets them; no code generated): what they add (their steps
+# and guards under Dynamo, the compiled Gaussian exploration policy) is tracing, and Inductor's
+# code generation added 30-45 s a run under load on a 2-core machine. Not covered on a CPU since:
+# Inductor's code for the baselines' loss terms and the Gaussian policy (the GPU check compiles
+# DDPG's and TD3's, nothing compiles SAC's). Inductor's code for CDPP's update is checked against
+# eager in test_update. TD3's update
+# is traced the same way by the GPU check's dry run (td3_cudagraph_check: the app's make_agent and
+# agent.compile, 16 updates, the policy delay checked), so it is not traced a second time here.
 _COMPILED_RUN_ARGS = {"cdpp": ["algo.num_samples=4", "algo.eta=auto", "algo.beta=auto"]}
-COMPILED_RUN_ALGOS = names()
+COMPILED_RUN_ALGOS = [name for name in names() if name != "td3"]
 
 
 @pytest.mark.slow

@@ -271,15 +271,46 @@ def test_a_compiled_cdpp_agent_updates_as_the_eager_one(backend):
     import torch._inductor.config as inductor_config
 
     # compile() sets fallback_random process-wide: put it back after the test (config.patch:
-    # monkeypatch's undo would delete the option).
-    with inductor_config.patch(fallback_random=inductor_config.fallback_random):
+    # monkeypatch's undo would delete the option). The FX graph cache on, whatever the
+    # environment says: its counters show whether Inductor generated code.
+    patch = {"fallback_random": inductor_config.fallback_random, "fx_graph_cache": True}
+    with inductor_config.patch(force_disable_caches=False, **patch):
         _compare_compiled_and_eager_cdpp_agents(backend)
+
+
+def test_compile_backend_reaches_the_update_and_the_collecting_policy(tmp_path, monkeypatch):
+    # The app's run set-up passes compile_backend to Agent.compile and to TorchRL's collector.
+    from torchrl_cdpp.app import steps
+
+    backends = []
+    real_compile = Agent.compile
+    monkeypatch.setattr(
+        Agent, "compile", lambda self, **kw: backends.append(kw) or real_compile(self, **kw)
+    )
+    cfg = config_with_current_defaults(
+        OmegaConf.create(
+            {
+                "algo": {"name": "ddpg"},
+                "env": {"name": "Pendulum-v1"},
+                "compile": True,
+                "compile_backend": "eager",
+                "collector": {"total_frames": 400, "init_random_frames": 200},
+                "network": {"hidden_sizes": [8]},
+            }
+        )
+    )
+    run = steps.restore(cfg, tmp_path, {})  # Dynamo traces on the first call: none here
+    try:
+        assert backends == [{"cudagraphs": False, "backend": "eager"}]
+        assert run.collector.compiled_policy_kwargs == {"backend": "eager"}
+    finally:
+        steps.close(run)
 
 
 def _inductor_graphs() -> int:
     """Graphs Inductor has generated code for (or taken from its cache) in this process."""
     counters = torch._dynamo.utils.counters["inductor"]
-    return counters["fxgraph_cache_miss"] + counters["fxgraph_cache_hit"]
+    return sum(counters[f"fxgraph_cache_{event}"] for event in ("miss", "hit", "bypass"))
 
 
 def _compare_compiled_and_eager_cdpp_agents(backend: str):

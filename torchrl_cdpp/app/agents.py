@@ -24,7 +24,7 @@ from torchrl.objectives import LossModule, SoftUpdate
 
 from torchrl_cdpp import BoltzmannSamplingActor
 from torchrl_cdpp.app.algorithms import ALGORITHMS, Algorithm, get_algorithm
-from torchrl_cdpp.app.devices import compile_with_eager_random
+from torchrl_cdpp.app.devices import COMPILE_BACKENDS, compile_with_eager_random
 from torchrl_cdpp.app.networks import make_actor, make_critic, make_stochastic_actor
 from torchrl_cdpp.temperature import AutoTemperature
 
@@ -84,7 +84,7 @@ class Agent:
             isinstance(policy, BoltzmannSamplingActor) and policy[-1].beta_tuner is not None
         )
 
-    def compile(self, *, cudagraphs: bool = False, backend: str = "inductor") -> None:
+    def compile(self, *, cudagraphs: bool = False, backend: str = COMPILE_BACKENDS[0]) -> None:
         """Compiles the loss terms of each step (forward and, through AOTAutograd, backward).
 
         The rest of a step runs eagerly: ``backward()`` is a graph break for Dynamo and the
@@ -97,8 +97,9 @@ class Agent:
         captured as a CUDA graph (tensordict's ``CudaGraphModule``, after 4 warm-up calls of
         that step).
 
-        ``backend`` is ``torch.compile``'s (the app's ``compile_backend``): ``"aot_eager"`` or
-        ``"eager"`` trace the same terms without generating code.
+        ``backend`` is ``torch.compile``'s, one of
+        :data:`~torchrl_cdpp.app.devices.COMPILE_BACKENDS` (the app's ``compile_backend``):
+        ``"aot_eager"`` or ``"eager"`` trace the same terms without generating code.
 
         With Inductor on a CPU learner this also sets its ``fallback_random`` (process-wide):
         compiled code then draws its random numbers with eager's generator. Inductor's own CPU

@@ -48,6 +48,7 @@ from torchrl_cdpp.app.algorithms import (
     schemas,
     store_schemas,
 )
+from torchrl_cdpp.app.devices import COMPILE_BACKENDS
 from torchrl_cdpp.app.envs import check_env_name
 from torchrl_cdpp.app.settings import (
     MISSING,
@@ -61,12 +62,7 @@ from torchrl_cdpp.app.settings import (
 )
 from torchrl_cdpp.app.settings import fail as _fail
 
-#: The torch.compile backends ``compile_backend`` allows: the default, and the two that trace as it
-#: does without generating code (torch's debugging backends, cheap to compile).
-COMPILE_BACKENDS = ("inductor", "aot_eager", "eager")
-
 __all__ = [
-    "COMPILE_BACKENDS",
     "CROSS_FIELD_RULES",
     "CheckpointConfig",
     "CollectorConfig",
@@ -319,10 +315,14 @@ class Config:
     )
     resume: str | None = setting(None, doc="a run directory to continue from (null: a new run)")
     compile: bool = setting(
-        False, doc="torch.compile each update step's loss terms and the exploration policy"
+        False,
+        doc=(
+            "torch.compile each update step's loss terms and, with collector.kind=sync, the "
+            "exploration policy"
+        ),
     )
     compile_backend: str = setting(
-        "inductor",
+        COMPILE_BACKENDS[0],
         choices=COMPILE_BACKENDS,
         doc=(
             "with compile, torch.compile's backend: inductor generates fused code; aot_eager "

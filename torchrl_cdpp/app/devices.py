@@ -28,6 +28,7 @@ from torchrl_cdpp.app.settings import ConfigError
 
 __all__ = [
     "BF16_CPU_FLAGS",
+    "COMPILE_BACKENDS",
     "MC_DTYPE_NAMES",
     "bf16_matmul_units",
     "compile_with_eager_random",
@@ -53,6 +54,13 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
     np.random.seed(seed)
     random.seed(seed)
+
+
+#: The torch.compile backends of ``compile_backend``, the default first: Inductor generates fused
+#: code; ``aot_eager`` (Dynamo and AOTAutograd) and ``eager`` (Dynamo alone) trace as it does and
+#: run the traced graphs as they are, torch's backends for telling a tracing problem from a
+#: code-generation one.
+COMPILE_BACKENDS = ("inductor", "aot_eager", "eager")
 
 
 def compile_with_eager_random() -> None:

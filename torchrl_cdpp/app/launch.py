@@ -45,6 +45,7 @@ RESUMABLE_KEYS = (
     "checkpoint.",
     "device",
     "compile",
+    "compile_backend",
     "cudagraphs",
 )
 
