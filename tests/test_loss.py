@@ -408,11 +408,13 @@ def test_torch_compile_of_the_loss_in_an_update_step():
     _check_compiled_update(compile_whole_step=False, backend="aot_eager")
 
 
-@pytest.mark.slow  # Inductor, and a step with graph breaks (backward, Adam): ~25 s
+@pytest.mark.slow  # a step with graph breaks (backward, Adam)
 def test_torch_compile_of_a_whole_update_step():
-    # The layout of a user who compiles the whole step, as LeanRL does, with Inductor drawing
-    # eager's random numbers (fallback_random).
-    _check_compiled_update(compile_whole_step=True, backend="inductor")
+    # The layout of a user who compiles the whole step, as LeanRL does: Dynamo's graph breaks at
+    # backward and Adam, traced with aot_eager. Inductor's code for CDPPLoss's forward and
+    # backward (with eager's random numbers) is checked in tests/app/test_update.py; compiling
+    # it a second time here cost about 60 s of a cold CI run on a 2-core machine.
+    _check_compiled_update(compile_whole_step=True, backend="aot_eager")
 
 
 def test_lazy_keyword_call_with_tensordict_free_modules():

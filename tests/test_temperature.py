@@ -343,13 +343,12 @@ def test_bad_temperatures_are_value_errors_naming_the_parameter(make, match):
         make()
 
 
-@pytest.mark.slow  # compiles (~10 s); tests/test_loss.py keeps one compiled update in the fast tier
+@pytest.mark.slow  # compiles; tests/app/test_update.py keeps one compiled update in the fast tier
 def test_auto_temperatures_under_torch_compile_match_eager():
-    # Inductor draws its own random numbers unless told to use eager's: same noise, same result.
-    # (config.patch, not monkeypatch.setattr: undoing the latter deletes the option, and every
-    # later compilation in the session then fails.)
-    import torch._inductor.config as inductor_config
-
+    # Both tuners' updates trace as one graph (fullgraph: no graph break, no host sync) and give
+    # eager's results. Traced with aot_eager: Inductor's code for the update with eta="auto" and
+    # beta="auto" runs in tests/app/test_train_app.py's compiled CDPP run, and for the loss
+    # against eager in tests/app/test_update.py (a cold Inductor compile here cost about 40 s).
     def build():
         torch.manual_seed(0)
         actor = Actor(MLP(in_features=N_OBS, out_features=N_ACT, num_cells=[16]), spec=make_spec())
@@ -367,13 +366,12 @@ def test_auto_temperatures_under_torch_compile_match_eager():
     data = make_batch((32,))
     eager_loss, eager_policy = build()
     compiled_loss, compiled_policy = build()
-    compiled = torch.compile(update, fullgraph=True)  # no graph break, no host sync
-    with inductor_config.patch(fallback_random=True):
-        for step in range(6):
-            torch.manual_seed(step)
-            e_eager = update(eager_loss, eager_policy, data)
-            torch.manual_seed(step)
-            e_compiled = compiled(compiled_loss, compiled_policy, data)
+    compiled = torch.compile(update, fullgraph=True, backend="aot_eager")
+    for step in range(6):
+        torch.manual_seed(step)
+        e_eager = update(eager_loss, eager_policy, data)
+        torch.manual_seed(step)
+        e_compiled = compiled(compiled_loss, compiled_policy, data)
     assert compiled_loss.eta_tuner.num_steps.item() == 6
     assert compiled_policy[1].beta_tuner.num_steps.item() == 6
     torch.testing.assert_close(e_compiled, e_eager, atol=1e-5, rtol=1e-5)
