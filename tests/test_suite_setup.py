@@ -13,4 +13,7 @@ def test_the_app_processes_write_bytecode_and_compile_in_process():
     code = "import os, sys; print(sys.dont_write_bytecode, os.environ['TORCHINDUCTOR_COMPILE_THREADS'])"
     assert os.environ.get("PYTHONDONTWRITEBYTECODE") == "" and not sys.dont_write_bytecode
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert proc.stdout.split() == ["False", "1"], proc.stderr
+    # "1" unless the environment chose a pool size itself (conftest only sets a default).
+    assert proc.stdout.split() == ["False", os.environ["TORCHINDUCTOR_COMPILE_THREADS"]], (
+        proc.stderr
+    )
