@@ -3,33 +3,15 @@
 from __future__ import annotations
 
 import os
-import sys
 
-# Bytecode: where PYTHONDONTWRITEBYTECODE is set (as on CI), every process would parse TorchRL,
-# W&B, Ray, pandas and the rest from source again, and the suite starts dozens of app processes.
-# The suite writes the bytecode of what it imports instead (into the venv and __pycache__/, as an
-# install with pip does), so only the first process to import a module parses it. Measured on a
-# 2-core AMD EPYC under load, the app's imports in a venv installed without bytecode: about 14.4
-# CPU s a process; 9.5 once written (the same as a venv installed with uv --compile-bytecode).
-# The app's subprocesses inherit the environment (an empty value counts as unset); this process
-# writes what it imports after the imports below (set before them, it would be an import after
-# code for the linter; the first app subprocess writes torch's, TorchRL's and tensordict's).
-os.environ["PYTHONDONTWRITEBYTECODE"] = ""
+import suite_environment  # noqa: F401  (first: it sets what torch reads when imported)
 
-# Inductor compiles in a pool of subprocesses by default (one per core), each of which starts and
-# imports torch: with two pytest-xdist workers on two cores the pool buys no parallelism and costs
-# that start-up in every process that compiles, the app's subprocess runs included (they inherit
-# this). Measured on a 2-core AMD EPYC under load, one cold Inductor test: 79 -> 63 CPU s.
-# Set before torch is imported: Inductor reads it once.
-os.environ.setdefault("TORCHINDUCTOR_COMPILE_THREADS", "1")
-
+# isort: split
 import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.data import Bounded
 from torchrl.modules import MLP, Actor, ValueOperator
-
-sys.dont_write_bytecode = False
 
 N_OBS, N_ACT = 3, 2
 

@@ -362,9 +362,8 @@ def _update_step(loss, optim, updater, data, forward=None):
 
 
 def _check_compiled_update(compile_whole_step: bool, backend: str):
-    # Inductor draws its own random numbers unless told to use eager's: with eager's, the
-    # compiled update must give what the eager one gives, step after step.
-    import torch._inductor.config as inductor_config
+    # The compiled update must give what the eager one gives, step after step (with Inductor,
+    # only where it draws eager's random numbers: fallback_random, as tests/app/test_update.py).
     from torch._dynamo.testing import CompileCounterWithBackend
 
     torch._dynamo.reset()
@@ -383,14 +382,13 @@ def _check_compiled_update(compile_whole_step: bool, backend: str):
         forward = torch.compile(compiled[0], backend=counter)
         step = functools.partial(_update_step, forward=forward)
     data = make_batch((16,))
-    with inductor_config.patch(fallback_random=True):
-        for i in range(3):
-            torch.manual_seed(i)
-            out_eager = _update_step(*eager, data.clone())
-            torch.manual_seed(i)
-            out = step(*compiled, data.clone())
-            for key in OUT_KEYS:
-                torch.testing.assert_close(out[key], out_eager[key], rtol=1e-5, atol=1e-5)
+    for i in range(3):
+        torch.manual_seed(i)
+        out_eager = _update_step(*eager, data.clone())
+        torch.manual_seed(i)
+        out = step(*compiled, data.clone())
+        for key in OUT_KEYS:
+            torch.testing.assert_close(out[key], out_eager[key], rtol=1e-5, atol=1e-5)
     assert counter.frame_count >= 1 and counter.op_count > 0  # dynamo compiled it
     for name in ("value_network_params", "target_value_network_params", "actor_network_params"):
         moved, reference = getattr(compiled[0], name), getattr(eager[0], name)

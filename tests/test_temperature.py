@@ -346,9 +346,10 @@ def test_bad_temperatures_are_value_errors_naming_the_parameter(make, match):
 @pytest.mark.slow  # compiles; tests/app/test_update.py keeps one compiled update in the fast tier
 def test_auto_temperatures_under_torch_compile_match_eager():
     # Both tuners' updates trace as one graph (fullgraph: no graph break, no host sync) and give
-    # eager's results. Traced with aot_eager: Inductor's code for the update with eta="auto" and
-    # beta="auto" runs in tests/app/test_train_app.py's compiled CDPP run, and for the loss
-    # against eager in tests/app/test_update.py (a cold Inductor compile here cost about 40 s).
+    # eager's results. Traced with aot_eager (a cold Inductor compile here cost about 40 s): eta's
+    # tuner, inside the loss, is compiled with Inductor and compared with eager in
+    # tests/app/test_update.py. beta's adaptation runs eagerly in the app (Agent.actor_step), and
+    # no CPU test compiles it with Inductor any more.
     def build():
         torch.manual_seed(0)
         actor = Actor(MLP(in_features=N_OBS, out_features=N_ACT, num_cells=[16]), spec=make_spec())

@@ -95,9 +95,10 @@ def _all_fields():
 
 
 FIELDS = list(_all_fields())
-#: The fast tier keeps one bad value of every key (the wrong type); the full suite has all four
+#: The fast tier keeps one bad value of every key, a negative one (the project's own range rules,
+#: where the wrong type would mostly test OmegaConf's type check); the full suite has all four
 #: (about 350 cases, each building the structured config: some 20 s of the fast tier's worker time).
-FAST_CASE = "wrong_type"
+FAST_CASE = "negative"
 FUZZ = [
     pytest.param(
         algo,

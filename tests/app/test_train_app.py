@@ -193,8 +193,8 @@ def test_baselines_train_with_diagnostics(tmp_path, algo):
     assert len(shifts) > 0 and shifts.gt(0).all()
 
 
-# CDPP compiles with Inductor, as users run it, with both temperatures automatic (the compiled
-# actor step also adapts beta). The baselines trace the same way with compile_backend=aot_eager
+# CDPP compiles with Inductor, as users run it, with both temperatures automatic (eta's tuner in
+# the compiled critic terms; beta adapts eagerly in the actor step). The baselines trace the same way with compile_backend=aot_eager
 # (Dynamo and AOTAutograd, as Inductor gets them; no code generated): what they add (their steps
 # and guards under Dynamo, the compiled Gaussian exploration policy) is tracing, and Inductor's
 # code generation added 30-45 s a run under load on a 2-core machine. Not covered on a CPU since:
