@@ -19,11 +19,11 @@ ARGS ?=
 # find-links, indexes and constraints): torch==2.13.0 is repeated so that it keeps the build pip
 # put there whatever else asks for torch, and --native-tls takes the system's certificates as
 # pip.conf's cert does. Should uv fail, pip installs the same requirements. Without make, plain pip
-# does the same (docs/APP.md). uv writes no bytecode (pip does): compiling all of site-packages
-# doubled the install (about 90 s -> 210 s a venv on a loaded 2-core machine), more than it saved
-# the suite, which writes the bytecode of what it imports (tests/conftest.py); Python writes the
-# rest on first import where PYTHONDONTWRITEBYTECODE is unset. $(1): the venv, $(2): the TorchRL /
-# tensordict release.
+# does the same (docs/APP.md). uv writes no bytecode (pip does), and is not asked to: compiling all
+# of site-packages took about two minutes a venv on a loaded 2-core machine (90 s -> 210 s), while
+# the suite writes the bytecode of just what it imports (tests/suite_environment.py), which gives
+# its processes the same saving; Python writes it on first import where PYTHONDONTWRITEBYTECODE is
+# unset. $(1): the venv, $(2): the TorchRL / tensordict release.
 project_requirements = -e ".[app,dev]" "torchrl==$(1).*" "tensordict==$(1).*"
 
 define make_venv
