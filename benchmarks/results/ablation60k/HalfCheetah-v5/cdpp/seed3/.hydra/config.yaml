@@ -1,10 +1,10 @@
-seed: 3
+seed: 0
 device: cpu
-resume: null
-compile: true
+resume: /work/main/benchmarks/results/ablation60k/HalfCheetah-v5/cdpp/seed3
+compile: false
 cudagraphs: false
 env:
-  name: HalfCheetah-v5
+  name: cheetah-run
   backend: auto
   frame_skip: 1
   max_episode_steps: null
@@ -57,6 +57,6 @@ logger:
   eval_episodes: 5
   video: false
 checkpoint:
-  interval: 5000
+  interval: 50000
   save_buffer: true
   buffer_dir: /root/.cache/torchrl_cdpp/replay/ablation60k/HalfCheetah-v5/cdpp/seed3
