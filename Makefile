@@ -19,19 +19,20 @@ ARGS ?=
 # find-links, indexes and constraints): torch==2.13.0 is repeated so that it keeps the build pip
 # put there whatever else asks for torch, and --native-tls takes the system's certificates as
 # pip.conf's cert does. Should uv fail, pip installs the same requirements. Without make, plain pip
-# does the same (docs/APP.md). uv writes no bytecode (pip does), and is not asked to: compiling all
-# of site-packages took about two minutes a venv on a loaded 2-core machine (90 s -> 210 s), while
-# the suite writes the bytecode of just what it imports (tests/suite_environment.py), which gives
-# its processes the same saving; Python writes it on first import where PYTHONDONTWRITEBYTECODE is
-# unset. $(1): the venv, $(2): the TorchRL / tensordict release.
+# does the same (docs/APP.md). No installer here writes bytecode: pip is told --no-compile
+# (installing torch and uv took 71 s with pip's bytecode for torch, sympy and networkx, 19 s
+# without, on a loaded 2-core machine) and uv writes none unless asked (--compile-bytecode: a venv
+# took 210 s instead of 90). Python writes the bytecode of what a process imports, on first import,
+# where PYTHONDONTWRITEBYTECODE is unset; the suite writes it whatever that says
+# (tests/suite_environment.py). $(1): the venv, $(2): the TorchRL / tensordict release.
 project_requirements = -e ".[app,dev]" "torchrl==$(1).*" "tensordict==$(1).*"
 
 define make_venv
 	$(PYTHON) -m venv $(1)
-	$(1)/bin/pip install --upgrade pip
-	$(1)/bin/pip install torch==2.13.0 "uv>=0.5"
+	$(1)/bin/pip install --no-compile --upgrade pip
+	$(1)/bin/pip install --no-compile torch==2.13.0 "uv>=0.5"
 	$(1)/bin/uv pip install --native-tls --python $(1)/bin/python torch==2.13.0 $(call project_requirements,$(2)) \
-		|| $(1)/bin/pip install $(call project_requirements,$(2))
+		|| $(1)/bin/pip install --no-compile $(call project_requirements,$(2))
 	touch $(1)/.installed
 endef
 

@@ -1,4 +1,8 @@
-"""Shared fixtures: tiny actor/critic networks and synthetic transition batches."""
+"""Shared fixtures (the networks and batches come from tests/builders.py) and the suite's hooks.
+
+Nothing heavy is imported at module level: pytest-xdist's controller process imports this file
+but runs no test, and importing torch there would delay the workers' start by several seconds.
+"""
 
 from __future__ import annotations
 
@@ -8,19 +12,17 @@ import suite_environment  # noqa: F401  (first: it sets what torch reads when im
 
 # isort: split
 import pytest
-import torch
-from tensordict import TensorDict
-from torchrl.data import Bounded
-from torchrl.modules import MLP, Actor, ValueOperator
 
-N_OBS, N_ACT = 3, 2
 
-# Under pytest-xdist (`pytest -n 2`, as CI runs the full suite), one intra-op thread per worker:
-# two workers of two threads each on two cores oversubscribe them, and OpenMP's spinning threads
-# then make a compute-bound test 10-20x slower. (The app's subprocess runs are given one
-# thread by their tests already.)
-if "PYTEST_XDIST_WORKER" in os.environ:
-    torch.set_num_threads(1)
+def pytest_configure(config):
+    # Under pytest-xdist (`pytest -n 2`, as CI runs the full suite), one intra-op thread per
+    # worker: two workers of two threads each on two cores oversubscribe them, and OpenMP's
+    # spinning threads then make a compute-bound test 10-20x slower. (The app's subprocess runs
+    # are given one thread by their tests already.) The controller runs no test: no torch there.
+    if "PYTEST_XDIST_WORKER" in os.environ:
+        import torch
+
+        torch.set_num_threads(1)
 
 
 def pytest_collection_modifyitems(config, items):
@@ -32,68 +34,36 @@ def pytest_collection_modifyitems(config, items):
     items.sort(key=lambda item: item.get_closest_marker("slow") is None)
 
 
-def make_spec(n_act: int = N_ACT, low: float = -1.0, high: float = 1.0) -> Bounded:
-    return Bounded(torch.full((n_act,), low), torch.full((n_act,), high), (n_act,))
-
-
-def make_actor(spec: Bounded | None = None, n_obs: int = N_OBS, dtype=torch.float32) -> Actor:
-    spec = make_spec() if spec is None else spec
-    n_act = spec.shape[-1]
-    net = MLP(in_features=n_obs, out_features=n_act, num_cells=[16], activate_last_layer=False)
-    # tanh keeps the actor's action inside [-1, 1], as the paper's tanh-bounded actor.
-    module = torch.nn.Sequential(net, torch.nn.Tanh()).to(dtype)
-    return Actor(module, spec=spec)
-
-
-def make_critic(n_obs: int = N_OBS, n_act: int = N_ACT, dtype=torch.float32) -> ValueOperator:
-    net = MLP(in_features=n_obs + n_act, out_features=1, num_cells=[16]).to(dtype)
-    return ValueOperator(net, in_keys=["observation", "action"])
-
-
-def make_batch(
-    batch: tuple[int, ...] = (8,), n_obs: int = N_OBS, n_act: int = N_ACT, dtype=torch.float32
-) -> TensorDict:
-    return TensorDict(
-        {
-            "observation": torch.randn(*batch, n_obs, dtype=dtype),
-            "action": torch.rand(*batch, n_act, dtype=dtype) * 2 - 1,
-            ("next", "observation"): torch.randn(*batch, n_obs, dtype=dtype),
-            ("next", "reward"): torch.randn(*batch, 1, dtype=dtype),
-            ("next", "done"): torch.zeros(*batch, 1, dtype=torch.bool),
-            ("next", "terminated"): torch.zeros(*batch, 1, dtype=torch.bool),
-        },
-        list(batch),
-    )
-
-
-def compile_with_backend(monkeypatch, backend: str) -> None:
-    """Make every ``torch.compile`` call of the test use ``backend`` (undone after the test)."""
-    real_compile = torch.compile
-    monkeypatch.setattr(
-        torch, "compile", lambda fn, **kw: real_compile(fn, **{**kw, "backend": backend})
-    )
-
-
 @pytest.fixture(autouse=True)
 def _seed():
+    import torch
+
     torch.manual_seed(0)
 
 
 @pytest.fixture
 def spec():
+    from builders import make_spec
+
     return make_spec()
 
 
 @pytest.fixture
 def actor(spec):
+    from builders import make_actor
+
     return make_actor(spec)
 
 
 @pytest.fixture
 def critic():
+    from builders import make_critic
+
     return make_critic()
 
 
 @pytest.fixture
 def batch():
+    from builders import make_batch
+
     return make_batch()

@@ -10,7 +10,7 @@ from torchrl.modules import TanhModule
 from torchrl_cdpp import BoltzmannSamplingActor, BoltzmannSamplingModule, CDPPLoss
 from torchrl_cdpp.actor import boltzmann_sample
 
-from conftest import make_actor, make_critic, make_spec
+from builders import make_actor, make_critic, make_spec
 
 TARGET = torch.tensor([0.5, -0.3])
 

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import compile_with_backend
+from builders import compile_with_backend
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCH = ROOT / "benchmarks"

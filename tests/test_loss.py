@@ -11,7 +11,7 @@ from torchrl.objectives import DDPGLoss, HardUpdate, SoftUpdate
 
 from torchrl_cdpp import BoltzmannEstimator, CDPPLoss, MellowmaxEstimator
 
-from conftest import make_actor, make_batch, make_critic, make_spec
+from builders import make_actor, make_batch, make_critic, make_spec
 
 OUT_KEYS = [
     "loss_actor",

@@ -21,7 +21,7 @@ from torchrl_cdpp import BoltzmannEstimator, BoltzmannSamplingActor, CDPPLoss, M
 from torchrl_cdpp.sampling import critic_on_candidates, monte_carlo_actions
 from torchrl_cdpp.temperature import normalized_entropy, population_spread
 
-from conftest import make_actor, make_spec
+from builders import make_actor, make_spec
 
 N_OBS, N_ACT, BATCH, M = 17, 6, 48, 30
 

@@ -14,7 +14,7 @@ from torchrl_cdpp.sampling import (
     resolve_action_spec,
 )
 
-from conftest import make_critic
+from builders import make_critic
 
 
 def test_candidate_zero_is_the_centre_and_shapes_broadcast():

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 from suite_environment import COMPILE_THREADS_FROM_ENV
 
@@ -22,3 +23,17 @@ def test_the_app_processes_write_bytecode_and_compile_in_process():
     assert proc.stdout.split() == ["False", threads], proc.stderr
     # This process too: the variable was set before torch was first imported.
     assert not sys.dont_write_bytecode and inductor_config.compile_threads == int(threads)
+
+
+def test_conftest_imports_no_torch():
+    # pytest-xdist's controller imports conftest.py before it starts the workers and runs no test:
+    # torch, tensordict and TorchRL imported there would hold back every worker's start.
+    code = (
+        "import sys; sys.path.insert(0, 'tests'); import conftest; "
+        "print(sorted(m for m in ('torch', 'tensordict', 'torchrl') if m in sys.modules))"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=Path(__file__).parents[1]
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.strip() == "[]", proc.stdout

@@ -12,7 +12,7 @@ from torchrl.objectives import SoftUpdate
 from torchrl_cdpp import BoltzmannSamplingActor, CDPPLoss, MellowmaxEstimator
 from torchrl_cdpp.temperature import AutoTemperature, normalized_entropy
 
-from conftest import N_ACT, N_OBS, make_actor, make_batch, make_critic, make_spec
+from builders import N_ACT, N_OBS, make_actor, make_batch, make_critic, make_spec
 
 
 class ScaledCritic(nn.Module):

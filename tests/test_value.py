@@ -8,7 +8,7 @@ from torchrl.objectives.value import ValueEstimatorBase
 
 from torchrl_cdpp import BoltzmannEstimator, MellowmaxEstimator, boltzmann_softmax, mellowmax
 
-from conftest import make_actor, make_batch, make_critic, make_spec
+from builders import make_actor, make_batch, make_critic, make_spec
 
 M = 30
 

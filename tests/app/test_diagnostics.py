@@ -12,7 +12,7 @@ from tensordict.nn import TensorDictModule
 from torchrl_cdpp import BoltzmannSamplingActor
 from torchrl_cdpp.app.diagnostics import policy_shift
 
-from conftest import make_critic, make_spec
+from builders import make_critic, make_spec
 
 
 def linear_actor(weight: torch.Tensor) -> TensorDictModule:
