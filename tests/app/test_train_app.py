@@ -30,8 +30,16 @@ SMALL = [
 ]
 
 
-def run(script: Path, *args: str, cwd: Path, timeout: int = 240) -> subprocess.CompletedProcess:
-    env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true", "OMP_NUM_THREADS": "1"}
+def run(
+    script: Path, *args: str, cwd: Path, timeout: int = 240, env: dict | None = None
+) -> subprocess.CompletedProcess:
+    env = {
+        **os.environ,
+        "WANDB_MODE": "offline",
+        "WANDB_SILENT": "true",
+        "OMP_NUM_THREADS": "1",
+        **(env or {}),
+    }
     return subprocess.run(
         [sys.executable, str(script), *args],
         cwd=cwd,
@@ -43,10 +51,16 @@ def run(script: Path, *args: str, cwd: Path, timeout: int = 240) -> subprocess.C
 
 
 def train(
-    tmp_path: Path, *args: str, run_dir: Path | None = None, timeout: int = 240
+    tmp_path: Path,
+    *args: str,
+    run_dir: Path | None = None,
+    timeout: int = 240,
+    env: dict | None = None,
 ) -> tuple[Path, subprocess.CompletedProcess]:
     run_dir = run_dir or tmp_path / "run"
-    proc = run(TRAIN, *SMALL, *args, f"hydra.run.dir={run_dir}", cwd=tmp_path, timeout=timeout)
+    proc = run(
+        TRAIN, *SMALL, *args, f"hydra.run.dir={run_dir}", cwd=tmp_path, timeout=timeout, env=env
+    )
     return run_dir, proc
 
 
@@ -213,12 +227,18 @@ def test_compile_true_trains_with_both_steps_loss_terms_compiled(tmp_path, algo)
     # 400 learning frames at 0.05 updates per frame: 20 updates, 5 per batch.
     args = ["env=Pendulum-v1", f"algo={algo}", "compile=true", "optim.utd_ratio=0.05"]
     extra = _COMPILED_RUN_ARGS.get(algo, ["compile_backend=aot_eager"])
-    run_dir, proc = train(tmp_path, *args, *extra, timeout=600)
+    # Dynamo logs each recompile: a step's terms traced again cost a compile (tens of seconds
+    # with Inductor) partway through a run. (The collecting policy, which TorchRL's collector
+    # compiles, is retraced once its reused tensordict holds the policy's outputs: not ours.)
+    env = {"TORCH_LOGS": "recompiles"}
+    run_dir, proc = train(tmp_path, *args, *extra, timeout=600, env=env)
     assert proc.returncode == 0, proc.stderr[-3000:]
     df = metrics(run_dir)
     for key in ("train/loss_value", "train/loss_actor"):
         values = df[df["key"] == key]["value"]
         assert len(values) == 4 and values.map(math.isfinite).all(), (key, values)
+    recompiles = [line for line in proc.stderr.splitlines() if "Recompiling function" in line]
+    assert not [line for line in recompiles if "_terms in" in line], recompiles
 
 
 def test_a_config_saved_by_an_older_version_resumes_with_new_defaults():

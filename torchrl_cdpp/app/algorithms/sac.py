@@ -69,6 +69,10 @@ class SAC(Algorithm):
             target_entropy="auto",
         )
         loss.make_value_estimator(gamma=algo.gamma)
+        # SACLoss makes its target-entropy buffer on first access, which is inside the first
+        # actor step: under torch.compile that changed the loss mid-run and Dynamo traced the
+        # actor's terms a second time. Made here, before anything is compiled.
+        loss.target_entropy  # noqa: B018
         return loss
 
     # make_policy: the actor itself (ExplorationType.RANDOM samples it), the base's default.
