@@ -1,6 +1,6 @@
 seed: 3
 device: cpu
-resume: null
+resume: /work/main/benchmarks/results/ablation60k/HalfCheetah-v5/cdpp_alpha0/seed3
 compile: true
 cudagraphs: false
 env:
