@@ -19,7 +19,7 @@ ARGS ?=
 # find-links, indexes and constraints): torch==2.13.0 is repeated so that it keeps the build pip
 # put there whatever else asks for torch, and --native-tls takes the system's certificates as
 # pip.conf's cert does. Should uv fail, pip installs the same requirements. Without make, plain pip
-# does the same (docs/APP.md). No installer here writes bytecode: pip is told --no-compile
+# does the same (docs/APP.md). Neither pip nor uv writes bytecode here: pip is told --no-compile
 # (installing torch and uv took 71 s with pip's bytecode for torch, sympy and networkx, 19 s
 # without, on a loaded 2-core machine) and uv writes none unless asked (--compile-bytecode: a venv
 # took 210 s instead of 90). Python writes the bytecode of what a process imports, on first import,

@@ -21,6 +21,7 @@ sys.dont_write_bytecode = False
 # imports torch: with two pytest-xdist workers on two cores the pool buys no parallelism and costs
 # that start-up in every process that compiles, the app's subprocess runs included. Measured on a
 # 2-core AMD EPYC under load, one cold Inductor test: 79 -> 63 CPU s. Inductor reads it once,
-# when torch is imported. A pool size the environment chose is kept.
+# when torch is imported. A pool size the environment chose is kept. One test goes the way users
+# do, with the default pool: the compiled cdpp run of the app (tests/app/test_train_app.py).
 COMPILE_THREADS_FROM_ENV = os.environ.get("TORCHINDUCTOR_COMPILE_THREADS")
 os.environ.setdefault("TORCHINDUCTOR_COMPILE_THREADS", "1")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -26,14 +27,20 @@ def test_the_app_processes_write_bytecode_and_compile_in_process():
 
 
 def test_conftest_imports_no_torch():
-    # pytest-xdist's controller imports conftest.py before it starts the workers and runs no test:
-    # torch, tensordict and TorchRL imported there would hold back every worker's start.
+    # pytest-xdist's controller imports conftest.py and runs its configure hook before it starts
+    # the workers, and runs no test: torch, tensordict and TorchRL imported there would hold back
+    # every worker's start. (Run as the controller: without the variable xdist sets in workers.)
     code = (
-        "import sys; sys.path.insert(0, 'tests'); import conftest; "
+        "import sys; sys.path.insert(0, 'tests'); import conftest; conftest.pytest_configure(None); "
         "print(sorted(m for m in ('torch', 'tensordict', 'torchrl') if m in sys.modules))"
     )
+    env = {key: value for key, value in os.environ.items() if key != "PYTEST_XDIST_WORKER"}
     proc = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, cwd=Path(__file__).parents[1]
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        cwd=Path(__file__).parents[1],
+        env=env,
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert proc.stdout.strip() == "[]", proc.stdout

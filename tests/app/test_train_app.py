@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import subprocess
 import sys
+from collections import Counter
 from pathlib import Path
 
 import pandas as pd
@@ -16,6 +18,7 @@ from torchrl_cdpp.app.algorithms import names
 from torchrl_cdpp.app.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 
 from .command_line import EVALUATE, TRAIN, run_command_line
+from suite_environment import COMPILE_THREADS_FROM_ENV
 
 # A few hundred frames, short episodes and small networks: every phase runs, quickly.
 SMALL = [
@@ -33,6 +36,7 @@ SMALL = [
 def run(
     script: Path, *args: str, cwd: Path, timeout: int = 240, env: dict | None = None
 ) -> subprocess.CompletedProcess:
+    # ``env`` adds to the suite's environment; a None value removes that variable.
     env = {
         **os.environ,
         "WANDB_MODE": "offline",
@@ -40,6 +44,7 @@ def run(
         "OMP_NUM_THREADS": "1",
         **(env or {}),
     }
+    env = {key: value for key, value in env.items() if value is not None}
     return subprocess.run(
         [sys.executable, str(script), *args],
         cwd=cwd,
@@ -208,15 +213,17 @@ def test_baselines_train_with_diagnostics(tmp_path, algo):
 
 
 # CDPP compiles with Inductor, as users run it, with both temperatures automatic (eta's tuner in
-# the compiled critic terms; beta adapts eagerly in the actor step). The baselines trace the same way with compile_backend=aot_eager
-# (Dynamo and AOTAutograd, as Inductor gets them; no code generated): what they add (their steps
-# and guards under Dynamo, the compiled Gaussian exploration policy) is tracing, and Inductor's
-# code generation added 30-45 s a run under load on a 2-core machine. Not covered on a CPU since:
-# Inductor's code for the baselines' loss terms and the Gaussian policy (the GPU check compiles
-# DDPG's and TD3's, nothing compiles SAC's). Inductor's code for CDPP's update is checked against
-# eager in test_update. TD3's update
-# is traced the same way by the GPU check's dry run (td3_cudagraph_check: the app's make_agent and
-# agent.compile, 16 updates, the policy delay checked), so it is not traced a second time here.
+# the compiled critic terms; beta adapts eagerly in the actor step), and with Inductor's default
+# pool of compile workers: the suite compiles in-process elsewhere (tests/suite_environment.py),
+# so this run is the one that goes the way a user's does. The baselines trace the same way with
+# compile_backend=aot_eager (Dynamo and AOTAutograd, as Inductor gets them; no code generated):
+# what they add (their steps and guards under Dynamo, the compiled Gaussian exploration policy) is
+# tracing, and Inductor's code generation added 30-45 s a run under load on a 2-core machine. Not
+# covered on a CPU since: Inductor's code for the baselines' loss terms and the Gaussian policy
+# (the GPU check compiles DDPG's and TD3's, nothing compiles SAC's). Inductor's code for CDPP's
+# update is checked against eager in test_update. TD3's update is traced the same way by the GPU
+# check's dry run (td3_cudagraph_check: the app's make_agent and agent.compile, 16 updates, the
+# policy delay checked), so it is not traced a second time here.
 _COMPILED_RUN_ARGS = {"cdpp": ["algo.num_samples=4", "algo.eta=auto", "algo.beta=auto"]}
 COMPILED_RUN_ALGOS = [name for name in names() if name != "td3"]
 
@@ -227,18 +234,25 @@ def test_compile_true_trains_with_both_steps_loss_terms_compiled(tmp_path, algo)
     # 400 learning frames at 0.05 updates per frame: 20 updates, 5 per batch.
     args = ["env=Pendulum-v1", f"algo={algo}", "compile=true", "optim.utd_ratio=0.05"]
     extra = _COMPILED_RUN_ARGS.get(algo, ["compile_backend=aot_eager"])
-    # Dynamo logs each recompile: a step's terms traced again cost a compile (tens of seconds
-    # with Inductor) partway through a run. (The collecting policy, which TorchRL's collector
-    # compiles, is retraced once its reused tensordict holds the policy's outputs: not ours.)
-    env = {"TORCH_LOGS": "recompiles"}
+    # Dynamo logs each frame it starts tracing: each step's terms (and any frame that resumes
+    # them after a graph break) traced more than once were retraced partway through the run,
+    # which costs a compile (tens of seconds with Inductor) each time. Both steps' terms must be
+    # in the log, so the check cannot pass on a log that lost them. (The collecting policy, which
+    # TorchRL's collector compiles, is retraced once its reused tensordict holds the policy's
+    # outputs: not ours.)
+    env = {"TORCH_LOGS": "recompiles,dynamo"}
+    if algo == "cdpp" and COMPILE_THREADS_FROM_ENV is None:
+        env["TORCHINDUCTOR_COMPILE_THREADS"] = None  # Inductor's default: one worker a core
     run_dir, proc = train(tmp_path, *args, *extra, timeout=600, env=env)
     assert proc.returncode == 0, proc.stderr[-3000:]
     df = metrics(run_dir)
     for key in ("train/loss_value", "train/loss_actor"):
         values = df[df["key"] == key]["value"]
         assert len(values) == 4 and values.map(math.isfinite).all(), (key, values)
-    recompiles = [line for line in proc.stderr.splitlines() if "Recompiling function" in line]
-    assert not [line for line in recompiles if "_terms in" in line], recompiles
+    traced = Counter(re.findall(r"torchdynamo start tracing (\S+) ", proc.stderr))
+    terms = {name: n for name, n in traced.items() if "_terms" in name}
+    assert {"_critic_terms", "_actor_terms"} <= set(terms), traced
+    assert set(terms.values()) == {1}, terms
 
 
 def test_a_config_saved_by_an_older_version_resumes_with_new_defaults():

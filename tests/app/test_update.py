@@ -111,6 +111,13 @@ def test_each_step_that_compile_wraps_takes_only_the_batch(monkeypatch):
     assert_td3_cadence(agent)
 
 
+def test_sacs_target_entropy_exists_before_the_first_update():
+    # TorchRL's SACLoss makes this buffer on first access; made in the first compiled actor step,
+    # it changed the loss under Dynamo and the actor's terms were traced again (the compiled
+    # app runs in test_train_app count the traces).
+    assert "_target_entropy" in dict(make("sac").loss.named_buffers())
+
+
 # Compiled, the same cadence is checked by benchmarks/td3_cudagraph_check.py, which the dry run
 # of benchmarks/gpu_check.sh runs on the CPU (tests/test_gpu_check.py::test_gpu_check_dry_run).
 def test_td3_updates_actor_and_targets_every_second_update_eager():
