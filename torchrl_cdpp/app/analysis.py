@@ -1,4 +1,4 @@
-"""Analysis of a benchmark suite: curves, steps-to-threshold, overestimation, tables.
+r"""Analysis of a benchmark suite: curves, steps-to-threshold, overestimation, tables.
 
     python -m torchrl_cdpp.app.analysis benchmarks/results/cheetah100k [--frames 100000]
 
