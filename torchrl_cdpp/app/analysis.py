@@ -12,7 +12,10 @@ estimates) and ``summary.md``: the return at each budget, final and max, mean +-
 with the number of seeds that reached it; the return at each budget and each run's score (its
 mean over the last evaluations) with a bootstrap confidence interval over seeds, Welch's t-test
 and the probability of improvement against a reference algorithm; the largest drop of each curve below its
-running best (stability); and the per-algorithm means of the diagnostics.
+running best (stability); and the per-algorithm means of the diagnostics. A diagnostic's plot
+switches to a symmetric-log y-axis where one algorithm's level is more than ten times another's
+(:func:`symlog_threshold`), so that an arm whose critic grew far steeper does not flatten the
+rest onto zero.
 
 Only complete runs enter the plots and tables: those whose last evaluation is at ``--frames``
 (default: the latest evaluation step of any run of the task). Every other run directory is
@@ -302,6 +305,30 @@ def _n_seeds(n: int) -> str:
     return f"{n} seed" if n == 1 else f"{n} seeds"
 
 
+def symlog_threshold(table, spread: float = 10.0) -> float | None:
+    """Where a diagnostic's plot needs a symmetric-log y-axis: the linear range around 0 then.
+
+    ``table`` is a ``_curves`` table. Each algorithm's level is the median of its mean curve's
+    absolute values; when the largest level exceeds ``spread`` times the smallest nonzero one (an
+    arm whose critic grew far steeper than the others', say), a linear axis would flatten every
+    other arm onto zero. The threshold is then the smallest level, rounded down to a power of ten
+    (tick labels at whole decades): linear below it, logarithmic above. ``None``: the levels are
+    within ``spread`` of each other, and a linear axis shows them.
+
+    >>> import pandas as pd
+    >>> cols = pd.MultiIndex.from_tuples([("a", 0), ("b", 0)])
+    >>> symlog_threshold(pd.DataFrame([[2.0, 60.0], [3.0, 80.0]], columns=cols))
+    1.0
+    >>> symlog_threshold(pd.DataFrame([[2.0, 6.0], [3.0, 8.0]], columns=cols)) is None
+    True
+    """
+    levels = [float(table[algo].mean(axis=1).abs().median()) for algo in _algos(table)]
+    levels = [level for level in levels if level > 0]
+    if len(levels) < 2 or max(levels) <= spread * min(levels):
+        return None
+    return 10.0 ** math.floor(math.log10(min(levels)))
+
+
 def _plot_bands(df, key: str, ylabel: str, title: str, path: Path) -> None:
     import matplotlib
 
@@ -318,6 +345,12 @@ def _plot_bands(df, key: str, ylabel: str, title: str, path: Path) -> None:
         ax.fill_between(mean.index, mean - std, mean + std, color=line.get_color(), alpha=0.2)
     if key.startswith("diag/"):
         ax.axhline(0, color="black", lw=0.8)
+    threshold = None if key == "eval/return" else symlog_threshold(table)
+    if threshold is not None:
+        ax.set_yscale("symlog", linthresh=threshold)
+        ylabel += " (symlog)"
+        if (table.min().min() >= 0) if table.size else False:
+            ax.set_ylim(bottom=0)  # a norm: no empty negative half
     ax.set_xlabel("environment steps")
     ax.set_ylabel(ylabel)
     ax.set_title(title)
