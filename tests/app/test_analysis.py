@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from torchrl_cdpp.app.analysis import (
+    bands_figure,
     compare,
     complete_runs,
     default_threshold,
@@ -560,3 +561,32 @@ def test_detectable_difference_has_the_power_it_claims():
     shift = diff / (130.0 * (2 / 5) ** 0.5)
     power = stats.nct.sf(crit, df, shift) + stats.nct.cdf(-crit, df, shift)
     assert power == pytest.approx(0.8, abs=0.03)
+
+
+@pytest.mark.parametrize(
+    ("key", "steep", "scale"),
+    [
+        ("diag/action_grad_norm", 60.0, "symlog"),  # one arm 30x the other: symlog from 0
+        ("diag/action_grad_norm", 6.0, "linear"),  # within 10x: linear
+        ("eval/return", 60.0, "linear"),  # the return: always linear
+    ],
+)
+def test_a_diagnostic_whose_arms_differ_tenfold_is_plotted_on_a_symlog_axis(key, steep, scale):
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    rows = [
+        {"algo": algo, "seed": seed, "step": step, "key": key, "value": level * (1 + 0.1 * seed)}
+        for algo, level in (("cdpp", 2.0), ("steep", steep))
+        for seed in (0, 1)
+        for step in (10_000, 20_000)
+    ]
+    fig = bands_figure(pd.DataFrame(rows), key, "norm", "title")
+    try:
+        ax = fig.axes[0]
+        assert ax.get_yscale() == scale
+        assert ("(symlog)" in ax.get_ylabel()) == (scale == "symlog")
+        if scale == "symlog":
+            assert ax.get_ylim()[0] == 0  # a norm: no negative half
+    finally:
+        plt.close(fig)

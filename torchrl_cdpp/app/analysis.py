@@ -305,31 +305,48 @@ def _n_seeds(n: int) -> str:
     return f"{n} seed" if n == 1 else f"{n} seeds"
 
 
-def symlog_threshold(table, spread: float = 10.0) -> float | None:
+def symlog_threshold(table, spread: float = 10.0, floor: float = 1e-6) -> float | None:
     """Where a diagnostic's plot needs a symmetric-log y-axis: the linear range around 0 then.
 
     ``table`` is a ``_curves`` table. Each algorithm's level is the median of its mean curve's
-    absolute values; when the largest level exceeds ``spread`` times the smallest nonzero one (an
-    arm whose critic grew far steeper than the others', say), a linear axis would flatten every
-    other arm onto zero. The threshold is then the smallest level, rounded down to a power of ten
-    (tick labels at whole decades): linear below it, logarithmic above. ``None``: the levels are
-    within ``spread`` of each other, and a linear axis shows them.
+    absolute values; levels below ``floor`` times the largest count as zero (an arm where the
+    quantity vanishes by construction, up to float rounding), and so do all-NaN arms. When the
+    largest level exceeds ``spread`` times the smallest remaining one (an arm whose critic grew
+    far steeper than the others', say), a linear axis would flatten every other arm onto zero.
+    The threshold is then the smallest level, rounded down to a power of ten (tick labels at whole
+    decades): linear below it, logarithmic above. ``None``: the levels are within ``spread`` of
+    each other, and a linear axis shows them.
 
     >>> import pandas as pd
+    >>> nan = float("nan")
     >>> cols = pd.MultiIndex.from_tuples([("a", 0), ("b", 0)])
     >>> symlog_threshold(pd.DataFrame([[2.0, 60.0], [3.0, 80.0]], columns=cols))
     1.0
     >>> symlog_threshold(pd.DataFrame([[2.0, 6.0], [3.0, 8.0]], columns=cols)) is None
     True
+
+    A zero arm (z), a rounding-noise arm (r) and an all-NaN arm (n) are left out; a and b: 0.04
+    and 60:
+
+    >>> cols = pd.MultiIndex.from_tuples([(name, 0) for name in ("z", "r", "n", "a", "b")])
+    >>> rows = [[0.0, 2e-6, nan, 0.03, 60.0], [0.0, -1e-6, nan, 0.05, nan]]
+    >>> symlog_threshold(pd.DataFrame(rows, columns=cols))
+    0.01
     """
     levels = [float(table[algo].mean(axis=1).abs().median()) for algo in _algos(table)]
-    levels = [level for level in levels if level > 0]
+    levels = [level for level in levels if level > 0]  # NaN > 0 is False: all-NaN arms go
+    levels = [level for level in levels if level >= floor * max(levels, default=0.0)]
     if len(levels) < 2 or max(levels) <= spread * min(levels):
         return None
     return 10.0 ** math.floor(math.log10(min(levels)))
 
 
-def _plot_bands(df, key: str, ylabel: str, title: str, path: Path) -> None:
+def bands_figure(df, key: str, ylabel: str, title: str):
+    """The figure of ``key``'s curves: per algorithm the mean over seeds and a +- std band.
+
+    A diagnostic's y-axis is symmetric-log where :func:`symlog_threshold` says so (the return's
+    never), starting at 0 for a quantity with no negative value.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -349,7 +366,7 @@ def _plot_bands(df, key: str, ylabel: str, title: str, path: Path) -> None:
     if threshold is not None:
         ax.set_yscale("symlog", linthresh=threshold)
         ylabel += " (symlog)"
-        if (table.min().min() >= 0) if table.size else False:
+        if table.min().min() >= 0:  # NaN (no value) is not >= 0
             ax.set_ylim(bottom=0)  # a norm: no empty negative half
     ax.set_xlabel("environment steps")
     ax.set_ylabel(ylabel)
@@ -357,6 +374,13 @@ def _plot_bands(df, key: str, ylabel: str, title: str, path: Path) -> None:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
+    return fig
+
+
+def _plot_bands(df, key: str, ylabel: str, title: str, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    fig = bands_figure(df, key, ylabel, title)
     fig.savefig(path, dpi=110)
     plt.close(fig)
 

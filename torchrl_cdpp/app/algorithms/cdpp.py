@@ -77,8 +77,9 @@ class CDPPConfig(AlgoConfig):
         1.0,
         ge=0,
         le=MAX_KL_COEFFICIENT,
-        doc="coefficient of the actor loss's KL term; at most 1e3, where the KL term already "
-        "outweighs the critic's by three orders",
+        doc="coefficient of the critic target's relative-entropy term, Psi^-(s, a) - M(s) "
+        "(eq. 19); at most 1e3, where that term already outweighs the rest of the target by "
+        "three orders",
     )
     kl_center: str = setting(
         "action",
