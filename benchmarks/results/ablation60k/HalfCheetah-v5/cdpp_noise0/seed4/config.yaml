@@ -1,6 +1,6 @@
 seed: 4
 device: cpu
-resume: null
+resume: /work/main/benchmarks/results/ablation60k/HalfCheetah-v5/cdpp_noise0/seed4
 compile: true
 cudagraphs: false
 env:
