@@ -140,6 +140,36 @@ def test_run_suite_arms_carry_their_own_overrides_and_seeds(tmp_path):
         run_suite.parse_args([*base, "--arms", str(broken)])
 
 
+def test_the_cdpp_online_preset_is_what_the_ablation_ran_and_its_200k_suite_composes() -> None:
+    # The preset a user picks must be the arm the ablation measured: the same algo config as
+    # cdpp with the arm's own overrides, read from the suite file rather than restated here.
+    run_suite = _run_suite_module()
+    base = ["--suite", "s", "--task", "HalfCheetah-v5"]
+    suites = ROOT / "benchmarks" / "suites"
+    ablation = run_suite.parse_args([*base, "--arms", str(suites / "ablation60k.yaml")])
+    arm = next(arm for arm in ablation.algos if arm.name == "cdpp_online")
+    register_configs()
+    with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3"):
+        preset = compose("config", overrides=["env=HalfCheetah-v5", "algo=cdpp_online"])
+        measured = compose(
+            "config", overrides=["env=HalfCheetah-v5", f"algo={arm.preset}", *arm.overrides]
+        )
+        paper = compose("config", overrides=["env=HalfCheetah-v5", "algo=cdpp"])
+    assert preset.algo == measured.algo
+    assert preset.algo != paper.algo and not preset.algo.policy_use_target
+    # The follow-up: the preset and a new control, three seeds each, both composing.
+    follow_up = run_suite.parse_args(
+        [*base, "--seeds", "0", "1", "2", "--arms", str(suites / "online200k.yaml")]
+    )
+    assert [(a.name, a.preset) for a in follow_up.algos] == [
+        ("cdpp_online", "cdpp_online"),
+        ("control", "ddpg_cdpp_hparams"),
+    ]
+    assert len(run_suite.work_list(follow_up)) == 6
+    for arm in follow_up.algos:
+        run_suite.compose_arm(follow_up, arm)
+
+
 def test_the_config_imports_the_registry_and_the_algorithms_import_the_settings() -> None:
     # The layering the import test (tests/test_imports.py) keeps free of cycles: config.py reads
     # the registry with a plain import at its top, and no algorithm module imports config.py
