@@ -6,7 +6,9 @@
 arms:
   cdpp_online:
     preset: cdpp_online
-    isolates: CDPP exploring around the online networks (the ablation's best CDPP variant)
+    isolates: >-
+      what CDPP keeps once it explores around the online networks: the Monte Carlo Mellowmax
+      target with its smoothing, the alpha term and the Boltzmann sampling
   control:
     preset: ddpg_cdpp_hparams
-    isolates: all of CDPP's machinery (DDPG with CDPP's learning rates and tau)
+    isolates: the reference (DDPG with CDPP's learning rates and tau)

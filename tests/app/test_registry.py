@@ -24,6 +24,7 @@ from torchrl.data import Bounded
 from torchrl_cdpp.app import algorithms
 from torchrl_cdpp.app.agents import make_agent
 from torchrl_cdpp.app.algorithms import DDPG, DDPGConfig, get_algorithm, names, register
+from torchrl_cdpp.app.algorithms.cdpp import resolve_cdpp_temperatures
 from torchrl_cdpp.app.config import (
     Config,
     ConfigError,
@@ -155,8 +156,17 @@ def test_the_cdpp_online_preset_is_what_the_ablation_ran_and_its_200k_suite_comp
             "config", overrides=["env=HalfCheetah-v5", f"algo={arm.preset}", *arm.overrides]
         )
         paper = compose("config", overrides=["env=HalfCheetah-v5", "algo=cdpp"])
+    assert arm.preset == "cdpp" and arm.overrides  # else the equality below says nothing
     assert preset.algo == measured.algo
     assert preset.algo != paper.algo and not preset.algo.policy_use_target
+    # And what the runs recorded: the preset's resolved values on every key their config.yaml
+    # holds (the temperatures resolve from null to the paper's on a Gymnasium task).
+    resolve_cdpp_temperatures(preset)
+    runs = sorted((ROOT / "benchmarks/results/ablation60k/HalfCheetah-v5/cdpp_online").glob("*"))
+    assert len(runs) == 5
+    for run in runs:
+        recorded = OmegaConf.load(run / "config.yaml").algo
+        assert {key: preset.algo[key] for key in recorded} == dict(recorded), run.name
     # The follow-up: the preset and a new control, three seeds each, both composing.
     follow_up = run_suite.parse_args(
         [*base, "--seeds", "0", "1", "2", "--arms", str(suites / "online200k.yaml")]
