@@ -8,6 +8,7 @@ analysis change nor an edited log can leave a published table behind.
 from __future__ import annotations
 
 import re
+import shlex
 import shutil
 from pathlib import Path
 
@@ -63,5 +64,5 @@ def test_committed_summary_is_the_analysis_of_the_committed_logs(suite, tmp_path
     expected = re.sub(r" \(plot: `scores_[^`]+\.png`\)", "", committed.read_text())
     assert (out / "summary.md").read_text() == expected, (
         f"{committed} is stale: regenerate it with `python -m torchrl_cdpp.app.analysis "
-        f"benchmarks/results/{suite} {' '.join(SUITES[suite])}`"
+        f"benchmarks/results/{suite} {shlex.join(SUITES[suite])}`"
     )
