@@ -12,7 +12,8 @@ a suite's definition is committed beside its results. Every arm is composed and 
 before the first run starts, so a typo in an override fails at once. Runs execute ``--jobs`` at
 a time, each with one torch thread. A run that already finished is skipped and its checkpoint removed; one that
 was interrupted is resumed from its checkpoint, so the same command continues a suite after a
-stop.
+stop. A run's ``.hydra/`` keeps Hydra's record of its first command line; each resume's goes to
+``.hydra/resume-<UTC time>/``.
 
 ``--buffer-cache DIR`` dumps each run's replay buffer with its checkpoints under DIR (outside
 the tree: dumps are large), so that a resume on the same machine restores it; without the
@@ -157,19 +158,30 @@ def _task_and_preset(args, arm: Arm) -> list[str]:
     return [task, f"algo={arm.preset}"]
 
 
-def run_one(args, arm: Arm, seed: int) -> str:
-    algo = arm.name
-    relative = Path(args.suite) / args.task / algo / f"seed{seed}"
+def _relative(args, arm: Arm, seed: int) -> Path:
+    """A run's directory under ``--results`` (and its dump's under ``--buffer-cache``)."""
+    return Path(args.suite) / args.task / arm.name / f"seed{seed}"
+
+
+def run_arguments(args, arm: Arm, seed: int) -> list[str]:
+    """``examples/cdpp.py``'s arguments for one run: a new one, or the resume of a stopped one.
+
+    A resume writes Hydra's record of its own command line to ``.hydra/resume-<UTC time>/``:
+    Hydra writes ``.hydra/`` into the run directory before the app starts, and the run's first
+    record there (its preset and overrides, which ``config.yaml`` holds only as values) must
+    survive every resume.
+    """
+    relative = _relative(args, arm, seed)
     run_dir = args.results / relative
-    cache = args.buffer_cache / relative if args.buffer_cache else None
-    if finished(run_dir, args.frames):
-        _tidy_finished(run_dir, cache)
-        return f"{algo} seed{seed}: done already"
-    cmd = [sys.executable, str(ROOT / "examples" / "cdpp.py")]
     if (run_dir / "checkpoints" / "last.pt").exists():
-        cmd += [f"resume={run_dir}", f"collector.total_frames={args.frames}"]
+        stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+        cmd = [
+            f"resume={run_dir}",
+            f"collector.total_frames={args.frames}",
+            f"hydra.output_subdir=.hydra/resume-{stamp}",
+        ]
     else:
-        cmd += [
+        cmd = [
             *_task_and_preset(args, arm),
             f"seed={seed}",
             f"collector.total_frames={args.frames}",
@@ -178,9 +190,21 @@ def run_one(args, arm: Arm, seed: int) -> str:
             *args.overrides,
             *arm.overrides,  # the arm's own come last: they win
         ]
-    if cache is not None:
+    if args.buffer_cache:
+        cache = args.buffer_cache / relative
         cmd += ["checkpoint.save_buffer=true", f"checkpoint.buffer_dir={cache}"]
-    cmd.append(f"hydra.run.dir={run_dir}")
+    return [*cmd, f"hydra.run.dir={run_dir}"]
+
+
+def run_one(args, arm: Arm, seed: int) -> str:
+    algo = arm.name
+    relative = _relative(args, arm, seed)
+    run_dir = args.results / relative
+    cache = args.buffer_cache / relative if args.buffer_cache else None
+    if finished(run_dir, args.frames):
+        _tidy_finished(run_dir, cache)
+        return f"{algo} seed{seed}: done already"
+    cmd = [sys.executable, str(ROOT / "examples" / "cdpp.py"), *run_arguments(args, arm, seed)]
     run_dir.mkdir(parents=True, exist_ok=True)
     # PYTHONPATH: the runs use this checkout's package even where another one is installed.
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}

@@ -35,6 +35,8 @@ from torchrl_cdpp.app.config import (
     validate_config,
 )
 
+from .command_line import TRAIN, run_command_line
+
 ROOT = Path(__file__).resolve().parents[2]
 APP = ROOT / "torchrl_cdpp" / "app"
 SPEC = Bounded(-torch.ones(2), torch.ones(2), (2,))
@@ -300,3 +302,27 @@ def test_the_names_that_moved_stay_importable_from_config() -> None:
     assert agents.ALGORITHMS is algorithms.ALGORITHMS
     with pytest.raises(AttributeError):
         config.NoSuchName  # noqa: B018
+
+
+def test_a_resume_through_the_runner_keeps_the_runs_first_hydra_record(tmp_path, monkeypatch):
+    # Hydra writes .hydra/ into the run directory before the app starts; a resume that wrote
+    # there would replace the run's own record (its preset and overrides) with the resume's.
+    run_suite = _run_suite_module()
+    argv = ["--suite", "s", "--task", "Pendulum-v1", "--frames", "2000", "--algos", "ddpg"]
+    # A refused value ends both command lines before anything is built (exit 2), after Hydra
+    # has written its record: the first run's, then the resume's.
+    args = run_suite.parse_args([*argv, "--results", str(tmp_path), "--", "seed=-1"])
+    arm = args.algos[0]
+    run_dir = tmp_path / "s" / "Pendulum-v1" / "ddpg" / "seed0"
+    first = run_suite.run_arguments(args, arm, 0)
+    assert run_command_line(TRAIN, *first, monkeypatch=monkeypatch).returncode == 2
+    record = (run_dir / ".hydra" / "overrides.yaml").read_text()
+    assert "algo=ddpg" in record and "seed=-1" in record
+    (run_dir / "checkpoints").mkdir()
+    (run_dir / "checkpoints" / "last.pt").write_bytes(b"")  # no config.yaml: refused
+    resume = run_suite.run_arguments(args, arm, 0)
+    assert f"resume={run_dir}" in resume
+    assert run_command_line(TRAIN, *resume, monkeypatch=monkeypatch).returncode == 2
+    assert (run_dir / ".hydra" / "overrides.yaml").read_text() == record
+    (resumed,) = (run_dir / ".hydra").glob("resume-*/overrides.yaml")
+    assert f"resume={run_dir}" in resumed.read_text()

@@ -1,4 +1,9 @@
-- resume=/work/main/benchmarks/results/ablation60k/HalfCheetah-v5/cdpp/seed2
+- env=HalfCheetah-v5
+- algo=cdpp
+- seed=2
 - collector.total_frames=60000
+- logger.eval_iter=5000
+- checkpoint.interval=5000
+- compile=true
 - checkpoint.save_buffer=true
 - checkpoint.buffer_dir=/root/.cache/torchrl_cdpp/replay/ablation60k/HalfCheetah-v5/cdpp/seed2

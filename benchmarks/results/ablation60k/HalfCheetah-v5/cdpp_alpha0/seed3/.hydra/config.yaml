@@ -1,10 +1,10 @@
-seed: 0
+seed: 3
 device: cpu
-resume: /work/main/benchmarks/results/ablation60k/HalfCheetah-v5/cdpp_alpha0/seed3
-compile: false
+resume: null
+compile: true
 cudagraphs: false
 env:
-  name: cheetah-run
+  name: HalfCheetah-v5
   backend: auto
   frame_skip: 1
   max_episode_steps: null
@@ -19,7 +19,7 @@ algo:
   eta_target_entropy: 0.9
   num_samples: 30
   noise_std: 0.1
-  alpha: 1.0
+  alpha: 0.0
   kl_center: action
   operator: mellowmax
   mc_dtype: float32
@@ -57,6 +57,6 @@ logger:
   eval_episodes: 5
   video: false
 checkpoint:
-  interval: 50000
+  interval: 5000
   save_buffer: true
   buffer_dir: /root/.cache/torchrl_cdpp/replay/ablation60k/HalfCheetah-v5/cdpp_alpha0/seed3

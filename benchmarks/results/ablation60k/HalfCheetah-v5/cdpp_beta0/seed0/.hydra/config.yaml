@@ -1,10 +1,10 @@
 seed: 0
 device: cpu
-resume: /work/main/benchmarks/results/ablation60k/HalfCheetah-v5/cdpp_beta0/seed0
-compile: false
+resume: null
+compile: true
 cudagraphs: false
 env:
-  name: cheetah-run
+  name: HalfCheetah-v5
   backend: auto
   frame_skip: 1
   max_episode_steps: null
@@ -25,7 +25,7 @@ algo:
   mc_dtype: float32
   policy_num_samples: 50
   policy_noise_std: 0.1
-  beta: null
+  beta: 0
   beta_target_entropy: 0.8
   policy_use_target: true
 collector:
@@ -57,6 +57,6 @@ logger:
   eval_episodes: 5
   video: false
 checkpoint:
-  interval: 50000
+  interval: 5000
   save_buffer: true
   buffer_dir: /root/.cache/torchrl_cdpp/replay/ablation60k/HalfCheetah-v5/cdpp_beta0/seed0

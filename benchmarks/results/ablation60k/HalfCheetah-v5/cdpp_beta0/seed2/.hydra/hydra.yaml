@@ -113,14 +113,20 @@ hydra:
     - hydra.run.dir=/work/main/benchmarks/results/ablation60k/HalfCheetah-v5/cdpp_beta0/seed2
     - hydra.mode=RUN
     task:
-    - resume=/work/main/benchmarks/results/ablation60k/HalfCheetah-v5/cdpp_beta0/seed2
+    - env=HalfCheetah-v5
+    - algo=cdpp
+    - seed=2
     - collector.total_frames=60000
+    - logger.eval_iter=5000
+    - checkpoint.interval=5000
+    - compile=true
+    - algo.beta=0
     - checkpoint.save_buffer=true
     - checkpoint.buffer_dir=/root/.cache/torchrl_cdpp/replay/ablation60k/HalfCheetah-v5/cdpp_beta0/seed2
   job:
     name: cdpp
     chdir: null
-    override_dirname: checkpoint.buffer_dir=/root/.cache/torchrl_cdpp/replay/ablation60k/HalfCheetah-v5/cdpp_beta0/seed2,checkpoint.save_buffer=true,collector.total_frames=60000,resume=/work/main/benchmarks/results/ablation60k/HalfCheetah-v5/cdpp_beta0/seed2
+    override_dirname: algo.beta=0,algo=cdpp,checkpoint.buffer_dir=/root/.cache/torchrl_cdpp/replay/ablation60k/HalfCheetah-v5/cdpp_beta0/seed2,checkpoint.interval=5000,checkpoint.save_buffer=true,collector.total_frames=60000,compile=true,env=HalfCheetah-v5,logger.eval_iter=5000,seed=2
     id: ???
     num: ???
     config_name: config
@@ -149,7 +155,7 @@ hydra:
     choices:
       logger: csv
       algo: cdpp
-      env: cheetah-run
+      env: HalfCheetah-v5
       hydra/env: default
       hydra/callbacks: null
       hydra/job_logging: default

@@ -1,10 +1,10 @@
 seed: 0
 device: cpu
-resume: /work/main/benchmarks/results/ablation60k/HalfCheetah-v5/cdpp_klpolicy09/seed0
-compile: false
+resume: null
+compile: true
 cudagraphs: false
 env:
-  name: cheetah-run
+  name: HalfCheetah-v5
   backend: auto
   frame_skip: 1
   max_episode_steps: null
@@ -19,8 +19,8 @@ algo:
   eta_target_entropy: 0.9
   num_samples: 30
   noise_std: 0.1
-  alpha: 1.0
-  kl_center: action
+  alpha: 0.9
+  kl_center: policy
   operator: mellowmax
   mc_dtype: float32
   policy_num_samples: 50
@@ -57,6 +57,6 @@ logger:
   eval_episodes: 5
   video: false
 checkpoint:
-  interval: 50000
+  interval: 5000
   save_buffer: true
   buffer_dir: /root/.cache/torchrl_cdpp/replay/ablation60k/HalfCheetah-v5/cdpp_klpolicy09/seed0

@@ -1,4 +1,11 @@
-- resume=/work/main/benchmarks/results/ablation60k/HalfCheetah-v5/cdpp_klpolicy09/seed1
+- env=HalfCheetah-v5
+- algo=cdpp
+- seed=1
 - collector.total_frames=60000
+- logger.eval_iter=5000
+- checkpoint.interval=5000
+- compile=true
+- algo.kl_center=policy
+- algo.alpha=0.9
 - checkpoint.save_buffer=true
 - checkpoint.buffer_dir=/root/.cache/torchrl_cdpp/replay/ablation60k/HalfCheetah-v5/cdpp_klpolicy09/seed1

@@ -1,4 +1,10 @@
-- resume=/work/main/benchmarks/results/ablation60k/HalfCheetah-v5/cdpp_noise0/seed4
+- env=HalfCheetah-v5
+- algo=cdpp
+- seed=4
 - collector.total_frames=60000
+- logger.eval_iter=5000
+- checkpoint.interval=5000
+- compile=true
+- algo.noise_std=0
 - checkpoint.save_buffer=true
 - checkpoint.buffer_dir=/root/.cache/torchrl_cdpp/replay/ablation60k/HalfCheetah-v5/cdpp_noise0/seed4

@@ -113,14 +113,19 @@ hydra:
     - hydra.run.dir=/work/main/benchmarks/results/ablation60k/HalfCheetah-v5/control/seed3
     - hydra.mode=RUN
     task:
-    - resume=/work/main/benchmarks/results/ablation60k/HalfCheetah-v5/control/seed3
+    - env=HalfCheetah-v5
+    - algo=ddpg_cdpp_hparams
+    - seed=3
     - collector.total_frames=60000
+    - logger.eval_iter=5000
+    - checkpoint.interval=5000
+    - compile=true
     - checkpoint.save_buffer=true
     - checkpoint.buffer_dir=/root/.cache/torchrl_cdpp/replay/ablation60k/HalfCheetah-v5/control/seed3
   job:
     name: cdpp
     chdir: null
-    override_dirname: checkpoint.buffer_dir=/root/.cache/torchrl_cdpp/replay/ablation60k/HalfCheetah-v5/control/seed3,checkpoint.save_buffer=true,collector.total_frames=60000,resume=/work/main/benchmarks/results/ablation60k/HalfCheetah-v5/control/seed3
+    override_dirname: algo=ddpg_cdpp_hparams,checkpoint.buffer_dir=/root/.cache/torchrl_cdpp/replay/ablation60k/HalfCheetah-v5/control/seed3,checkpoint.interval=5000,checkpoint.save_buffer=true,collector.total_frames=60000,compile=true,env=HalfCheetah-v5,logger.eval_iter=5000,seed=3
     id: ???
     num: ???
     config_name: config
@@ -148,8 +153,8 @@ hydra:
     output_dir: /work/main/benchmarks/results/ablation60k/HalfCheetah-v5/control/seed3
     choices:
       logger: csv
-      algo: cdpp
-      env: cheetah-run
+      algo: ddpg_cdpp_hparams
+      env: HalfCheetah-v5
       hydra/env: default
       hydra/callbacks: null
       hydra/job_logging: default

@@ -1,10 +1,10 @@
 seed: 0
 device: cpu
-resume: /work/main/benchmarks/results/ablation60k/HalfCheetah-v5/null/seed0
-compile: false
+resume: null
+compile: true
 cudagraphs: false
 env:
-  name: cheetah-run
+  name: HalfCheetah-v5
   backend: auto
   frame_skip: 1
   max_episode_steps: null
@@ -18,16 +18,16 @@ algo:
   eta: null
   eta_target_entropy: 0.9
   num_samples: 30
-  noise_std: 0.1
+  noise_std: 0.0
   alpha: 1.0
   kl_center: action
   operator: mellowmax
   mc_dtype: float32
   policy_num_samples: 50
   policy_noise_std: 0.1
-  beta: null
+  beta: 0
   beta_target_entropy: 0.8
-  policy_use_target: true
+  policy_use_target: false
 collector:
   total_frames: 60000
   init_random_frames: 10000
@@ -57,6 +57,6 @@ logger:
   eval_episodes: 5
   video: false
 checkpoint:
-  interval: 50000
+  interval: 5000
   save_buffer: true
   buffer_dir: /root/.cache/torchrl_cdpp/replay/ablation60k/HalfCheetah-v5/null/seed0

@@ -1,4 +1,12 @@
-- resume=/work/main/benchmarks/results/ablation60k/HalfCheetah-v5/null/seed1
+- env=HalfCheetah-v5
+- algo=cdpp
+- seed=1
 - collector.total_frames=60000
+- logger.eval_iter=5000
+- checkpoint.interval=5000
+- compile=true
+- algo.noise_std=0
+- algo.beta=0
+- algo.policy_use_target=false
 - checkpoint.save_buffer=true
 - checkpoint.buffer_dir=/root/.cache/torchrl_cdpp/replay/ablation60k/HalfCheetah-v5/null/seed1

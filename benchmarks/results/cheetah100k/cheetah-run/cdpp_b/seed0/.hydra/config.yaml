@@ -1,6 +1,6 @@
 seed: 0
 device: cpu
-resume: /work/main/benchmarks/results/cheetah100k/cheetah-run/cdpp_b/seed0
+resume: null
 compile: false
 cudagraphs: false
 env:
@@ -9,7 +9,7 @@ env:
   frame_skip: 1
   max_episode_steps: null
 algo:
-  name: cdpp
+  name: cdpp_b
   gamma: 0.99
   tau: 0.005
   actor_lr: 5.0e-05
@@ -18,7 +18,7 @@ algo:
   num_samples: 30
   noise_std: 0.1
   alpha: 1.0
-  operator: mellowmax
+  operator: boltzmann
   policy_num_samples: 50
   policy_noise_std: 0.1
   beta: 1.0
@@ -51,5 +51,5 @@ logger:
   eval_episodes: 5
   video: false
 checkpoint:
-  interval: 50000
+  interval: 5000
   save_buffer: false

@@ -113,12 +113,16 @@ hydra:
     - hydra.run.dir=/work/main/benchmarks/results/cheetah100k/cheetah-run/cdpp_b/seed0
     - hydra.mode=RUN
     task:
-    - resume=/work/main/benchmarks/results/cheetah100k/cheetah-run/cdpp_b/seed0
+    - env=cheetah-run
+    - algo=cdpp_b
+    - seed=0
     - collector.total_frames=100000
+    - logger.eval_iter=5000
+    - checkpoint.interval=5000
   job:
     name: cdpp
     chdir: null
-    override_dirname: collector.total_frames=100000,resume=/work/main/benchmarks/results/cheetah100k/cheetah-run/cdpp_b/seed0
+    override_dirname: algo=cdpp_b,checkpoint.interval=5000,collector.total_frames=100000,env=cheetah-run,logger.eval_iter=5000,seed=0
     id: ???
     num: ???
     config_name: config
@@ -146,7 +150,7 @@ hydra:
     output_dir: /work/main/benchmarks/results/cheetah100k/cheetah-run/cdpp_b/seed0
     choices:
       logger: csv
-      algo: cdpp
+      algo: cdpp_b
       env: cheetah-run
       hydra/env: default
       hydra/callbacks: null

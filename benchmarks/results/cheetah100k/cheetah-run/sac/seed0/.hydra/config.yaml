@@ -1,6 +1,6 @@
 seed: 0
 device: cpu
-resume: /work/main/benchmarks/results/cheetah100k/cheetah-run/sac/seed0
+resume: null
 compile: false
 cudagraphs: false
 env:
@@ -9,20 +9,13 @@ env:
   frame_skip: 1
   max_episode_steps: null
 algo:
-  name: cdpp
+  name: sac
   gamma: 0.99
   tau: 0.005
-  actor_lr: 5.0e-05
-  critic_lr: 0.0005
-  eta: 0.05
-  num_samples: 30
-  noise_std: 0.1
-  alpha: 1.0
-  operator: mellowmax
-  policy_num_samples: 50
-  policy_noise_std: 0.1
-  beta: 1.0
-  policy_use_target: true
+  actor_lr: 0.0003
+  critic_lr: 0.0003
+  alpha_lr: 0.0003
+  alpha_init: 1.0
 collector:
   total_frames: 100000
   init_random_frames: 10000
@@ -51,5 +44,5 @@ logger:
   eval_episodes: 5
   video: false
 checkpoint:
-  interval: 50000
+  interval: 5000
   save_buffer: false

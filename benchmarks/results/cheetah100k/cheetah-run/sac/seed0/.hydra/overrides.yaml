@@ -1,2 +1,6 @@
-- resume=/work/main/benchmarks/results/cheetah100k/cheetah-run/sac/seed0
+- env=cheetah-run
+- algo=sac
+- seed=0
 - collector.total_frames=100000
+- logger.eval_iter=5000
+- checkpoint.interval=5000

@@ -1,7 +1,7 @@
-seed: 0
+seed: 2
 device: cpu
-resume: /work/main/benchmarks/results/cheetah100k/cheetah-run/td3/seed2
-compile: false
+resume: null
+compile: true
 cudagraphs: false
 env:
   name: cheetah-run
@@ -9,20 +9,15 @@ env:
   frame_skip: 1
   max_episode_steps: null
 algo:
-  name: cdpp
+  name: td3
   gamma: 0.99
   tau: 0.005
-  actor_lr: 5.0e-05
-  critic_lr: 0.0005
-  eta: 0.05
-  num_samples: 30
-  noise_std: 0.1
-  alpha: 1.0
-  operator: mellowmax
-  policy_num_samples: 50
-  policy_noise_std: 0.1
-  beta: 1.0
-  policy_use_target: true
+  actor_lr: 0.0003
+  critic_lr: 0.0003
+  exploration_noise_std: 0.1
+  policy_noise: 0.2
+  noise_clip: 0.5
+  policy_delay: 2
 collector:
   total_frames: 100000
   init_random_frames: 10000
@@ -52,5 +47,5 @@ logger:
   eval_episodes: 5
   video: false
 checkpoint:
-  interval: 50000
+  interval: 5000
   save_buffer: false

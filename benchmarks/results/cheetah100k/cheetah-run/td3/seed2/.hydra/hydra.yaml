@@ -113,12 +113,17 @@ hydra:
     - hydra.run.dir=/work/main/benchmarks/results/cheetah100k/cheetah-run/td3/seed2
     - hydra.mode=RUN
     task:
-    - resume=/work/main/benchmarks/results/cheetah100k/cheetah-run/td3/seed2
+    - env=cheetah-run
+    - algo=td3
+    - seed=2
     - collector.total_frames=100000
+    - logger.eval_iter=5000
+    - checkpoint.interval=5000
+    - compile=true
   job:
     name: cdpp
     chdir: null
-    override_dirname: collector.total_frames=100000,resume=/work/main/benchmarks/results/cheetah100k/cheetah-run/td3/seed2
+    override_dirname: algo=td3,checkpoint.interval=5000,collector.total_frames=100000,compile=true,env=cheetah-run,logger.eval_iter=5000,seed=2
     id: ???
     num: ???
     config_name: config
@@ -146,7 +151,7 @@ hydra:
     output_dir: /work/main/benchmarks/results/cheetah100k/cheetah-run/td3/seed2
     choices:
       logger: csv
-      algo: cdpp
+      algo: td3
       env: cheetah-run
       hydra/env: default
       hydra/callbacks: null

@@ -1,2 +1,7 @@
-- resume=/work/main/benchmarks/results/cheetah100k/cheetah-run/td3/seed2
+- env=cheetah-run
+- algo=td3
+- seed=2
 - collector.total_frames=100000
+- logger.eval_iter=5000
+- checkpoint.interval=5000
+- compile=true

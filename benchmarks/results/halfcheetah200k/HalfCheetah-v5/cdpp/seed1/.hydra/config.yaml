@@ -1,10 +1,10 @@
-seed: 0
+seed: 1
 device: cpu
-resume: /work/main/benchmarks/results/halfcheetah200k/HalfCheetah-v5/cdpp/seed1
-compile: false
+resume: null
+compile: true
 cudagraphs: false
 env:
-  name: cheetah-run
+  name: HalfCheetah-v5
   backend: auto
   frame_skip: 1
   max_episode_steps: null
@@ -15,7 +15,7 @@ algo:
   tau: 0.005
   actor_lr: 5.0e-05
   critic_lr: 0.0005
-  eta: auto
+  eta: 0.05
   eta_target_entropy: 0.9
   num_samples: 30
   noise_std: 0.1
@@ -23,7 +23,7 @@ algo:
   operator: mellowmax
   policy_num_samples: 50
   policy_noise_std: 0.1
-  beta: auto
+  beta: 1.0
   beta_target_entropy: 0.8
   policy_use_target: true
 collector:
@@ -55,6 +55,6 @@ logger:
   eval_episodes: 5
   video: false
 checkpoint:
-  interval: 50000
+  interval: 5000
   save_buffer: true
   buffer_dir: /root/.cache/torchrl_cdpp/replay/halfcheetah200k/HalfCheetah-v5/cdpp/seed1

@@ -1,10 +1,10 @@
 seed: 0
 device: cpu
-resume: /work/main/benchmarks/results/halfcheetah200k/HalfCheetah-v5/cdpp_auto/seed0
-compile: false
+resume: null
+compile: true
 cudagraphs: false
 env:
-  name: cheetah-run
+  name: HalfCheetah-v5
   backend: auto
   frame_skip: 1
   max_episode_steps: null
@@ -55,6 +55,6 @@ logger:
   eval_episodes: 5
   video: false
 checkpoint:
-  interval: 50000
+  interval: 5000
   save_buffer: true
   buffer_dir: /root/.cache/torchrl_cdpp/replay/halfcheetah200k/HalfCheetah-v5/cdpp_auto/seed0

@@ -1,4 +1,9 @@
-- resume=/work/main/benchmarks/results/halfcheetah200k/HalfCheetah-v5/cdpp_auto/seed1
+- env=HalfCheetah-v5
+- algo=cdpp_auto
+- seed=1
 - collector.total_frames=200000
+- logger.eval_iter=5000
+- checkpoint.interval=5000
+- compile=true
 - checkpoint.save_buffer=true
 - checkpoint.buffer_dir=/root/.cache/torchrl_cdpp/replay/halfcheetah200k/HalfCheetah-v5/cdpp_auto/seed1

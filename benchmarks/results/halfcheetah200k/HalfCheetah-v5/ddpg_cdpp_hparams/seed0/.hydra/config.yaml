@@ -1,31 +1,21 @@
 seed: 0
 device: cpu
-resume: /work/main/benchmarks/results/halfcheetah200k/HalfCheetah-v5/ddpg_cdpp_hparams/seed0
-compile: false
+resume: null
+compile: true
 cudagraphs: false
 env:
-  name: cheetah-run
+  name: HalfCheetah-v5
   backend: auto
   frame_skip: 1
   max_episode_steps: null
   reward_scale: 1.0
 algo:
-  name: cdpp
+  name: ddpg
   gamma: 0.99
   tau: 0.005
   actor_lr: 5.0e-05
   critic_lr: 0.0005
-  eta: auto
-  eta_target_entropy: 0.9
-  num_samples: 30
-  noise_std: 0.1
-  alpha: 1.0
-  operator: mellowmax
-  policy_num_samples: 50
-  policy_noise_std: 0.1
-  beta: auto
-  beta_target_entropy: 0.8
-  policy_use_target: true
+  exploration_noise_std: 0.1
 collector:
   total_frames: 200000
   init_random_frames: 10000
@@ -55,6 +45,6 @@ logger:
   eval_episodes: 5
   video: false
 checkpoint:
-  interval: 50000
+  interval: 5000
   save_buffer: true
   buffer_dir: /root/.cache/torchrl_cdpp/replay/halfcheetah200k/HalfCheetah-v5/ddpg_cdpp_hparams/seed0

@@ -113,14 +113,19 @@ hydra:
     - hydra.run.dir=/work/main/benchmarks/results/halfcheetah200k/HalfCheetah-v5/ddpg_cdpp_hparams/seed0
     - hydra.mode=RUN
     task:
-    - resume=/work/main/benchmarks/results/halfcheetah200k/HalfCheetah-v5/ddpg_cdpp_hparams/seed0
+    - env=HalfCheetah-v5
+    - algo=ddpg_cdpp_hparams
+    - seed=0
     - collector.total_frames=200000
+    - logger.eval_iter=5000
+    - checkpoint.interval=5000
+    - compile=true
     - checkpoint.save_buffer=true
     - checkpoint.buffer_dir=/root/.cache/torchrl_cdpp/replay/halfcheetah200k/HalfCheetah-v5/ddpg_cdpp_hparams/seed0
   job:
     name: cdpp
     chdir: null
-    override_dirname: checkpoint.buffer_dir=/root/.cache/torchrl_cdpp/replay/halfcheetah200k/HalfCheetah-v5/ddpg_cdpp_hparams/seed0,checkpoint.save_buffer=true,collector.total_frames=200000,resume=/work/main/benchmarks/results/halfcheetah200k/HalfCheetah-v5/ddpg_cdpp_hparams/seed0
+    override_dirname: algo=ddpg_cdpp_hparams,checkpoint.buffer_dir=/root/.cache/torchrl_cdpp/replay/halfcheetah200k/HalfCheetah-v5/ddpg_cdpp_hparams/seed0,checkpoint.interval=5000,checkpoint.save_buffer=true,collector.total_frames=200000,compile=true,env=HalfCheetah-v5,logger.eval_iter=5000,seed=0
     id: ???
     num: ???
     config_name: config
@@ -148,9 +153,9 @@ hydra:
     output_dir: /work/main/benchmarks/results/halfcheetah200k/HalfCheetah-v5/ddpg_cdpp_hparams/seed0
     choices:
       logger: csv
-      algo: cdpp
-      env: cheetah-run
-      algo_env@algo: cdpp_cheetah-run
+      algo: ddpg_cdpp_hparams
+      env: HalfCheetah-v5
+      algo_env@algo: ddpg_cdpp_hparams_HalfCheetah-v5
       hydra/env: default
       hydra/callbacks: null
       hydra/job_logging: default

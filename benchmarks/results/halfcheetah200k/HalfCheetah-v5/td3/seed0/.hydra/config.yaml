@@ -1,31 +1,24 @@
 seed: 0
 device: cpu
-resume: /work/main/benchmarks/results/halfcheetah200k/HalfCheetah-v5/td3/seed0
-compile: false
+resume: null
+compile: true
 cudagraphs: false
 env:
-  name: cheetah-run
+  name: HalfCheetah-v5
   backend: auto
   frame_skip: 1
   max_episode_steps: null
   reward_scale: 1.0
 algo:
-  name: cdpp
+  name: td3
   gamma: 0.99
   tau: 0.005
-  actor_lr: 5.0e-05
-  critic_lr: 0.0005
-  eta: auto
-  eta_target_entropy: 0.9
-  num_samples: 30
-  noise_std: 0.1
-  alpha: 1.0
-  operator: mellowmax
-  policy_num_samples: 50
-  policy_noise_std: 0.1
-  beta: auto
-  beta_target_entropy: 0.8
-  policy_use_target: true
+  actor_lr: 0.0003
+  critic_lr: 0.0003
+  exploration_noise_std: 0.1
+  policy_noise: 0.2
+  noise_clip: 0.5
+  policy_delay: 2
 collector:
   total_frames: 200000
   init_random_frames: 10000
@@ -55,6 +48,6 @@ logger:
   eval_episodes: 5
   video: false
 checkpoint:
-  interval: 50000
+  interval: 5000
   save_buffer: true
   buffer_dir: /root/.cache/torchrl_cdpp/replay/halfcheetah200k/HalfCheetah-v5/td3/seed0

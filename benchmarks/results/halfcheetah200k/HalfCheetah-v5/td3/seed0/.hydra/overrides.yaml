@@ -1,4 +1,9 @@
-- resume=/work/main/benchmarks/results/halfcheetah200k/HalfCheetah-v5/td3/seed0
+- env=HalfCheetah-v5
+- algo=td3
+- seed=0
 - collector.total_frames=200000
+- logger.eval_iter=5000
+- checkpoint.interval=5000
+- compile=true
 - checkpoint.save_buffer=true
 - checkpoint.buffer_dir=/root/.cache/torchrl_cdpp/replay/halfcheetah200k/HalfCheetah-v5/td3/seed0

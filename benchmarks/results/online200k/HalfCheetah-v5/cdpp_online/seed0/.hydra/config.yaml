@@ -1,11 +1,11 @@
 seed: 0
 device: cpu
-resume: /work/main/benchmarks/results/online200k/HalfCheetah-v5/cdpp_online/seed0
-compile: false
+resume: null
+compile: true
 compile_backend: inductor
 cudagraphs: false
 env:
-  name: cheetah-run
+  name: HalfCheetah-v5
   backend: auto
   frame_skip: 1
   max_episode_steps: null
@@ -28,7 +28,7 @@ algo:
   policy_noise_std: 0.1
   beta: null
   beta_target_entropy: 0.8
-  policy_use_target: true
+  policy_use_target: false
 collector:
   total_frames: 200000
   init_random_frames: 10000
@@ -58,6 +58,6 @@ logger:
   eval_episodes: 5
   video: false
 checkpoint:
-  interval: 50000
+  interval: 5000
   save_buffer: true
   buffer_dir: /root/.cache/torchrl_cdpp/replay/online200k/HalfCheetah-v5/cdpp_online/seed0

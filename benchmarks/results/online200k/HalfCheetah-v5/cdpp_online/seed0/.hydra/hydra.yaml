@@ -113,14 +113,19 @@ hydra:
     - hydra.run.dir=/work/main/benchmarks/results/online200k/HalfCheetah-v5/cdpp_online/seed0
     - hydra.mode=RUN
     task:
-    - resume=/work/main/benchmarks/results/online200k/HalfCheetah-v5/cdpp_online/seed0
+    - env=HalfCheetah-v5
+    - algo=cdpp_online
+    - seed=0
     - collector.total_frames=200000
+    - logger.eval_iter=5000
+    - checkpoint.interval=5000
+    - compile=true
     - checkpoint.save_buffer=true
     - checkpoint.buffer_dir=/root/.cache/torchrl_cdpp/replay/online200k/HalfCheetah-v5/cdpp_online/seed0
   job:
     name: cdpp
     chdir: null
-    override_dirname: checkpoint.buffer_dir=/root/.cache/torchrl_cdpp/replay/online200k/HalfCheetah-v5/cdpp_online/seed0,checkpoint.save_buffer=true,collector.total_frames=200000,resume=/work/main/benchmarks/results/online200k/HalfCheetah-v5/cdpp_online/seed0
+    override_dirname: algo=cdpp_online,checkpoint.buffer_dir=/root/.cache/torchrl_cdpp/replay/online200k/HalfCheetah-v5/cdpp_online/seed0,checkpoint.interval=5000,checkpoint.save_buffer=true,collector.total_frames=200000,compile=true,env=HalfCheetah-v5,logger.eval_iter=5000,seed=0
     id: ???
     num: ???
     config_name: config
@@ -148,8 +153,8 @@ hydra:
     output_dir: /work/main/benchmarks/results/online200k/HalfCheetah-v5/cdpp_online/seed0
     choices:
       logger: csv
-      algo: cdpp
-      env: cheetah-run
+      algo: cdpp_online
+      env: HalfCheetah-v5
       hydra/env: default
       hydra/callbacks: null
       hydra/job_logging: default
