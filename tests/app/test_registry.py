@@ -316,13 +316,14 @@ def test_a_resume_through_the_runner_keeps_the_runs_first_hydra_record(tmp_path,
     run_dir = tmp_path / "s" / "Pendulum-v1" / "ddpg" / "seed0"
     first = run_suite.run_arguments(args, arm, 0)
     assert run_command_line(TRAIN, *first, monkeypatch=monkeypatch).returncode == 2
-    record = (run_dir / ".hydra" / "overrides.yaml").read_text()
-    assert "algo=ddpg" in record and "seed=-1" in record
+    record = {path.name: path.read_text() for path in (run_dir / ".hydra").glob("*.yaml")}
+    assert "algo=ddpg" in record["overrides.yaml"] and "seed=-1" in record["overrides.yaml"]
+    assert set(record) == {"config.yaml", "hydra.yaml", "overrides.yaml"}
     (run_dir / "checkpoints").mkdir()
     (run_dir / "checkpoints" / "last.pt").write_bytes(b"")  # no config.yaml: refused
     resume = run_suite.run_arguments(args, arm, 0)
     assert f"resume={run_dir}" in resume
     assert run_command_line(TRAIN, *resume, monkeypatch=monkeypatch).returncode == 2
-    assert (run_dir / ".hydra" / "overrides.yaml").read_text() == record
+    assert {path.name: path.read_text() for path in (run_dir / ".hydra").glob("*.yaml")} == record
     (resumed,) = (run_dir / ".hydra").glob("resume-*/overrides.yaml")
     assert f"resume={run_dir}" in resumed.read_text()
