@@ -16,39 +16,54 @@ import pytest
 
 from torchrl_cdpp.app.analysis import main
 
-RESULTS = Path(__file__).resolve().parents[2] / "benchmarks" / "results"
+ROOT = Path(__file__).resolve().parents[2]
+RESULTS = ROOT / "benchmarks" / "results"
+PAGE = ROOT / "docs" / "RESULTS.md"
+COMMAND = "python -m torchrl_cdpp.app.analysis benchmarks/results/"
 
-# Each complete suite and the analysis arguments docs/RESULTS.md gives for it.
-SUITES = {
-    "cheetah100k": ["--frames", "100000"],
-    "pendulum15k": ["--frames", "15000", "--budgets", "5000", "10000", "15000"],
-    "halfcheetah200k": [
-        *("--frames", "200000", "--budgets", "50000", "100000", "200000"),
-        *("--threshold", "2000", "3000", "4000"),
-    ],
-    "ablation60k": [
-        *("--frames", "60000", "--budgets", "30000", "45000", "60000"),
-        *("--threshold", "1000", "2000", "--area", "20000", "60000", "--reference", "cdpp"),
-        "control",
-        "--family",
-        *(f"{arm}:cdpp" for arm in ("control", "cdpp_alpha0", "cdpp_noise0", "cdpp_beta0")),
-        *(f"{arm}:cdpp" for arm in ("cdpp_online", "cdpp_klpolicy", "cdpp_klpolicy09")),
-        "--effect",
-        "target-actor exploration=cdpp_online:cdpp",
-        "critic-guided choice=cdpp_beta0:cdpp",
-        "alpha term=cdpp_alpha0:cdpp",
-        "smoothing=cdpp_noise0:cdpp_alpha0",
-        "kl_center policy=cdpp_klpolicy:cdpp",
-        "kl_center policy, alpha 0.9=cdpp_klpolicy09:cdpp",
-    ],
-}
-# Runs per suite: 5 algorithms x 3 seeds, except the ablation (8 arms x 5 seeds, null 2 seeds).
-RUNS = {"ablation60k": 42}
+
+def _documented_commands() -> dict[str, list[str]]:
+    """Each suite's analysis arguments, read from the command docs/RESULTS.md gives for it.
+
+    The page is the one place these arguments are written, so the command a reader copies is the
+    one this test runs. A command spans its indented line and the ``\\``-continued lines after it.
+    """
+    lines = iter(PAGE.read_text().splitlines())
+    found = {}
+    for line in lines:
+        text = line.strip()
+        if not text.startswith(COMMAND):
+            continue
+        while text.endswith("\\"):
+            text = text[:-1] + " " + next(lines, "").strip()
+        words = shlex.split(text)
+        suite = Path(words[3]).name
+        assert suite not in found, f"{PAGE} gives two analysis commands for {suite}"
+        found[suite] = words[4:]
+    return found
+
+
+SUITES = _documented_commands()
+# Runs per suite: 5 algorithms x 3 seeds, except the ablation (8 arms x 5 seeds, null 2 seeds)
+# and its 200k follow-up (2 arms x 3 seeds).
+RUNS = {"ablation60k": 42, "online200k": 6}
+
+
+def test_every_committed_summary_has_its_command_on_the_page():
+    # A summary without a documented command would drop out of the check below unnoticed.
+    committed = {path.parents[1].name for path in RESULTS.glob("*/analysis/summary.md")}
+    assert committed <= set(SUITES), (
+        f"{PAGE} gives no analysis command for {committed - set(SUITES)}"
+    )
+    assert {"cheetah100k", "pendulum15k", "halfcheetah200k", "ablation60k"} <= committed
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("suite", sorted(SUITES))
 def test_committed_summary_is_the_analysis_of_the_committed_logs(suite, tmp_path):
+    committed = RESULTS / suite / "analysis" / "summary.md"
+    if not committed.exists():  # a suite still running (the test above names the finished ones)
+        pytest.skip(f"{suite}: no committed summary yet")
     logs = sorted((RESULTS / suite).glob("*/*/seed*/metrics.csv"))
     assert len(logs) == RUNS.get(suite, 15)
     for log in logs:
@@ -60,9 +75,8 @@ def test_committed_summary_is_the_analysis_of_the_committed_logs(suite, tmp_path
             shutil.copy(log.parent / "stdout.log", copy.parent / "stdout.log")
     # --no-plots: the tables are the point here (the committed page also points to its figures).
     out = main([str(tmp_path / suite), *SUITES[suite], "--no-plots"])
-    committed = RESULTS / suite / "analysis" / "summary.md"
     expected = re.sub(r" \(plot: `scores_[^`]+\.png`\)", "", committed.read_text())
     assert (out / "summary.md").read_text() == expected, (
-        f"{committed} is stale: regenerate it with `python -m torchrl_cdpp.app.analysis "
-        f"benchmarks/results/{suite} {shlex.join(SUITES[suite])}`"
+        f"{committed} is stale: regenerate it with the command {PAGE.name} gives: "
+        f"`{COMMAND}{suite} {shlex.join(SUITES[suite])}`"
     )
