@@ -1,6 +1,6 @@
 seed: 0
 device: cpu
-resume: null
+resume: /work/main/benchmarks/results/online200k/HalfCheetah-v5/control/seed0
 compile: true
 compile_backend: inductor
 cudagraphs: false
