@@ -246,12 +246,15 @@ def test_significance_table_compares_each_budget_and_the_score(suite):
     # At 10k: cdpp 300 / 310, ddpg 100 / 100: every ddpg run below every cdpp run.
     ddpg = rows[("| return @ 10k", "ddpg")]
     assert ddpg[:4] == ["2", "100.0 +- 0.0 (n=2)", "-", "-"]  # no spread, no interval
-    assert ddpg[4].startswith("-41.00 (") and ddpg[5] == "0.00 [0.00, 0.00]"
-    assert ddpg[6] == "0.333 |"  # 2 against 2 never overlapping: 2 / C(4, 2)
+    # -205 with Welch's interval: standard error sqrt(0 / 2 + 50 / 2) = 5 on one degree of
+    # freedom (Welch-Satterthwaite), so -205 +- 12.706 x 5; t = -205 / 5.
+    assert ddpg[4] == "-205.0 [-268.5, -141.5]"
+    assert ddpg[5].startswith("-41.00 (") and ddpg[6] == "0.00 [0.00, 0.00]"
+    assert ddpg[7] == "0.333 |"  # 2 against 2 never overlapping: 2 / C(4, 2)
     # Scores (last 4 of 4): cdpp 375 and 382.5; the reference has no test against itself.
     cdpp = rows[("| score (mean of last 4 evals)", "cdpp")]
     assert cdpp[:3] == ["2", "378.8 +- 3.8 (n=2)", "[375.0, 382.5]"]
-    assert cdpp[4:] == ["-", "-", "- |"]
+    assert cdpp[4:] == ["-", "-", "-", "- |"]
 
 
 def test_unknown_reference_is_a_clear_error_before_anything_is_written(suite):
@@ -436,7 +439,7 @@ def test_area_tests_apply_holm_to_the_family_only(ablation):
     assert row[3] == f"[{230 - half:.1f}, {230 + half:.1f}]" and row[4] == "[200.0, 260.0]"
     # The area is also a measure of the significance tables, one per reference.
     assert summary.count("| area (mean of evals 10k-20k) | cdpp_noise0 |") == 2
-    assert "against `control` with the exact Mann-Whitney p" in summary
+    assert "over `control` with the exact Mann-Whitney p" in summary
     assert "a two-sided test at Holm's first step (0.05 / 3)" in summary
 
 

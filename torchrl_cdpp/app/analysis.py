@@ -3,19 +3,19 @@ r"""Analysis of a benchmark suite: curves, steps-to-threshold, overestimation, t
     python -m torchrl_cdpp.app.analysis benchmarks/results/cheetah100k [--frames 100000]
 
 Reads ``<results>/<task>/<algo>/seed<k>/metrics.csv`` (the app's long format) and writes, in
-``<results>/analysis/``: ``curves_<task>.png`` (mean and standard-deviation band of the
-evaluation return per algorithm, the paper's Fig. 3 style), ``steps_to_threshold_<task>.png``
-(Fig. 4 style), ``overestimation_<task>.png`` (Fig. 11 style), ``policy_shift_<task>.png``
-(Fig. 10 style), the CDPP mechanism diagnostics (``sampling_entropy_<task>.png``,
-``mellowmax_entropy_<task>.png``, ``kl_term_<task>.png``), ``scores_<task>.png`` (interval
-estimates) and ``summary.md``: the return at each budget, final and max, mean +- std over seeds
-with the number of seeds that reached it; the return at each budget and each run's score (its
-mean over the last evaluations) with a bootstrap confidence interval over seeds, Welch's t-test
-and the probability of improvement against a reference algorithm; the largest drop of each curve below its
-running best (stability); and the per-algorithm means of the diagnostics. A diagnostic's plot
+``<results>/analysis/``: ``curves_<task>.png`` (mean and standard-deviation band of the evaluation
+return per algorithm, the paper's Fig. 3 style), ``steps_to_threshold_<task>.png`` (Fig. 4 style),
+``overestimation_<task>.png`` (Fig. 11 style), ``policy_shift_<task>.png`` (Fig. 10 style), the
+CDPP mechanism diagnostics (``sampling_entropy_<task>.png``, ``mellowmax_entropy_<task>.png``,
+``kl_term_<task>.png``), ``scores_<task>.png`` (interval estimates) and ``summary.md``: the return
+at each budget, final and max, mean +- std over seeds with the number of seeds that reached it; the
+return at each budget and each run's score (its mean over the last evaluations) with a bootstrap
+confidence interval over seeds, the difference of means from a reference algorithm with Welch's 95%
+interval, Welch's t-test and the probability of improvement; the largest drop of each curve below
+its running best (stability); and the per-algorithm means of the diagnostics. A diagnostic's plot
 switches to a symmetric-log y-axis where one algorithm's level is more than ten times another's
-(:func:`symlog_threshold`), so that an arm whose critic grew far steeper does not flatten the
-rest onto zero.
+(:func:`symlog_threshold`), so that an arm whose critic grew far steeper does not flatten the rest
+onto zero.
 
 Only complete runs enter the plots and tables: those whose last evaluation is at ``--frames``
 (default: the latest evaluation step of any run of the task). Every other run directory is
@@ -643,7 +643,8 @@ def significance_table(
 
     The columns: mean +- std over seeds; two 95% intervals of the mean over seeds, SciPy's
     percentile bootstrap (10,000 resamples; with 3 seeds it is the seeds' range, see
-    :func:`_bootstrap_ci`) and Student's t; Welch's t-test against ``reference``; and the
+    :func:`_bootstrap_ci`) and Student's t; the difference of means from ``reference`` with
+    Welch's 95% interval, and Welch's t-test; and the
     probability of improvement over ``reference`` (:func:`probability_of_improvement`) with
     its bootstrap interval and the exact Mann-Whitney p. The tests are not corrected for
     multiple comparisons (one per algorithm and measure): :func:`area_tests_table` applies
@@ -656,6 +657,7 @@ def significance_table(
         "mean +- std",
         "95% bootstrap CI",
         "95% t-interval",
+        f"algo - {reference} [95% Welch CI]",
         f"Welch's t vs {reference} (p)",
         f"P(algo > {reference}) [95% CI]",
         "Mann-Whitney p",
@@ -666,6 +668,12 @@ def significance_table(
         ref = per_run[reference].to_numpy() if reference in algos else None
         for algo in algos:
             c = compare(per_run[algo].to_numpy(), None if algo == reference else ref, seed)
+            difference = "-"
+            others = per_run[reference].dropna() if ref is not None else ()
+            if algo != reference and len(c.values) and len(others):
+                difference = f"{c.values.mean() - others.mean():.1f}"
+                if c.difference_ci:
+                    difference += f" {_interval(c.difference_ci)}"
             improvement = "-"
             if c.improvement is not None:
                 improvement = f"{c.improvement:.2f}"
@@ -679,6 +687,7 @@ def significance_table(
                     _fmt(per_run[algo]),
                     _interval(c.bootstrap_ci),
                     _interval(c.t_interval),
+                    difference,
                     f"{c.welch[0]:.2f} ({_p(c.welch[1])})" if c.welch else "-",
                     improvement,
                     _p(c.mann_whitney_p) if c.mann_whitney_p is not None else "-",
@@ -1324,8 +1333,9 @@ def _significance_section(task: str, task_df, reference: str, args) -> list[str]
     return [
         f"The return at each budget and each run's score (its mean over its last {args.last} "
         "evaluations), with two 95% intervals of the mean over seeds (SciPy's percentile "
-        f"bootstrap, which with {n} seeds {coverage}, and Student's t), Welch's t-test and the "
-        f"probability of improvement against `{reference}` with the exact Mann-Whitney p ({n} "
+        f"bootstrap, which with {n} seeds {coverage}, and Student's t), the difference of means "
+        f"from `{reference}` with Welch's 95% interval, Welch's t-test, and the probability of "
+        f"improvement over `{reference}` with the exact Mann-Whitney p ({n} "
         f"runs against {n} cannot go below p = {floor:.2g}); no correction for multiple "
         f"comparisons{f' (plot: `scores_{task}.png`)' if args.plots else ''}:",
         "",
