@@ -55,7 +55,13 @@ def test_every_committed_summary_has_its_command_on_the_page():
     assert committed <= set(SUITES), (
         f"{PAGE} gives no analysis command for {committed - set(SUITES)}"
     )
-    assert {"cheetah100k", "pendulum15k", "halfcheetah200k", "ablation60k"} <= committed
+    assert {
+        "cheetah100k",
+        "pendulum15k",
+        "halfcheetah200k",
+        "ablation60k",
+        "online200k",
+    } <= committed
 
 
 @pytest.mark.slow
