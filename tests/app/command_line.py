@@ -14,6 +14,7 @@ import functools
 import importlib.util
 import io
 import logging
+import os
 import sys
 from pathlib import Path
 from typing import NamedTuple
@@ -56,6 +57,10 @@ def run_command_line(script: Path, *args: str, monkeypatch) -> Finished:
     monkeypatch.setattr("hydra.core.utils.configure_log", _no_logging_set_up)
     GlobalHydra.instance().clear()
     logs = _logging_state()
+    # The app sets MUJOCO_GL for its own process (launch._quiet_simulators). A subprocess's
+    # environment ends with it; this run's must too, or a later subprocess of the same pytest
+    # worker (a video test) inherits MUJOCO_GL=disable and cannot render.
+    environ = dict(os.environ)
     # Streams of our own, never closed: a logging handler made during the run (a library's first
     # imported here) keeps a reference to them, and pytest closes its capture streams after the
     # test: a later write to one would fail.
@@ -69,6 +74,8 @@ def run_command_line(script: Path, *args: str, monkeypatch) -> Finished:
     finally:
         GlobalHydra.instance().clear()
         _restore_logging(logs)
+        os.environ.clear()
+        os.environ.update(environ)
     return Finished(code, err.getvalue())
 
 

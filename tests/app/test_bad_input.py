@@ -355,9 +355,12 @@ def test_bad_command_lines_exit_2_on_one_line_before_any_work(tmp_path, case, mo
     overrides, named = BAD_TRAIN_COMMANDS[case]
     run_dir = tmp_path / "run"
     args = ["env=Pendulum-v1", f"hydra.run.dir={run_dir}", *overrides]
+    gl = os.environ.get("MUJOCO_GL")
     assert_one_error_line(run_command_line(TRAIN, *args, monkeypatch=monkeypatch), named)
     assert not (run_dir / "metrics.csv").exists() and not (run_dir / "checkpoints").exists()
     assert not (run_dir / "config.yaml").exists()
+    # What the app set for its own process stays there, as it would in a real one.
+    assert os.environ.get("MUJOCO_GL") == gl
 
 
 @pytest.mark.slow

@@ -168,6 +168,8 @@ def test_evaluate_writes_an_mp4_where_rendering_works(cheetah_run, tmp_path):
         cwd=tmp_path,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
+    # A render that fails leaves a warning on stderr and no file, with exit status 0.
+    assert video.is_file(), proc.stderr[-3000:]
     assert video.stat().st_size > 10_000
 
 
