@@ -644,9 +644,9 @@ def significance_table(
     The columns: mean +- std over seeds; two 95% intervals of the mean over seeds, SciPy's
     percentile bootstrap (10,000 resamples; with 3 seeds it is the seeds' range, see
     :func:`_bootstrap_ci`) and Student's t; the difference of means from ``reference`` with
-    Welch's 95% interval, and Welch's t-test; and the
-    probability of improvement over ``reference`` (:func:`probability_of_improvement`) with
-    its bootstrap interval and the exact Mann-Whitney p. The tests are not corrected for
+    Welch's 95% interval, and Welch's t-test; and the probability of improvement over
+    ``reference`` (:func:`probability_of_improvement`) with its bootstrap interval and the exact
+    Mann-Whitney p. The tests are not corrected for
     multiple comparisons (one per algorithm and measure): :func:`area_tests_table` applies
     Holm's correction to a declared family.
     """
@@ -666,12 +666,12 @@ def significance_table(
     for label, per_run in measures(df, budgets, last, area):
         algos = _algos(per_run)
         ref = per_run[reference].to_numpy() if reference in algos else None
+        ref_values = per_run[reference].dropna() if ref is not None else ()
         for algo in algos:
             c = compare(per_run[algo].to_numpy(), None if algo == reference else ref, seed)
             difference = "-"
-            others = per_run[reference].dropna() if ref is not None else ()
-            if algo != reference and len(c.values) and len(others):
-                difference = f"{c.values.mean() - others.mean():.1f}"
+            if algo != reference and len(c.values) and len(ref_values):
+                difference = f"{c.values.mean() - ref_values.mean():.1f}"
                 if c.difference_ci:
                     difference += f" {_interval(c.difference_ci)}"
             improvement = "-"
