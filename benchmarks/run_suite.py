@@ -158,9 +158,10 @@ def _task_and_preset(args, arm: Arm) -> list[str]:
     return [task, f"algo={arm.preset}"]
 
 
-def _relative(args, arm: Arm, seed: int) -> Path:
-    """A run's directory under ``--results`` (and its dump's under ``--buffer-cache``)."""
-    return Path(args.suite) / args.task / arm.name / f"seed{seed}"
+def _run_paths(args, arm: Arm, seed: int) -> tuple[Path, Path | None]:
+    """A run's directory under ``--results``, and its dump's under ``--buffer-cache`` (or None)."""
+    relative = Path(args.suite) / args.task / arm.name / f"seed{seed}"
+    return args.results / relative, args.buffer_cache / relative if args.buffer_cache else None
 
 
 def run_arguments(args, arm: Arm, seed: int) -> list[str]:
@@ -171,8 +172,7 @@ def run_arguments(args, arm: Arm, seed: int) -> list[str]:
     record there (its preset and overrides, which ``config.yaml`` holds only as values) must
     survive every resume.
     """
-    relative = _relative(args, arm, seed)
-    run_dir = args.results / relative
+    run_dir, cache = _run_paths(args, arm, seed)
     if (run_dir / "checkpoints" / "last.pt").exists():
         stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
         cmd = [
@@ -190,17 +190,14 @@ def run_arguments(args, arm: Arm, seed: int) -> list[str]:
             *args.overrides,
             *arm.overrides,  # the arm's own come last: they win
         ]
-    if args.buffer_cache:
-        cache = args.buffer_cache / relative
+    if cache is not None:
         cmd += ["checkpoint.save_buffer=true", f"checkpoint.buffer_dir={cache}"]
     return [*cmd, f"hydra.run.dir={run_dir}"]
 
 
 def run_one(args, arm: Arm, seed: int) -> str:
     algo = arm.name
-    relative = _relative(args, arm, seed)
-    run_dir = args.results / relative
-    cache = args.buffer_cache / relative if args.buffer_cache else None
+    run_dir, cache = _run_paths(args, arm, seed)
     if finished(run_dir, args.frames):
         _tidy_finished(run_dir, cache)
         return f"{algo} seed{seed}: done already"

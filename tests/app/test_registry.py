@@ -316,7 +316,11 @@ def test_a_resume_through_the_runner_keeps_the_runs_first_hydra_record(tmp_path,
     run_dir = tmp_path / "s" / "Pendulum-v1" / "ddpg" / "seed0"
     first = run_suite.run_arguments(args, arm, 0)
     assert run_command_line(TRAIN, *first, monkeypatch=monkeypatch).returncode == 2
-    record = {path.name: path.read_text() for path in (run_dir / ".hydra").glob("*.yaml")}
+
+    def hydra_record() -> dict[str, str]:
+        return {path.name: path.read_text() for path in (run_dir / ".hydra").glob("*.yaml")}
+
+    record = hydra_record()
     assert "algo=ddpg" in record["overrides.yaml"] and "seed=-1" in record["overrides.yaml"]
     assert set(record) == {"config.yaml", "hydra.yaml", "overrides.yaml"}
     (run_dir / "checkpoints").mkdir()
@@ -324,6 +328,6 @@ def test_a_resume_through_the_runner_keeps_the_runs_first_hydra_record(tmp_path,
     resume = run_suite.run_arguments(args, arm, 0)
     assert f"resume={run_dir}" in resume
     assert run_command_line(TRAIN, *resume, monkeypatch=monkeypatch).returncode == 2
-    assert {path.name: path.read_text() for path in (run_dir / ".hydra").glob("*.yaml")} == record
+    assert hydra_record() == record
     (resumed,) = (run_dir / ".hydra").glob("resume-*/overrides.yaml")
     assert f"resume={run_dir}" in resumed.read_text()

@@ -627,6 +627,13 @@ def _p(value: float) -> str:
     return "<0.001" if value < 0.001 else f"{value:.3f}"
 
 
+def _difference_of_means(comparison: Comparison, ref_values) -> str:
+    """mean(comparison's runs) - mean(ref_values), or "-" where either side has no run."""
+    if not len(comparison.values) or not len(ref_values):
+        return "-"
+    return f"{comparison.values.mean() - ref_values.mean():.1f}"
+
+
 def _interval(ci: tuple[float, float] | None, digits: int = 1) -> str:
     return f"[{ci[0]:.{digits}f}, {ci[1]:.{digits}f}]" if ci else "-"
 
@@ -670,8 +677,8 @@ def significance_table(
         for algo in algos:
             c = compare(per_run[algo].to_numpy(), None if algo == reference else ref, seed)
             difference = "-"
-            if algo != reference and len(c.values) and len(ref_values):
-                difference = f"{c.values.mean() - ref_values.mean():.1f}"
+            if algo != reference:
+                difference = _difference_of_means(c, ref_values)
                 if c.difference_ci:
                     difference += f" {_interval(c.difference_ci)}"
             improvement = "-"
@@ -967,12 +974,9 @@ def _holm_of(tests: Sequence[AreaTest], arm: str, reference: str) -> tuple[bool,
 def _test_cells(comparison: Comparison, ref_values, in_family: bool, holm_p, n_family: int):
     """The cells a comparison shares in the tests and the decomposition tables."""
     c = comparison
-    difference = "-"
-    if len(c.values) and len(ref_values):
-        difference = f"{c.values.mean() - ref_values.mean():.1f}"
     return [
         f"{len(c.values)}, {len(ref_values)}",
-        difference,
+        _difference_of_means(c, ref_values),
         _interval(c.difference_ci),
         f"{c.welch[0]:.2f}" if c.welch else "-",
         _p(c.welch[1]) if c.welch else "-",
