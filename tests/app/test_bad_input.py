@@ -23,10 +23,10 @@ from torchrl_cdpp.app.config import (
     ReplayBufferConfig,
     check_algo_choice,
     check_override_values,
-    updates_in_run,
     validate_config,
 )
 from torchrl_cdpp.app.envs import check_gym_spaces
+from torchrl_cdpp.app.schedule import updates_in_run
 
 from .command_line import EVALUATE, TRAIN, assert_one_error_line, run_command_line
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import os
 import re
 from pathlib import Path
 
@@ -130,8 +131,11 @@ def test_explicit_temperatures_are_kept_and_baselines_untouched() -> None:
 def test_the_saved_config_records_the_resolved_temperatures(tmp_path) -> None:
     from torchrl_cdpp.app.launch import prepare_run
 
-    cfg, run_dir = prepare_run(compose_cfg("env=cheetah-run"), tmp_path / "run", [])
-    saved = OmegaConf.load(run_dir / "config.yaml")
+    # The config prepare_run returns is the one the run saves as config.yaml (steps.restore).
+    cfg, run_dir, lock = prepare_run(compose_cfg("env=cheetah-run"), tmp_path / "run", [])
+    os.close(lock)
+    assert not (run_dir / "config.yaml").exists()  # written once the run is built
+    saved = OmegaConf.create(OmegaConf.to_yaml(cfg, resolve=True))
     assert (saved.algo.eta, saved.algo.beta) == ("auto", "auto")
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 import torch
 from omegaconf import OmegaConf
@@ -125,7 +127,10 @@ def test_the_saved_config_records_what_auto_picked_on_this_machine(tmp_path, cap
     config.register_configs()
     with initialize_config_dir(version_base="1.3", config_dir=str(config.config_dir())):
         cfg = compose("config", overrides=["env=Pendulum-v1", "algo.mc_dtype=auto"])
-    cfg, run_dir = prepare_run(cfg, tmp_path / "run", [])
+    cfg, run_dir, lock = prepare_run(cfg, tmp_path / "run", [])
+    os.close(lock)
+    # What the run saves once it is built (steps.restore writes this very text).
+    (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
     picked = str(resolve_mc_dtype("auto", CPU)).removeprefix("torch.")
     assert OmegaConf.load(run_dir / "config.yaml").algo.mc_dtype == picked == cfg.algo.mc_dtype
     assert f"algo.mc_dtype=auto: {picked}" in capsys.readouterr().out
@@ -135,5 +140,6 @@ def test_the_saved_config_records_what_auto_picked_on_this_machine(tmp_path, cap
     overrides = ["env=Pendulum-v1", "algo.mc_dtype=auto", f"resume={run_dir}"]
     with initialize_config_dir(version_base="1.3", config_dir=str(config.config_dir())):
         again = compose("config", overrides=overrides)
-    resumed, _ = prepare_run(again, tmp_path / "elsewhere", overrides)
+    resumed, _, lock = prepare_run(again, tmp_path / "elsewhere", overrides)
+    os.close(lock)
     assert resumed.algo.mc_dtype == picked

@@ -27,7 +27,14 @@ from torchrl.data import Bounded, LazyTensorStorage, TensorDictReplayBuffer
 
 from torchrl_cdpp.app.agents import make_agent
 from torchrl_cdpp.app.algorithms import CDPPConfig, TD3Config
-from torchrl_cdpp.app.bufferdump import check_dump, check_writable, load_buffer, save_buffer
+from torchrl_cdpp.app.bufferdump import (
+    check_dump,
+    check_writable,
+    dump_folder,
+    load_buffer,
+    prune_dumps,
+    save_buffer,
+)
 from torchrl_cdpp.app.checkpoint import (
     CHECKPOINT_VERSION,
     CheckpointError,
@@ -92,11 +99,12 @@ def test_the_dump_restores_the_buffer_that_torchrl_loads_restored(tmp_path, rows
     buffer.dumps(tmp_path / "torchrl")
     theirs = _buffer()
     theirs.loads(tmp_path / "torchrl")
-    save_buffer(buffer, tmp_path / "ours", frames=rows)
+    folder = save_buffer(buffer, tmp_path / "ours", frames=rows)
+    assert folder == dump_folder(tmp_path / "ours", rows)
     assert check_dump(tmp_path / "ours", rows) is None
     assert not list((tmp_path / "ours").rglob("*.pkl"))
     ours = _buffer()
-    load_buffer(ours, tmp_path / "ours", LAYOUT)
+    load_buffer(ours, folder, LAYOUT)
     assert len(ours) == len(theirs) == min(rows, 50)
     assert ours.writer.state_dict() == theirs.writer.state_dict()
     n = len(ours)
@@ -120,12 +128,12 @@ def test_a_dump_in_torchrls_pickling_format_is_refused_unread(tmp_path):
 
 
 def test_a_pickle_planted_as_the_dumps_tensors_does_not_execute(tmp_path):
-    save_buffer(_filled(30), tmp_path / "buffer", frames=30)
+    folder = save_buffer(_filled(30), tmp_path / "buffer", frames=30)
     marker = tmp_path / "executed"
-    torch.save({"0": Payload(marker)}, tmp_path / "buffer" / "tensors.pt")
+    torch.save({"0": Payload(marker)}, folder / "tensors.pt")
     assert check_dump(tmp_path / "buffer", 30) is None  # the JSON is fine: the load refuses
     with pytest.raises(CheckpointError, match=r"tensors\.pt.*refused"):
-        load_buffer(_buffer(), tmp_path / "buffer", LAYOUT)
+        load_buffer(_buffer(), folder, LAYOUT)
     assert not marker.exists()
 
 
@@ -182,10 +190,10 @@ DAMAGED_DUMPS = {
 @pytest.mark.parametrize("case", list(DAMAGED_DUMPS))
 def test_a_dump_unlike_the_runs_buffer_is_refused_by_entry(tmp_path, case):
     damage, message = DAMAGED_DUMPS[case]
-    save_buffer(_filled(30), tmp_path / "buffer", frames=30)
-    damage(tmp_path / "buffer")
+    folder = save_buffer(_filled(30), tmp_path / "buffer", frames=30)
+    damage(folder)
     with pytest.raises(CheckpointError, match=message) as err:
-        load_buffer(_buffer(), tmp_path / "buffer", LAYOUT)
+        load_buffer(_buffer(), folder, LAYOUT)
     assert "tensors.pt" in str(err.value) and "\n" not in str(err.value)
 
 
@@ -196,12 +204,12 @@ def test_the_dump_holds_the_filled_rows_only(tmp_path):
             {"observation": torch.randn(30, 3), ("next", "reward"): torch.randn(30, 1)}, [30]
         )
     )
-    save_buffer(buffer, tmp_path / "buffer", frames=30)
-    tensors = torch.load(tmp_path / "buffer" / "tensors.pt", weights_only=True)
+    folder = save_buffer(buffer, tmp_path / "buffer", frames=30)
+    tensors = torch.load(folder / "tensors.pt", weights_only=True)
     assert {t.shape[0] for t in tensors.values()} == {30}
-    assert (tmp_path / "buffer" / "tensors.pt").stat().st_size < 50_000  # not 1e6 rows
+    assert (folder / "tensors.pt").stat().st_size < 50_000  # not 1e6 rows
     restored = TensorDictReplayBuffer(storage=LazyTensorStorage(1_000_000), batch_size=8)
-    load_buffer(restored, tmp_path / "buffer", LAYOUT)
+    load_buffer(restored, folder, LAYOUT)
     assert len(restored) == 30 and restored.storage._storage.batch_size == (1_000_000,)
     for key in buffer.storage._storage.keys(True, True):
         assert torch.equal(restored.storage._storage[key][:30], buffer.storage._storage[key][:30])
@@ -225,15 +233,15 @@ def _as_version_1(directory: Path, capacity: int = 50) -> None:
 
 def test_a_version_1_dump_still_loads_and_ignores_its_unfilled_rows(tmp_path):
     buffer = _filled(30)
-    save_buffer(buffer, tmp_path / "buffer", frames=30)
-    _as_version_1(tmp_path / "buffer")
+    folder = save_buffer(buffer, tmp_path / "buffer", frames=30)
+    _as_version_1(folder)
     _rewrite_tensor(  # NaN beyond the filled rows is no reason to refuse
-        tmp_path / "buffer",
+        folder,
         ["next", "reward"],
         lambda t: t.index_fill(0, torch.tensor([40]), float("nan")),
     )
     restored = _buffer()
-    load_buffer(restored, tmp_path / "buffer", LAYOUT)
+    load_buffer(restored, folder, LAYOUT)
     assert len(restored) == 30
     assert torch.equal(
         restored.storage._storage["observation"][:30], buffer.storage._storage["observation"][:30]
@@ -241,15 +249,15 @@ def test_a_version_1_dump_still_loads_and_ignores_its_unfilled_rows(tmp_path):
 
 
 def test_a_dump_whose_rows_are_not_its_len_is_refused(tmp_path):
-    save_buffer(_filled(30), tmp_path / "buffer", frames=30)
-    _rewrite_tensor(tmp_path / "buffer", ["observation"], lambda t: t[:20])
+    folder = save_buffer(_filled(30), tmp_path / "buffer", frames=30)
+    _rewrite_tensor(folder, ["observation"], lambda t: t[:20])
     with pytest.raises(CheckpointError, match=r"tensor \d+ must be a tensor of 30 rows"):
-        load_buffer(_buffer(), tmp_path / "buffer", LAYOUT)
+        load_buffer(_buffer(), folder, LAYOUT)
 
 
 def test_a_dump_of_another_frame_is_a_refill_note(tmp_path):
     save_buffer(_filled(30), tmp_path / "buffer", frames=30)
-    assert "of frame 30, not 60" in check_dump(tmp_path / "buffer", 60)
+    assert "holds no buffer dump of frame 60" in check_dump(tmp_path / "buffer", 60)
     assert "no buffer dump" in check_dump(tmp_path / "nothing", 60)
 
 
@@ -261,36 +269,50 @@ def test_a_buffer_dir_that_is_a_users_file_or_folder_is_never_displaced(tmp_path
     assert user_file.read_text() == "mine"
     (tmp_path / "folder").mkdir()
     (tmp_path / "folder" / "thesis.tex").write_text("mine")
-    with pytest.raises(CheckpointError, match="holds files other than a buffer dump"):
+    with pytest.raises(CheckpointError, match=r"holds entries other than buffer dumps \(thesis"):
         check_writable(tmp_path / "folder", "checkpoint.buffer_dir")
+    with pytest.raises(CheckpointError, match="holds entries other than buffer dumps"):
+        save_buffer(_filled(30), tmp_path / "folder", frames=30)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["folder", "notes.txt"]
+    assert [p.name for p in (tmp_path / "folder").iterdir()] == ["thesis.tex"]
 
 
-def test_a_dump_left_as_old_or_tmp_by_a_crash_does_not_block_saving(tmp_path):
+def test_each_generation_stays_until_the_next_is_committed(tmp_path):
     directory = tmp_path / "buffer"
     save_buffer(_filled(30), directory, frames=30)
-    shutil.copytree(directory, tmp_path / "buffer.old")  # a crash between the two renames
-    (tmp_path / "buffer.tmp").mkdir()  # a crash while the tensors were written
-    (tmp_path / "buffer.tmp" / "tensors.pt").write_bytes(b"partial")
-    (tmp_path / "buffer.tmp" / f".tensors.pt.tmp-{os.getpid()}").write_bytes(b"partial")
-    save_buffer(_filled(40), directory, frames=40)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["buffer"]
-    assert check_dump(directory, 40) is None
-    save_buffer(_filled(50), directory, frames=50)  # and every later one
-    assert check_dump(directory, 50) is None
+    save_buffer(_filled(40), directory, frames=40)  # beside the previous one, not over it
+    assert sorted(p.name for p in directory.iterdir()) == ["frames-30", "frames-40"]
+    assert check_dump(directory, 30) is None and check_dump(directory, 40) is None
+    prune_dumps(directory, keep=40)  # once the checkpoint of frame 40 is in place
+    assert [p.name for p in directory.iterdir()] == ["frames-40"]
+    before = (directory / "frames-40" / "tensors.pt").read_bytes()
+    save_buffer(_filled(50), directory, frames=40)  # the same frame: the dump is kept as it is
+    assert (directory / "frames-40" / "tensors.pt").read_bytes() == before
 
 
-@pytest.mark.parametrize("side", ["buffer.old", "buffer.tmp"])
-def test_a_users_folder_named_like_the_dumps_side_is_never_deleted(tmp_path, side):
-    (tmp_path / side).mkdir()
-    (tmp_path / side / "thesis.tex").write_text("mine")
-    message = f"saving uses '{tmp_path / side}', which exists and is not a buffer dump"
-    with pytest.raises(CheckpointError, match=message):
-        check_writable(tmp_path / "buffer", "checkpoint.buffer_dir")
-    with pytest.raises(CheckpointError, match=message):
-        save_buffer(_filled(30), tmp_path / "buffer", frames=30)
-    assert (tmp_path / side / "thesis.tex").read_text() == "mine"
-    assert not (tmp_path / "buffer").exists()
+def test_a_generation_left_half_written_by_a_crash_goes_at_the_next_prune(tmp_path):
+    directory = tmp_path / "buffer"
+    save_buffer(_filled(30), directory, frames=30)
+    (directory / "frames-40.tmp-12345").mkdir()  # a crash while the tensors were written
+    (directory / "frames-40.tmp-12345" / "tensors.pt").write_bytes(b"partial")
+    assert "no buffer dump of frame 40" in check_dump(directory, 40)
+    save_buffer(_filled(50), directory, frames=50)  # the leftover blocks nothing
+    prune_dumps(directory, keep=50)
+    assert [p.name for p in directory.iterdir()] == ["frames-50"]
+
+
+def test_a_symlinked_buffer_dir_is_written_through_and_never_replaced(tmp_path):
+    target = tmp_path / "cache"
+    target.mkdir()
+    link = tmp_path / "buffer"
+    link.symlink_to(target)
+    for frames in (30, 40, 50):
+        save_buffer(_filled(frames), link, frames=frames)
+        prune_dumps(link, keep=frames)
+    assert link.is_symlink() and [p.name for p in target.iterdir()] == ["frames-50"]
+    restored = _buffer()
+    load_buffer(restored, dump_folder(link, 50), LAYOUT)
+    assert len(restored) == 50
 
 
 def test_a_path_where_no_file_can_be_created_is_refused_though_root_may_access_it():
@@ -570,26 +592,35 @@ RESUME_CASES = {
     ),
     # Planted pickles: none executes (the marker), each is refused by name.
     "pickle as last.pt": (_plant("checkpoints/last.pt", "torch"), "last.pt"),
-    "pickle as prefetch.pkl": (_plant("checkpoints/buffer/prefetch.pkl", "pickle"), "prefetch.pkl"),
+    "pickle as prefetch.pkl": (
+        _plant("checkpoints/buffer/frames-300/prefetch.pkl", "pickle"),
+        "prefetch.pkl",
+    ),
     "pickle as the dump's tensors": (
-        _plant("checkpoints/buffer/tensors.pt", "torch"),
+        _plant("checkpoints/buffer/frames-300/tensors.pt", "torch"),
         "tensors.pt",
     ),
     # A dump unlike what the run stores (each names tensors.pt and the entry).
     "a dump with a wider observation": (
-        lambda d: _rewrite_tensor(d / "checkpoints" / "buffer", ["observation"], _wider),
+        lambda d: _rewrite_tensor(
+            d / "checkpoints" / "buffer" / "frames-300", ["observation"], _wider
+        ),
         "entry observation is torch.float32 of shape (5,)",
     ),
     "a dump with a renamed key": (
-        lambda d: _rename_key(d / "checkpoints" / "buffer", ["observation"], ["obs"]),
+        lambda d: _rename_key(
+            d / "checkpoints" / "buffer" / "frames-300", ["observation"], ["obs"]
+        ),
         "not stored by this run ['obs']",
     ),
     "a dump with NaN rewards": (
-        lambda d: _rewrite_tensor(d / "checkpoints" / "buffer", ["next", "reward"], _nan_in_row_0),
+        lambda d: _rewrite_tensor(
+            d / "checkpoints" / "buffer" / "frames-300", ["next", "reward"], _nan_in_row_0
+        ),
         "entry next/reward holds NaN",
     ),
     "pickle as the dump's JSON": (
-        _plant("checkpoints/buffer/buffer.json", "pickle"),
+        _plant("checkpoints/buffer/frames-300/buffer.json", "pickle"),
         "buffer.json",
     ),
 }

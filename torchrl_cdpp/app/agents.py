@@ -229,6 +229,11 @@ class Agent:
             if isinstance(module, AutoTemperature)
         }
 
+    @property
+    def num_updates(self) -> int:
+        """The gradient updates made so far (a resumed run's include those before its stop)."""
+        return self._num_updates
+
     def state_dict(self) -> dict:
         return {
             "loss": self.loss.state_dict(),

@@ -2,17 +2,91 @@
 
 A crash at any point leaves either the previous file or the new one, never a torn file; a write
 that fails (a full disk, a size limit) leaves the previous file and removes the temporary one.
+
+The write boundaries are named :func:`crash_point` calls. Setting ``TORCHRL_CDPP_CRASH_AT`` to
+``NAME`` or ``NAME:K`` kills the process (SIGKILL, as an out-of-memory killer or a pre-empting
+scheduler's last resort would) at the K-th time it passes that boundary: the tests prove that a
+kill at each of them leaves a run that resumes as if nothing had happened.
 """
 
 from __future__ import annotations
 
+import errno
 import os
+import shutil
+import signal
 import tempfile
+from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 from typing import IO
 
-__all__ = ["fsync_dir", "probe_writable", "replace_file", "write_text"]
+__all__ = [
+    "CRASH_AT",
+    "crash_point",
+    "describe_os_error",
+    "fsync_dir",
+    "probe_writable",
+    "replace_file",
+    "write_bytes",
+    "write_text",
+]
+
+#: The environment variable that arms :func:`crash_point` (for the tests).
+CRASH_AT = "TORCHRL_CDPP_CRASH_AT"
+_passed: Counter = Counter()
+
+
+def crash_point(name: str) -> None:
+    """A write boundary: the process is killed here when ``TORCHRL_CDPP_CRASH_AT`` names it."""
+    armed = os.environ.get(CRASH_AT)
+    if not armed:
+        return
+    target, sep, count = armed.rpartition(":")
+    if not (sep and count.isdigit()):  # NAME alone (names hold colons): its first pass
+        target, count = armed, "1"
+    if target != name:
+        return
+    _passed[name] += 1
+    if _passed[name] == int(count):
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
+def describe_os_error(err: BaseException, path: str | os.PathLike | None = None) -> str:
+    """A failed write's cause in words: a full disk, a read-only folder, or the error's first line.
+
+    torch's checkpoint writer reports a full disk as ``[enforce fail at inline_container.cc]``
+    without the errno: the free space where ``path`` is decides then.
+
+    Example:
+        >>> describe_os_error(OSError(errno.ENOSPC, "No space left on device"))
+        'the disk is full (OSError: No space left on device)'
+    """
+    code = getattr(err, "errno", None)
+    first = (str(getattr(err, "strerror", None) or err).strip().splitlines() or [""])[0]
+    what = f"{type(err).__name__}: {first}"
+    if code in (errno.ENOSPC, errno.EDQUOT):
+        return f"the disk is full ({what})"
+    if code == errno.EROFS:
+        return f"the file system is read-only ({what})"
+    if code in (errno.EACCES, errno.EPERM):
+        return f"permission denied ({what})"
+    if path is not None and not isinstance(err, OSError):
+        try:
+            free = shutil.disk_usage(probe_writable_parent(path)).free
+        except OSError:
+            free = None
+        if free is not None and free < 64 * 2**20:
+            return f"the disk is probably full ({free} bytes free; {what})"
+    return what
+
+
+def probe_writable_parent(path: str | os.PathLike) -> Path:
+    """The nearest existing folder of ``path``."""
+    folder = Path(path)
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    return folder
 
 
 def probe_writable(path: str | os.PathLike) -> Path:
@@ -24,9 +98,7 @@ def probe_writable(path: str | os.PathLike) -> Path:
     Raises:
         OSError: the file could not be created there (or the nearest existing entry is a file).
     """
-    folder = Path(path)
-    while not folder.exists() and folder != folder.parent:
-        folder = folder.parent
+    folder = probe_writable_parent(path)
     with tempfile.NamedTemporaryFile(dir=folder, prefix=".write-probe-"):
         pass
     return folder
@@ -50,7 +122,9 @@ def replace_file(path: str | os.PathLike, write: Callable[[IO[bytes]], None]) ->
             write(f)
             f.flush()
             os.fsync(f.fileno())
+        crash_point(f"before-rename:{path.name}")
         os.replace(tmp, path)
+        crash_point(f"after-rename:{path.name}")
     finally:
         if tmp.exists():
             tmp.unlink()
@@ -60,4 +134,9 @@ def replace_file(path: str | os.PathLike, write: Callable[[IO[bytes]], None]) ->
 
 def write_text(path: str | os.PathLike, text: str) -> Path:
     """``path`` replaced atomically by ``text`` (UTF-8)."""
-    return replace_file(path, lambda f: f.write(text.encode()))
+    return write_bytes(path, text.encode())
+
+
+def write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """``path`` replaced atomically by ``data``."""
+    return replace_file(path, lambda f: f.write(data))

@@ -1,6 +1,7 @@
 """The replay buffer on disk: tensors and JSON only, so that loading a dump runs no code.
 
-A dump is a folder with two files:
+``checkpoint.buffer_dir`` holds one dump per checkpoint generation, ``frames-<N>/`` for the
+checkpoint at frame N, each a folder of two files:
 
 - ``tensors.pt``: the storage's filled rows, a flat ``{"0": tensor, "1": tensor, ...}`` dict
   written with ``torch.save`` and read with ``torch.load(weights_only=True, mmap=True)``: a dump
@@ -9,9 +10,15 @@ A dump is a folder with two files:
   the storage's capacity and length, the writer's cursor and write count, and the TensorDict
   key of each tensor.
 
+A save writes the new generation beside the old one (:func:`save_buffer`); the checkpoint that
+names it (``checkpoints/last.pt``, renamed into place after it) is the commit, and only then is
+the old generation removed (:func:`prune_dumps`). A kill at any moment leaves the generation of
+``last.pt`` complete. Everything is written inside ``buffer_dir``, never beside it, so the
+folder may be a symbolic link.
+
 TorchRL's own ``dumps`` / ``loads`` are not used: they pickle part of the state
-(``prefetch.pkl``), and ``pickle.load`` of a planted file would execute it. A folder in that
-older format is refused by name, never read; the resume then goes on without it after deleting
+(``prefetch.pkl``), and ``pickle.load`` of a planted file would execute it. A folder holding a
+``.pkl`` file is refused by name, never read; the resume then goes on without it after deleting
 it, or with ``checkpoint.save_buffer=false`` (the replay buffer is refilled by the current
 policy).
 """
@@ -19,6 +26,7 @@ policy).
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from pathlib import Path
 from typing import Any
@@ -27,16 +35,24 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import TensorDictReplayBuffer
 
-from torchrl_cdpp.app.atomic import fsync_dir, probe_writable, replace_file, write_text
+from torchrl_cdpp.app.atomic import (
+    crash_point,
+    describe_os_error,
+    fsync_dir,
+    probe_writable,
+    replace_file,
+    write_text,
+)
 from torchrl_cdpp.app.checkpoint import CheckpointError, load_tensors
-from torchrl_cdpp.app.settings import first_line
 
 __all__ = [
     "DUMP_VERSION",
     "buffer_dir",
     "check_dump",
     "check_writable",
+    "dump_folder",
     "load_buffer",
+    "prune_dumps",
     "save_buffer",
 ]
 
@@ -45,8 +61,7 @@ DUMP_VERSION = 2
 _VERSIONS = (1, 2)
 _META = "buffer.json"
 _TENSORS = "tensors.pt"
-# What TorchRL's storage checkpointer writes at a dump's top level (never read here).
-_TORCHRL_MARKERS = ("buffer_metadata.json", "prefetch.pkl", "storage", "writer", "sampler")
+_GENERATION = "frames-"
 _REFILL = (
     "delete that folder, or resume with checkpoint.save_buffer=false, to resume without it "
     "(the replay buffer is then refilled by the current policy)"
@@ -58,34 +73,39 @@ def buffer_dir(cfg: Any, run_dir: Path) -> Path:
     return Path(cfg.checkpoint.buffer_dir or Path(run_dir) / "checkpoints" / "buffer").expanduser()
 
 
-def check_writable(directory: Path, key: str) -> None:
-    """Refuses a dump folder that would displace something that is not a dump, or cannot be made.
+def dump_folder(directory: Path, frames: int) -> Path:
+    """The dump of the checkpoint at ``frames`` in ``directory`` (``checkpoint.buffer_dir``)."""
+    return Path(directory) / f"{_GENERATION}{int(frames)}"
 
-    The dump is written as ``<directory>.tmp`` and the previous one moved to ``<directory>.old``
-    (:func:`save_buffer`): those too must be new, empty or a dump's.
+
+def _is_ours(entry: Path) -> bool:
+    """A generation folder, or one a save cut short left (``frames-<N>.tmp-<pid>``)."""
+    name = entry.name
+    return entry.is_dir() and not entry.is_symlink() and name.startswith(_GENERATION)
+
+
+def check_writable(directory: Path, key: str) -> None:
+    """Refuses a dump folder that holds something other than dumps, or where none can be made.
 
     Raises:
-        CheckpointError: ``directory`` is an existing file, or a folder holding other files; a
-            file cannot be created beside it; its ``.tmp`` or ``.old`` is not a dump's.
+        CheckpointError: ``directory`` is an existing file, or a folder holding other entries
+            than dump generations; no file can be created there.
     """
     if directory.exists() and not directory.is_dir():
         raise CheckpointError(
             f"{key}={str(directory)!r} is invalid: it is an existing file; the buffer dump needs "
-            "a folder of its own (a new path, or a previous dump)"
+            "a folder of its own (a new path, or a previous dump's)"
         )
-    if directory.is_dir() and not _is_dump(directory) and any(directory.iterdir()):
-        raise CheckpointError(
-            f"{key}={str(directory)!r} is invalid: it is a folder that holds files other than a "
-            "buffer dump, which saving would replace; pick an empty or new folder"
-        )
-    for side in _sides(directory):
-        if side.exists() and not _is_leftover(side):
+    if directory.is_dir():
+        others = sorted(p.name for p in directory.iterdir() if not _is_ours(p))
+        if others:
             raise CheckpointError(
-                f"{key}={str(directory)!r} is invalid: saving uses {str(side)!r}, which exists "
-                "and is not a buffer dump; move it away or pick another checkpoint.buffer_dir"
+                f"{key}={str(directory)!r} is invalid: it is a folder that holds entries other "
+                f"than buffer dumps ({', '.join(others[:3])}), which saving would mix with its "
+                "own; pick an empty or new folder"
             )
     try:
-        probe_writable(directory.parent)  # the dump is made beside the folder, then renamed
+        probe_writable(directory)
     except OSError as err:
         raise CheckpointError(
             f"{key}={str(directory)!r} is invalid: a file cannot be created there "
@@ -93,39 +113,18 @@ def check_writable(directory: Path, key: str) -> None:
         ) from None
 
 
-def _sides(directory: Path) -> tuple[Path, Path]:
-    """The new dump while it is written, and the previous one while it is swapped out."""
-    return (
-        directory.with_name(directory.name + ".tmp"),
-        directory.with_name(directory.name + ".old"),
-    )
+def save_buffer(buffer: TensorDictReplayBuffer, directory: Path, frames: int) -> Path:
+    """Writes the dump of ``buffer`` for the checkpoint at ``frames``; returns its folder.
 
-
-def _is_leftover(path: Path) -> bool:
-    """A ``.tmp`` or ``.old`` folder that a save of ours left: a dump, part of one, or empty."""
-    if not path.is_dir():
-        return False
-    if _is_dump(path):
-        return True
-    # A save cut short holds the tensors, or replace_file's temporary of either file.
-    ours = (_META, _TENSORS)
-    return all(
-        p.is_file() and (p.name in ours or any(p.name.startswith(f".{n}.tmp-") for n in ours))
-        for p in path.iterdir()
-    )
-
-
-def _is_dump(directory: Path) -> bool:
-    return any((directory / name).exists() for name in (_META, *_TORCHRL_MARKERS))
-
-
-def save_buffer(buffer: TensorDictReplayBuffer, directory: Path, frames: int) -> None:
-    """Writes the dump of ``buffer`` for the checkpoint at ``frames``, replacing the old one whole.
-
-    The new dump is written beside the old one and swapped in by renames, so a crash leaves the
-    old dump or the new one.
+    The dump is written as ``frames-<N>.tmp-<pid>`` and renamed to ``frames-<N>`` once whole,
+    beside the previous generation, which stays until the checkpoint naming the new one is in
+    place (:func:`prune_dumps`). A generation of the same frame already saved is kept: the
+    buffer changes only when frames are collected.
     """
     check_writable(directory, "checkpoint.buffer_dir")
+    folder = dump_folder(directory, frames)
+    if (folder / _META).is_file():
+        return folder
     storage = buffer.storage
     data = storage._storage  # the TensorDict TorchRL allocates on the first write
     keys = [] if data is None else list(data.keys(include_nested=True, leaves_only=True))
@@ -147,52 +146,68 @@ def save_buffer(buffer: TensorDictReplayBuffer, directory: Path, frames: int) ->
         "write_count": int(writer["_write_count"]),
         "keys": [[key] if isinstance(key, str) else list(key) for key in keys],
     }
-    tmp, old = _sides(directory)
+    tmp = folder.with_name(f"{folder.name}.tmp-{os.getpid()}")
     try:
-        for side in (tmp, old):  # leftovers of a save cut short (check_writable: they are ours)
-            if side.exists():
-                shutil.rmtree(side)
+        shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir(parents=True)
         # Copies: torch.save of a slice would write the whole storage underneath it.
         rows = {k: v.to("cpu", copy=True) for k, v in tensors.items()}
         replace_file(tmp / _TENSORS, lambda f: torch.save(rows, f))
+        crash_point("dump-tensors-written")
         write_text(tmp / _META, json.dumps(meta))
-        if directory.exists():
-            directory.rename(old)
-        tmp.rename(directory)
-        fsync_dir(directory.parent)
+        crash_point("dump-written")
+        tmp.rename(folder)
+        fsync_dir(directory)
     except (OSError, RuntimeError) as err:
         shutil.rmtree(tmp, ignore_errors=True)
         raise CheckpointError(
-            f"buffer dump {str(directory)!r} could not be written: {type(err).__name__}: "
-            f"{first_line(err)}"
+            f"buffer dump {str(folder)!r} could not be written: {describe_os_error(err)}"
         ) from err
-    shutil.rmtree(old, ignore_errors=True)
+    return folder
+
+
+def prune_dumps(directory: Path, keep: int) -> None:
+    """Removes every dump generation in ``directory`` but frame ``keep``'s (and leftovers).
+
+    Called once the checkpoint of frame ``keep`` is in place, and by a resume once its checks
+    passed: a generation a save cut short, or one no checkpoint names any more, goes.
+    """
+    if not directory.is_dir():
+        return
+    kept = dump_folder(directory, keep).name
+    for entry in directory.iterdir():
+        if _is_ours(entry) and entry.name != kept:
+            shutil.rmtree(entry, ignore_errors=True)
 
 
 def check_dump(directory: Path, frames: int) -> str | None:
-    """Why the dump in ``directory`` cannot restore the checkpoint at ``frames`` (None: it can).
+    """Why ``directory`` holds no dump that restores the checkpoint at ``frames`` (None: it does).
 
-    A missing dump, or one of another frame, is a reason to refill (the returned note).
+    A missing generation is a reason to refill (the returned note).
 
     Raises:
-        CheckpointError: the folder holds TorchRL's pickling format, or a ``.pkl`` file, or its
-            ``buffer.json`` is unreadable or inconsistent.
+        CheckpointError: the folder holds a ``.pkl`` file (TorchRL's pickling format), or the
+            generation's ``buffer.json`` is unreadable or of another frame.
     """
     if not directory.exists():
         return f"no buffer dump in {directory}"
     if not directory.is_dir():
         raise CheckpointError(f"buffer dump {str(directory)!r} is a file, not a dump folder")
     pickles = sorted(str(p.relative_to(directory)) for p in directory.rglob("*.pkl"))
-    if pickles or not (directory / _META).is_file():
-        found = f"it holds {', '.join(pickles)}" if pickles else f"it has no {_META}"
+    if pickles:
         raise CheckpointError(
-            f"buffer dump {str(directory)!r} was refused: {found} (TorchRL's pickling format, "
-            f"or not a dump), and loading it could execute code; {_REFILL}"
+            f"buffer dump {str(directory)!r} was refused: it holds {', '.join(pickles)} "
+            f"(TorchRL's pickling format), and loading it could execute code; {_REFILL}"
         )
-    meta = _read_meta(directory)
+    folder = dump_folder(directory, frames)
+    if not (folder / _META).is_file():
+        return f"{directory} holds no buffer dump of frame {frames}"
+    meta = _read_meta(folder)
     if meta["frames"] != frames:
-        return f"the dump in {directory} is of frame {meta['frames']}, not {frames}"
+        raise CheckpointError(
+            f"buffer dump {str(folder / _META)!r} is invalid: it says frames={meta['frames']}, "
+            f"its folder {frames}; {_REFILL}"
+        )
     return None
 
 

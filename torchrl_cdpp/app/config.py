@@ -50,6 +50,7 @@ from torchrl_cdpp.app.algorithms import (
 )
 from torchrl_cdpp.app.devices import COMPILE_BACKENDS
 from torchrl_cdpp.app.envs import check_env_name
+from torchrl_cdpp.app.schedule import updates_in_run
 from torchrl_cdpp.app.settings import (
     MISSING,
     ConfigError,
@@ -506,47 +507,6 @@ def _cudagraphs_need_cuda(cfg: Any) -> None:
                 cfg.cudagraphs,
                 "needs a CUDA device, and device='auto' resolves to the CPU on this machine",
             )
-
-
-def learns_from_batch(frames: int, learning_starts: int, buffered: int, batch_size: int) -> bool:
-    """Whether a stored batch is learned from: ``frames`` past ``learning_starts``, a batch buffered.
-
-    The condition of :func:`torchrl_cdpp.app.steps.update`, checked once the batch that brought
-    the frame counter to ``frames`` (and the buffer to ``buffered`` transitions) is stored.
-    """
-    return frames > learning_starts and buffered >= batch_size
-
-
-def updates_in_run(cfg: Any, *, at_least: int = 1) -> int:
-    """The gradient updates a fresh run of ``cfg`` makes, counted up to ``at_least``.
-
-    Mirrors the loop: batches of ``collector.frames_per_batch`` until ``collector.total_frames``
-    (the collector rounds the total up to whole batches), each stored before
-    :func:`learns_from_batch` decides, and ``optim.utd_ratio`` updates owed per frame of a
-    learned-from batch, the fraction carried to the next one. The count stops at ``at_least``.
-    """
-    collector, optim = cfg.collector, cfg.optim
-    per_batch, batch_size = collector.frames_per_batch, optim.batch_size
-    if batch_size > cfg.replay_buffer.size:  # the buffer never holds a batch
-        return 0
-    batches = -(-collector.total_frames // per_batch)
-    # Frames and buffer only grow, so the batches learned from are the last ones, from the
-    # first past both thresholds of learns_from_batch.
-    first = max(collector.init_random_frames // per_batch + 1, -(-batch_size // per_batch))
-    owed_per_batch = optim.utd_ratio * per_batch
-    count = batches - first + 1
-    if count <= 0:
-        return 0
-    if count > 1_000_000:  # the float sum's rounding is then far below one update
-        return min(int(owed_per_batch * count), at_least)
-    # The float sum the loop accumulates: 10 batches owing 0.1 each make 0.9999999999999999.
-    pending, updates = 0.0, 0
-    for _ in range(count):
-        pending += owed_per_batch
-        updates, pending = updates + int(pending), pending % 1
-        if updates >= at_least:
-            break
-    return updates
 
 
 def _learning_has_frames(cfg: Any) -> None:

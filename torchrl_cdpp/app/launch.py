@@ -5,13 +5,13 @@ Kept apart from the Hydra entry point so that tests and other scripts can launch
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
 from torchrl_cdpp.app.algorithms import resolve_defaults
-from torchrl_cdpp.app.atomic import write_text
 from torchrl_cdpp.app.budget import check_task_and_budget
 from torchrl_cdpp.app.bufferdump import buffer_dir, check_writable
 from torchrl_cdpp.app.checkpoint import CheckpointError
@@ -24,8 +24,16 @@ from torchrl_cdpp.app.config import (
 )
 from torchrl_cdpp.app.devices import resolve_device, resolve_mc_dtype
 from torchrl_cdpp.app.faults import NonFiniteError
+from torchrl_cdpp.app.lock import lock_run_dir
+from torchrl_cdpp.app.metrics import MetricsError
 from torchrl_cdpp.app.render import configure_gl_backend
-from torchrl_cdpp.app.rundir import check_run_path
+from torchrl_cdpp.app.rundir import (
+    RESUMABLE_KEYS,
+    check_fresh_run_dir,
+    check_logger_dir,
+    check_run_path,
+    is_resumable,
+)
 from torchrl_cdpp.app.settings import first_line
 from torchrl_cdpp.app.trainer import train
 
@@ -37,18 +45,6 @@ __all__ = [
     "prepare_run",
 ]
 
-#: Keys that may differ from the original run's when resuming (prefixes).
-RESUMABLE_KEYS = (
-    "resume",
-    "collector.total_frames",
-    "logger.",
-    "checkpoint.",
-    "device",
-    "compile",
-    "compile_backend",
-    "cudagraphs",
-)
-
 
 def _override_keys(overrides: list[str]) -> list[str]:
     return [o.split("=", 1)[0].lstrip("+~") for o in overrides]
@@ -56,15 +52,22 @@ def _override_keys(overrides: list[str]) -> list[str]:
 
 def prepare_run(
     cfg: DictConfig, output_dir: str | Path, overrides: list[str]
-) -> tuple[DictConfig, Path]:
-    """Validates ``cfg`` and picks the run directory; for ``resume``, merges onto the run's config.
+) -> tuple[DictConfig, Path, int]:
+    """Validates ``cfg``, picks the run directory and locks it; for ``resume``, merges onto its config.
 
     Resuming takes the run's saved ``config.yaml``; only :data:`RESUMABLE_KEYS` may be
     overridden on the command line with a different value (anything else would silently change
     the experiment, e.g. a different task or network shape), and those overrides are applied.
+    The run directory's lock (:func:`~torchrl_cdpp.app.lock.lock_run_dir`) is taken before
+    anything is written there, and a fresh run is refused in a folder that holds a run. Nothing
+    is written: the run's files are written once it is built (``steps.restore``).
+
+    Returns:
+        the config, the run directory and the lock's file descriptor (held until it is closed).
 
     Raises:
         ConfigError: a value is invalid or an override is incompatible with the resumed run.
+        CheckpointError: the directory is another process's, or a fresh run's holds a run.
     """
     if cfg.resume:
         run_dir = Path(cfg.resume).expanduser().resolve()
@@ -75,14 +78,30 @@ def prepare_run(
                 "checkpoints/last.pt"
             )
         check_run_path(run_dir, "resume")
-        saved = _load_saved_config(saved_path)
+        lock = lock_run_dir(run_dir, "resume")
+    else:
+        run_dir = Path(output_dir)
+        check_run_path(run_dir, "hydra.run.dir")
+        run_dir.mkdir(parents=True, exist_ok=True)
+        lock = lock_run_dir(run_dir, "hydra.run.dir")
+    try:
+        return _checked(cfg, run_dir, overrides), run_dir, lock
+    except BaseException:
+        os.close(lock)  # a refused run leaves its directory to the next process at once
+        raise
+
+
+def _checked(cfg: DictConfig, run_dir: Path, overrides: list[str]) -> DictConfig:
+    """``prepare_run``'s checks once the directory is locked; the config the run uses."""
+    if cfg.resume:
+        saved = _load_saved_config(run_dir / "config.yaml")
         _resolve_auto_mc_dtype(cfg)  # the saved config records what ``auto`` picked
         for key in _override_keys(overrides):
-            same = OmegaConf.select(cfg, key) == OmegaConf.select(saved, key)
-            if not key.startswith(RESUMABLE_KEYS) and not same:
+            given, had = OmegaConf.select(cfg, key), OmegaConf.select(saved, key)
+            if not is_resumable(key) and given != had:
                 raise ConfigError(
-                    f"{key}={OmegaConf.select(cfg, key)!r} is invalid when resuming: the run has "
-                    f"{key}={OmegaConf.select(saved, key)!r}; only {', '.join(RESUMABLE_KEYS)} may change"
+                    f"{key}={_shown(given)} is invalid when resuming: the run has "
+                    f"{key}={_shown(had)}; only {', '.join(RESUMABLE_KEYS)} may change"
                 )
         merged = OmegaConf.merge(saved, {})
         OmegaConf.set_struct(merged, False)
@@ -91,7 +110,7 @@ def prepare_run(
         merged.resume = str(run_dir)
         cfg = merged
     else:
-        run_dir = Path(output_dir)
+        check_fresh_run_dir(run_dir)
     try:
         validate_config(cfg)
     except ConfigError as err:
@@ -105,12 +124,8 @@ def prepare_run(
     _resolve_auto_mc_dtype(cfg)
     if cfg.checkpoint.save_buffer:
         check_writable(buffer_dir(cfg, run_dir), "checkpoint.buffer_dir")
-    if not cfg.resume:
-        check_run_path(run_dir, "hydra.run.dir")
-        run_dir.mkdir(parents=True, exist_ok=True)
-        write_text(run_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
-    # A resume writes config.yaml only once the checkpoint has passed its checks (steps.restore).
-    return cfg, run_dir
+    check_logger_dir(cfg, run_dir)
+    return cfg
 
 
 def _load_saved_config(path: Path) -> DictConfig:
@@ -140,6 +155,13 @@ def _load_saved_config(path: Path) -> DictConfig:
     except OmegaConfBaseException as err:
         raise ConfigError(f"resume: {str(path)!r} is invalid: {first_line(err)}") from err
     return saved
+
+
+def _shown(value) -> str:
+    """A value for a message: a config group by its name, not the whole mapping."""
+    if OmegaConf.is_dict(value):
+        return repr(value.get("name", "<a group>"))
+    return repr(OmegaConf.to_container(value) if OmegaConf.is_config(value) else value)
 
 
 def _one_line(err: BaseException) -> str:
@@ -183,7 +205,7 @@ def main(cfg: DictConfig) -> dict:
         check_override_values(cfg, overrides)
         if not cfg.resume:  # a resumed run's algorithm is the saved config's
             check_algo_choice(cfg, hydra_cfg.runtime.choices.get("algo"))
-        cfg, run_dir = prepare_run(cfg, hydra_cfg.runtime.output_dir, overrides)
+        cfg, run_dir, lock = prepare_run(cfg, hydra_cfg.runtime.output_dir, overrides)
     except (ValueError, CheckpointError) as err:  # ConfigError included; nothing was built
         print(f"error: {_one_line(err)}", file=sys.stderr)
         sys.exit(2)
@@ -192,12 +214,14 @@ def main(cfg: DictConfig) -> dict:
         # train() turns the core's and the environments' ValueErrors of its build phase into
         # ConfigError; a ValueError from the training itself keeps its traceback.
         summary = train(cfg, run_dir, OmegaConf.to_container(cfg, resolve=True))
-    except (ConfigError, CheckpointError) as err:
+    except (ConfigError, CheckpointError, MetricsError) as err:
         print(f"error: {_one_line(err)}", file=sys.stderr)
         sys.exit(2)
     except NonFiniteError as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(3)
+    finally:
+        os.close(lock)
     print(
         f"{summary['status']}: {summary['frames']} frames in {summary['wall_time_s']:.0f} s, "
         f"last eval/return {summary['last_eval_return']:.1f}; outputs in {run_dir}",

@@ -7,6 +7,7 @@ TorchRL's loggers: ``wandb`` or ``tensorboard`` (``csv`` adds nothing, ``none`` 
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import math
@@ -15,9 +16,9 @@ import warnings
 from collections.abc import Mapping
 from pathlib import Path
 
-from torchrl_cdpp.app.atomic import write_text
+from torchrl_cdpp.app.atomic import write_bytes
 
-__all__ = ["MetricsWriter", "make_torchrl_logger"]
+__all__ = ["MetricsError", "MetricsWriter", "make_torchrl_logger"]
 
 HEADER = ("step", "key", "value")
 
@@ -42,20 +43,44 @@ class MetricsWriter:
         self.path = Path(path)
         self.logger = logger
         new = not self.path.exists() or self.path.stat().st_size == 0
-        self._file = open(self.path, "a", newline="")  # noqa: SIM115 - closed in close()
-        self._csv = csv.writer(self._file)
+        self._file = open(self.path, "ab")  # noqa: SIM115 - closed in close()
         if new:
-            self._csv.writerow(HEADER)
-            self._file.flush()
+            self._append([HEADER])
 
     def log(self, scalars: Mapping[str, float], step: int) -> None:
-        """Writes one row per scalar (converted to float) and flushes the file."""
+        """Appends one row per scalar (converted to float), in one write, and flushes the file."""
+        rows = []
         for key, value in scalars.items():
             value = float(value)
-            self._csv.writerow((int(step), key, repr(value) if math.isfinite(value) else value))
-            if self.logger is not None:
-                self.logger.log_scalar(key, value, step=int(step))
-        self._file.flush()
+            rows.append((int(step), key, repr(value) if math.isfinite(value) else value))
+        self._append(rows)
+        if self.logger is not None:
+            for key, value in scalars.items():
+                self.logger.log_scalar(key, float(value), step=int(step))
+
+    def _append(self, rows) -> None:
+        """The rows as one write; a write that fails (a full disk) is cut back whole.
+
+        So the file never ends in a torn row: either every row of the call is in it or none
+        is, and the error says why in one line.
+        """
+        text = io.StringIO(newline="")
+        csv.writer(text).writerows(rows)
+        data = text.getvalue().encode()
+        start = self._file.tell()
+        try:
+            self._file.write(data)
+            self._file.flush()
+        except OSError as err:
+            self._file = _reopen_cut(self.path, start)
+            raise MetricsError(
+                f"metrics file {str(self.path)!r} could not be appended to "
+                f"({type(err).__name__}: {err.strerror or err}); it keeps every row before"
+            ) from err
+
+    def position(self) -> int:
+        """The file's length in bytes, every row so far written (a checkpoint records it)."""
+        return self._file.tell()
 
     def close(self) -> None:
         if not self._file.closed:
@@ -70,24 +95,27 @@ class MetricsWriter:
         self.close()
 
     @staticmethod
-    def truncate(path: str | os.PathLike, max_step: int) -> int:
-        """Drops the rows logged after ``max_step`` (when a run resumes from a checkpoint).
+    def cut(path: str | os.PathLike, size: int) -> None:
+        """Cuts the file back to its first ``size`` bytes: the rows a checkpoint had (resume).
 
-        Rewrites the file atomically; returns the number of rows dropped.
+        What a run logged after its checkpoint goes, a row torn by a kill included. Rewrites the
+        file atomically.
         """
         path = Path(path)
-        if not path.exists():
-            return 0
-        with open(path, newline="") as f:
-            rows = list(csv.reader(f))
-        body = [row for row in rows[1:] if row and int(row[0]) <= max_step]
-        dropped = len(rows) - 1 - len(body)
-        text = io.StringIO(newline="")
-        writer = csv.writer(text)
-        writer.writerow(HEADER)
-        writer.writerows(body)
-        write_text(path, text.getvalue())
-        return dropped
+        with open(path, "rb") as f:
+            head = f.read(size)
+        write_bytes(path, head)
+
+
+class MetricsError(OSError):
+    """``metrics.csv`` could not be written; the message names the file and the cause."""
+
+
+def _reopen_cut(path: Path, size: int):
+    """``path`` cut back to ``size`` bytes and reopened for appending (after a failed write)."""
+    with contextlib.suppress(OSError):
+        os.truncate(path, size)
+    return open(path, "ab")  # noqa: SIM115 - the writer's file from now on
 
 
 def make_torchrl_logger(cfg, run_dir: Path, config: dict, run_id: str | None = None):

@@ -1,17 +1,19 @@
-"""The checks of a run directory before it is resumed or evaluated, and the resume's writes.
+"""The checks of a run directory before it is started, resumed or evaluated, and its writes.
 
 A resume reads four things: ``config.yaml``, ``checkpoints/last.pt``, the replay-buffer dump
 and ``metrics.csv``. Each is checked before anything is built or written, and each problem is
 one :class:`~torchrl_cdpp.app.checkpoint.CheckpointError` naming the file and the entry. The
-two writes of a resume (the trimmed ``metrics.csv``, the updated ``config.yaml``) come after
-every check has passed (:func:`commit_resume`), each atomically: a refused resume leaves the
-run directory as it was.
+writes of a start (:func:`commit_start`: ``config.yaml``, the metrics cut back to the
+checkpoint's rows, the leftovers of a killed process removed) come after every check has
+passed and after the run's loggers are open, each atomically: a refused or failed start leaves
+the run directory as it was. ``status.json`` (:func:`write_status`) says how the run stands.
 """
 
 from __future__ import annotations
 
 import csv
 import io
+import json
 import math
 from pathlib import Path
 from typing import Any
@@ -24,17 +26,54 @@ from torchrl_cdpp.app.config import MAX_FRAMES
 from torchrl_cdpp.app.metrics import HEADER, MetricsWriter
 
 __all__ = [
+    "RESUMABLE_KEYS",
+    "RUN_FILES",
     "check_agent_state",
     "check_checkpoint",
     "check_counters",
+    "check_fresh_run_dir",
+    "check_logger_dir",
     "check_metrics",
     "check_run_path",
     "check_saved_config",
-    "commit_resume",
+    "commit_start",
+    "is_resumable",
+    "metrics_size",
+    "write_status",
 ]
 
-#: The keys of a run's config that a checkpoint's networks are built from.
-_IDENTITY = ("algo.name", "env.name", "network.hidden_sizes")
+#: The keys a resume may change (a key, or a prefix ending in "."): how long the run goes on,
+#: where and how it logs, evaluates and checkpoints, and where and how it computes. Every other
+#: key shapes the training and stays the checkpoint's.
+RESUMABLE_KEYS = (
+    "resume",
+    "collector.total_frames",
+    "logger.",
+    "checkpoint.",
+    "device",
+    "compile",
+    "compile_backend",
+    "cudagraphs",
+)
+
+#: What makes a folder a run's: a fresh run never starts in a folder that has one of them.
+RUN_FILES = ("config.yaml", "metrics.csv", "checkpoints/last.pt", "status.json")
+
+
+def is_resumable(key: str) -> bool:
+    """Whether a resume may change ``key`` (:data:`RESUMABLE_KEYS`).
+
+    A group whose keys may all change may change whole (``logger=tensorboard``).
+
+    Example:
+        >>> is_resumable("logger.eval_iter"), is_resumable("logger"), is_resumable("seed")
+        (True, True, False)
+    """
+    return any(
+        key in (k, k.removesuffix(".")) or (k.endswith(".") and key.startswith(k))
+        for k in RESUMABLE_KEYS
+    )
+
 
 #: Entries of a checkpoint (``steps.save``) and the types each must have.
 _ENTRIES = {"version": int, "frames": int, "agent": dict, "rng": dict, "config": dict}
@@ -44,6 +83,7 @@ _OPTIONAL = {
     "inert_check_done": bool,
     "wandb_id": (str, type(None)),
     "pending_updates": (int, float),
+    "metrics_bytes": int,
 }
 #: Entries of the agent's state that older checkpoints lack (``Agent.load_state_dict``).
 _AGENT_OPTIONAL = ("num_updates", "policy_temperatures")
@@ -87,6 +127,8 @@ def check_checkpoint(state: Any, path: Path, version: int) -> dict:
         raise refuse(f"version={state['version']} is not one this code reads (1 to {version})")
     if state["frames"] < 0:
         raise refuse(f"frames={state['frames']} is negative")
+    if state.get("metrics_bytes", 0) < 0:
+        raise refuse(f"metrics_bytes={state['metrics_bytes']} is negative")
     pending = state.get("pending_updates", 0)
     if not (math.isfinite(pending) and pending >= 0):
         raise refuse(f"pending_updates={pending!r} must be a finite number >= 0")
@@ -146,7 +188,9 @@ def _first_non_finite(value: Any, name: str) -> str | None:
     return None
 
 
-def check_agent_state(expected: dict, saved: dict, path: Path, hint: str) -> None:
+def check_agent_state(
+    expected: dict, saved: dict, path: Path, hint: str, built_from: str = "the run's config.yaml"
+) -> None:
     """Checks a checkpoint's ``agent`` entry against a freshly built agent's ``state_dict()``.
 
     The same entries, types and tensor shapes (optimiser moments: those of their parameters),
@@ -154,6 +198,7 @@ def check_agent_state(expected: dict, saved: dict, path: Path, hint: str) -> Non
 
     Args:
         hint: the config keys that decide the shapes, for the message.
+        built_from: what the fresh agent was built from, for the message.
 
     Raises:
         CheckpointError: naming ``path`` and the first entry that differs.
@@ -161,7 +206,8 @@ def check_agent_state(expected: dict, saved: dict, path: Path, hint: str) -> Non
 
     def refuse(what: str) -> CheckpointError:
         return CheckpointError(
-            f"checkpoint {str(path)!r} does not match the run's config.yaml: {what} ({hint})"
+            f"checkpoint {str(path)!r} does not match the agent {built_from} builds: {what} "
+            f"({hint})"
         )
 
     for key in expected:
@@ -289,8 +335,26 @@ def check_counters(state: dict, cfg: Any, path: Path) -> None:
         )
 
 
-def check_saved_config(saved: dict, cfg: Any, path: Path) -> None:
-    """The checkpoint's own config (``saved``) names the algorithm, task and network of ``cfg``.
+def _leaves(tree: Any, prefix: str = "") -> dict[str, Any]:
+    """``{"a.b": value}`` for every leaf of nested dicts (lists are leaves)."""
+    if not isinstance(tree, dict):
+        return {prefix: tree}
+    out = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            out.update(_leaves(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def check_saved_config(saved: dict, cfg: Any, path: Path, source: str = "config.yaml") -> None:
+    """Every key that shapes training has the value the checkpoint trained with.
+
+    ``saved``: the checkpoint's own copy of its config; ``cfg``: the config about to be used
+    (``config.yaml`` with the command line's resumable overrides). Only
+    :data:`RESUMABLE_KEYS` may differ. A key the checkpoint does not have (it predates the
+    key) is not compared.
 
     Raises:
         CheckpointError: naming the first key that differs (``config.yaml`` edited, or a
@@ -298,18 +362,16 @@ def check_saved_config(saved: dict, cfg: Any, path: Path) -> None:
     """
     from omegaconf import OmegaConf
 
-    for key in _IDENTITY:
-        node: Any = saved
-        for part in key.split("."):
-            node = node.get(part) if isinstance(node, dict) else None
-        if node is None:  # an older checkpoint without the key: the shape check decides
+    current = cfg if isinstance(cfg, dict) else OmegaConf.to_container(cfg, resolve=True)
+    now = _leaves(current)
+    for key, value in _leaves(saved).items():
+        if key.endswith(".") or is_resumable(key) or key not in now:
             continue
-        current = OmegaConf.select(cfg, key)
-        current = OmegaConf.to_container(current) if OmegaConf.is_config(current) else current
-        if current != node:
+        if now[key] != value:
             raise CheckpointError(
-                f"checkpoint {str(path)!r} does not match the run's config.yaml: it was trained "
-                f"with {key}={node!r}, config.yaml has {key}={current!r}"
+                f"checkpoint {str(path)!r} was trained with {key}={value!r}, but {source} has "
+                f"{key}={now[key]!r}: a run goes on with the settings it trained with (only "
+                f"{', '.join(RESUMABLE_KEYS)} may change); put {key} back, or start a new run"
             )
 
 
@@ -349,10 +411,96 @@ def check_metrics(path: Path) -> list[list[str]]:
     return rows
 
 
-def commit_resume(run_dir: Path, config_yaml: str, frames: int) -> None:
-    """The resume's writes, once every check passed: metrics after ``frames`` dropped, config saved."""
-    MetricsWriter.truncate(run_dir / "metrics.csv", frames)
+def metrics_size(path: Path, checkpoint: dict) -> int:
+    """The length of ``metrics.csv`` when the checkpoint was written: what a resume keeps.
+
+    The checkpoint records it (``metrics_bytes``). One that predates the entry keeps the
+    header and the rows up to the first logged after its frame.
+
+    Raises:
+        CheckpointError: the file is shorter than the checkpoint says, or its rows up to there
+            do not end where a row ends (it was edited since).
+    """
+    data = path.read_bytes() if path.exists() else b""
+    size = checkpoint.get("metrics_bytes")
+    if size is None:
+        rows = data.splitlines(keepends=True)
+        size = len(rows[0]) if rows else 0
+        for row in rows[1:]:
+            step = row.split(b",", 1)[0]
+            if not step.lstrip(b"-").isdigit() or int(step) > checkpoint["frames"]:
+                break
+            size += len(row)
+        return size
+    if len(data) < size or (size and data[size - 1 : size] != b"\n"):
+        raise CheckpointError(
+            f"metrics file {str(path)!r} is invalid: the checkpoint was written when it held "
+            f"{size} bytes of whole rows, and it now has {len(data)} bytes that do not end a "
+            "row there (edited or cut since)"
+        )
+    return size
+
+
+def commit_start(run_dir: Path, config_yaml: str, metrics_bytes: int | None) -> None:
+    """The start's writes, once every check passed and the loggers are open.
+
+    ``config.yaml`` saved, ``metrics.csv`` cut back to the checkpoint's ``metrics_bytes``
+    (a resume; ``None`` for a fresh run), and the temporaries a killed process left in the run
+    directory removed (the lock says no other process writes there).
+    """
+    for folder in (run_dir, run_dir / "checkpoints"):
+        for leftover in folder.glob(".*.tmp-*"):
+            if leftover.is_file():
+                leftover.unlink()
+    if metrics_bytes is not None:
+        MetricsWriter.cut(run_dir / "metrics.csv", metrics_bytes)
     write_text(run_dir / "config.yaml", config_yaml)
+
+
+def write_status(run_dir: Path, status: str, **fields: Any) -> None:
+    """``status.json``: how the run stands, for people and for the suites' analysis.
+
+    ``status`` is ``running``, ``finished``, ``stopped`` or ``diverged``; ``fields`` are the
+    frames collected, the updates made and those an uninterrupted run makes to that frame, and
+    the reason of a stop or a divergence.
+    """
+    write_text(run_dir / "status.json", json.dumps({"status": status, **fields}, indent=1) + "\n")
+
+
+def check_logger_dir(cfg: Any, run_dir: Path) -> None:
+    """The folder ``logger.backend`` writes into (W&B's, TensorBoard's) can be made or is one.
+
+    Raises:
+        CheckpointError: naming ``logger.backend`` and the file in the way.
+    """
+    folder = {"tensorboard": "tensorboard", "wandb": "wandb"}.get(cfg.logger.backend)
+    if folder is None:
+        return
+    path = run_dir / folder
+    if path.exists() and not path.is_dir():
+        raise CheckpointError(
+            f"logger.backend={cfg.logger.backend} is invalid in {str(run_dir)!r}: it writes into "
+            f"{str(path)!r}, which is a file; move that file away, or choose another backend"
+        )
+
+
+def check_fresh_run_dir(run_dir: Path) -> None:
+    """A fresh run starts only in a folder that holds no run (Hydra's ``.hydra/`` aside).
+
+    Raises:
+        CheckpointError: naming the run's files found and the remedy.
+    """
+    found = [name for name in RUN_FILES if (run_dir / name).exists()]
+    if not found:
+        return
+    if (run_dir / "checkpoints" / "last.pt").exists():
+        remedy = f"continue it with resume={run_dir}, or choose another hydra.run.dir"
+    else:
+        remedy = "it has no checkpoint to resume from: delete it, or choose another hydra.run.dir"
+    raise CheckpointError(
+        f"hydra.run.dir={str(run_dir)!r} is invalid: it already holds a run "
+        f"({', '.join(found)}); {remedy}"
+    )
 
 
 def check_run_path(path: Path, key: str) -> None:

@@ -29,12 +29,15 @@ from torchrl.envs import EnvBase, RewardScaling
 
 from torchrl_cdpp.app import evaluation
 from torchrl_cdpp.app.agents import Agent, make_agent
+from torchrl_cdpp.app.atomic import crash_point
 from torchrl_cdpp.app.bufferdump import (
     STORED_EXTRAS,
     Layout,
     buffer_dir,
     check_dump,
+    dump_folder,
     load_buffer,
+    prune_dumps,
     save_buffer,
 )
 from torchrl_cdpp.app.checkpoint import (
@@ -45,7 +48,6 @@ from torchrl_cdpp.app.checkpoint import (
     set_rng_state,
 )
 from torchrl_cdpp.app.collectors import make_collector
-from torchrl_cdpp.app.config import learns_from_batch
 from torchrl_cdpp.app.devices import resolve_device, seed_everything
 from torchrl_cdpp.app.diagnostics import (
     InertMechanismWarning,
@@ -65,8 +67,12 @@ from torchrl_cdpp.app.rundir import (
     check_counters,
     check_metrics,
     check_saved_config,
-    commit_resume,
+    commit_start,
+    metrics_size,
+    write_status,
 )
+from torchrl_cdpp.app.schedule import Schedule, count_updates, refill_until, updates_for_batch
+from torchrl_cdpp.app.settings import ConfigError
 from torchrl_cdpp.sampling import action_bounds
 
 __all__ = [
@@ -89,6 +95,7 @@ __all__ = [
     "say",
     "stored_layout",
     "update",
+    "write_run_status",
 ]
 
 #: The phases timed with TorchRL's ``timeit`` and logged as ``time/<phase>``.
@@ -195,9 +202,10 @@ def restore(cfg, run_dir: Path, config_dict: dict) -> Run:
         )
         check_agent_state(agent_layout(agent), checkpoint["agent"], run.ckpt_path, hint)
         if missing is None:
-            load_buffer(run.buffer, run.buffer_dir, stored_layout(eval_env, agent, device))
-        commit_resume(run_dir, OmegaConf.to_yaml(cfg, resolve=True), checkpoint["frames"])
+            dump = dump_folder(run.buffer_dir, checkpoint["frames"])
+            load_buffer(run.buffer, dump, stored_layout(eval_env, agent, device))
         _load(run, checkpoint, missing)
+        _check_the_rest_learns(run)
     if cfg.compile:
         agent.compile(cudagraphs=cfg.cudagraphs, backend=cfg.compile_backend)
     run.collector = make_collector(
@@ -209,13 +217,71 @@ def restore(cfg, run_dir: Path, config_dict: dict) -> Run:
         policy_device=device,
     )
     run.logger = make_torchrl_logger(cfg, run_dir, config_dict, run_id=run.wandb_id)
+    # Every check passed and every logger is open: only now is the run directory written.
+    metrics_bytes = None
+    if checkpoint is not None:
+        metrics_bytes = metrics_size(run_dir / "metrics.csv", checkpoint)
+    commit_start(run_dir, OmegaConf.to_yaml(cfg, resolve=True), metrics_bytes)
+    if checkpoint is not None and cfg.checkpoint.save_buffer:
+        prune_dumps(run.buffer_dir, keep=run.frames)  # what a killed save left
     run.metrics = MetricsWriter(run_dir / "metrics.csv", logger=run.logger)
+    write_run_status(run, "running")
     run.next_eval = (run.frames // cfg.logger.eval_iter + 1) * cfg.logger.eval_iter
     run.next_ckpt = (run.frames // cfg.checkpoint.interval + 1) * cfg.checkpoint.interval
     run.start = run.tic = time.perf_counter()
     run.tic_frames = run.frames
     run.bar = _progress_bar(run)
     return run
+
+
+def _check_the_rest_learns(run: Run) -> None:
+    """A resume, like a fresh run, must still make a gradient update; refused by name otherwise.
+
+    Raises:
+        ConfigError: ``collector.total_frames`` is not past the checkpoint, or the batches left
+            never learn (too few frames to refill the replay buffer with a batch).
+    """
+    cfg = run.cfg
+    if run.total <= run.frames:
+        raise ConfigError(
+            f"collector.total_frames={run.total} is invalid when resuming: the checkpoint is at "
+            f"frame {run.frames} already; give a larger collector.total_frames to continue"
+        )
+    made = count_updates(
+        Schedule.of(cfg),
+        start=run.frames,
+        end=run.total,
+        learning_starts=run.learning_starts,
+        buffered=len(run.buffer),
+        pending=run.pending_updates,
+        at_least=1,
+    )
+    if made == 0:
+        raise ConfigError(
+            f"collector.total_frames={run.total} is invalid when resuming: the rest of the run "
+            f"(frames {run.frames} to {run.total}) makes no gradient update, as the replay buffer "
+            f"({len(run.buffer)} transitions) would not hold optim.batch_size="
+            f"{cfg.optim.batch_size} before the end; give a larger collector.total_frames"
+        )
+
+
+def write_run_status(run: Run, status: str, reason: str | None = None) -> None:
+    """``status.json`` with the run's frames, its updates and an uninterrupted run's."""
+    cfg = run.cfg
+    expected = count_updates(
+        Schedule.of(cfg),
+        start=0,
+        end=run.frames,
+        learning_starts=cfg.collector.init_random_frames,
+    )
+    write_status(
+        run.run_dir,
+        status,
+        frames=run.frames,
+        updates=run.agent.num_updates,
+        expected_updates=expected,
+        reason=reason,
+    )
 
 
 def stored_layout(env: EnvBase, agent: Agent, device: torch.device) -> Layout:
@@ -275,7 +341,12 @@ def _load(run: Run, checkpoint: dict, missing: str | None) -> None:
     run.pending_updates = float(checkpoint.get("pending_updates", 0.0))
     if missing is None:
         return
-    run.learning_starts = run.frames + min(cfg.collector.init_random_frames, run.frames)
+    run.learning_starts = refill_until(
+        Schedule.of(cfg),
+        frames=run.frames,
+        total=run.total,
+        init_random_frames=cfg.collector.init_random_frames,
+    )
     print(
         f"note: {missing}; refilling the replay buffer with the current policy until "
         f"frame {run.learning_starts} before updates resume",
@@ -354,27 +425,32 @@ def update(run: Run, batch: Batch) -> dict:
         train_log["train/return"] = returns.mean()
     if batch.sampling_entropy is not None:
         train_log["train/sampling_entropy"] = batch.sampling_entropy
-    if learns_from_batch(run.frames, run.learning_starts, len(run.buffer), cfg.optim.batch_size):
-        run.pending_updates += cfg.optim.utd_ratio * batch.data.numel()
-        n_updates, run.pending_updates = int(run.pending_updates), run.pending_updates % 1
-        losses = []
-        for _ in range(n_updates):
-            if run.stop:  # a stop request: the rest are saved with the checkpoint
-                run.pending_updates += n_updates - len(losses)
-                break
-            losses.append(run.agent.update(run.buffer.sample()))
-        if losses:
-            # Workers of the multi-process kinds get the new weights (a no-op in-process).
-            run.collector.update_policy_weights_()
-            # One host sync per batch rather than one per update.
-            mean = mean_over_updates(losses)
-            train_log.update(_update_log(run, mean))
-            _check_finite(run, train_log)
-            if "mellowmax_entropy" in mean.keys():
-                warning = run.inert_check.observe(
-                    len(losses), mean["mellowmax_entropy"], batch.sampling_entropy
-                )
-                say(warning)
+    n_updates, run.pending_updates = updates_for_batch(
+        run.pending_updates,
+        frames=run.frames,
+        learning_starts=run.learning_starts,
+        buffered=len(run.buffer),
+        batch_size=cfg.optim.batch_size,
+        owed=cfg.optim.utd_ratio * batch.data.numel(),
+    )
+    losses = []
+    for _ in range(n_updates):
+        if run.stop:  # a stop request: the rest are saved with the checkpoint
+            run.pending_updates += n_updates - len(losses)
+            break
+        losses.append(run.agent.update(run.buffer.sample()))
+    if losses:
+        # Workers of the multi-process kinds get the new weights (a no-op in-process).
+        run.collector.update_policy_weights_()
+        # One host sync per batch rather than one per update.
+        mean = mean_over_updates(losses)
+        train_log.update(_update_log(run, mean))
+        _check_finite(run, train_log)
+        if "mellowmax_entropy" in mean.keys():
+            warning = run.inert_check.observe(
+                len(losses), mean["mellowmax_entropy"], batch.sampling_entropy
+            )
+            say(warning)
     now = time.perf_counter()
     train_log["time/fps"] = (run.frames - run.tic_frames) / max(now - run.tic, 1e-9)
     run.tic, run.tic_frames = now, run.frames
@@ -409,10 +485,12 @@ def _check_finite(run: Run, train_log: dict) -> None:
     if bad is not None:
         path = run.ckpt_path.parent / "nonfinite.pt"
         save(run, path)
-        raise NonFiniteError(
+        error = NonFiniteError(
             f"{bad} is not finite at frame {run.frames} (a diagnostic checkpoint is in "
             f"{path}; consider optim.max_grad_norm or smaller learning rates)"
         )
+        write_run_status(run, "diverged", reason=str(error))
+        raise error
 
 
 def evaluation_due(run: Run) -> bool:
@@ -499,12 +577,17 @@ def checkpoint(run: Run) -> None:
 def save(run: Run, path: Path | None = None) -> None:
     """A checkpoint at ``path`` (default ``checkpoints/last.pt``, with the buffer dump if asked).
 
-    The buffer is written first: a checkpoint that says "buffer saved" always has one on disk.
+    One commit: the buffer dump's new generation is written first, beside the previous one;
+    then ``last.pt``, which names the frame of its dump and the length of ``metrics.csv`` at
+    this point, is renamed into place (the commit); then the previous generation goes. A kill
+    at any moment leaves the previous checkpoint with its dump and rows, or the new one with
+    its own.
     """
     path = run.ckpt_path if path is None else path
     buffer_saved = bool(run.cfg.checkpoint.save_buffer) and path == run.ckpt_path
     if buffer_saved:
         save_buffer(run.buffer, run.buffer_dir, run.frames)
+        crash_point("dump-complete")
     save_checkpoint(
         {
             "version": CHECKPOINT_VERSION,
@@ -516,9 +599,13 @@ def save(run: Run, path: Path | None = None) -> None:
             "wandb_id": getattr(getattr(run.logger, "experiment", None), "id", None),
             "inert_check_done": run.inert_check.done,
             "pending_updates": run.pending_updates,
+            "metrics_bytes": run.metrics.position(),
         },
         path,
     )
+    if buffer_saved:
+        crash_point("checkpoint-committed")
+        prune_dumps(run.buffer_dir, keep=run.frames)
 
 
 def finish_inert_check(run: Run) -> None:
