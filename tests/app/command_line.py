@@ -25,10 +25,11 @@ EVALUATE = ROOT / "examples" / "evaluate.py"
 
 
 class Finished(NamedTuple):
-    """A command line's exit code and standard error, as ``subprocess.run`` reports them."""
+    """A command line's exit code, standard error and output, as ``subprocess.run`` reports them."""
 
     returncode: int
     stderr: str
+    stdout: str = ""
 
 
 @functools.cache
@@ -76,7 +77,7 @@ def run_command_line(script: Path, *args: str, monkeypatch) -> Finished:
         _restore_logging(logs)
         os.environ.clear()
         os.environ.update(environ)
-    return Finished(code, err.getvalue())
+    return Finished(code, err.getvalue(), out.getvalue())
 
 
 def _no_logging_set_up(*args, **kwargs) -> None:

@@ -654,6 +654,9 @@ def _main_in_process(overrides: list[str], output_dir: Path, capsys) -> _Refusal
 
     register_configs()
     GlobalHydra.instance().clear()
+    # main sets MUJOCO_GL for its process (launch._quiet_simulators): this test's must not
+    # keep it, or a later video test in the same process cannot render.
+    environ = dict(os.environ)
     try:
         with initialize_config_dir(str(config_dir()), version_base="1.3"):
             cfg = compose("config", overrides=overrides, return_hydra_config=True)
@@ -669,6 +672,8 @@ def _main_in_process(overrides: list[str], output_dir: Path, capsys) -> _Refusal
             code = err.code
     finally:
         GlobalHydra.instance().clear()
+        os.environ.clear()
+        os.environ.update(environ)
     return _Refusal(code, capsys.readouterr().err)
 
 

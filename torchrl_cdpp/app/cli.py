@@ -7,6 +7,10 @@ A user who sets ``HYDRA_FULL_ERROR`` gets Hydra's own report.
 
 Hydra creates ``hydra.run.dir`` before the app's ``main`` runs: a path there that is a file, or
 where nothing can be created, is refused first, by name.
+
+In a multirun (``-m``) a job that is refused does not end the sweep: :func:`refuse` prints its
+error and marks the job failed, the other jobs run, and the sweep ends with one line listing
+the failed jobs (exit 2, or 3 when one diverged).
 """
 
 from __future__ import annotations
@@ -15,11 +19,43 @@ import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import NoReturn
 
 from torchrl_cdpp.app.checkpoint import CheckpointError
 from torchrl_cdpp.app.rundir import check_run_path
 
-__all__ = ["one_line_hydra_error", "run_hydra"]
+__all__ = ["JobFailed", "one_line_hydra_error", "refuse", "run_hydra"]
+
+
+class JobFailed(Exception):
+    """A job of a multirun was refused; Hydra records it as failed and runs the next one."""
+
+    def __init__(self, message: str, code: int) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+#: The failed jobs of this process's multirun (the basic launcher runs them all here).
+_failed_jobs: list[JobFailed] = []
+
+
+def refuse(message: str, code: int, hydra_cfg) -> NoReturn:
+    """Prints ``error: message``; ends the process with ``code``, or in a multirun the job only.
+
+    Args:
+        hydra_cfg: the job's Hydra config (``HydraConfig.get()``): its mode, number and
+            overrides.
+    """
+    from hydra.types import RunMode
+
+    print(f"error: {message}", file=sys.stderr, flush=True)
+    if hydra_cfg.mode != RunMode.MULTIRUN:
+        sys.exit(code)
+    job = f"#{hydra_cfg.job.num} ({' '.join(hydra_cfg.overrides.task)})"
+    failed = JobFailed(f"{job}: {message}", code)
+    _failed_jobs.append(failed)
+    raise failed
+
 
 # Lines of OmegaConf's messages that repeat what the first line says, for developers.
 _DETAIL_PREFIXES = ("full_key:", "reference_type", "object_type", "To append to your config")
@@ -84,10 +120,19 @@ def run_hydra(main: Callable[[], object], argv: Sequence[str] | None = None) -> 
         return
     # Hydra re-raises instead of printing its own report while this is set.
     os.environ["HYDRA_FULL_ERROR"] = "1"
+    _failed_jobs.clear()
     try:
         main()
     except (HydraException, OmegaConfBaseException) as err:
         print(f"error: {one_line_hydra_error(err)}", file=sys.stderr)
         sys.exit(2)
+    except JobFailed as err:  # a multirun whose other jobs all ran; Hydra raised the first
+        failed = _failed_jobs or [err]  # a launcher of other processes: the first it reports
+        print(
+            f"error: multirun: {len(failed)} job(s) failed, the others ran: "
+            + "; ".join(str(job) for job in failed),
+            file=sys.stderr,
+        )
+        sys.exit(max(job.code for job in failed))
     finally:
         del os.environ["HYDRA_FULL_ERROR"]

@@ -27,7 +27,13 @@ from torchrl_cdpp.app.config import (
 from torchrl_cdpp.app.devices import resolve_device
 from torchrl_cdpp.app.envs import env_from_config
 from torchrl_cdpp.app.render import configure_gl_backend
-from torchrl_cdpp.app.rundir import agent_layout, check_agent_state, check_checkpoint
+from torchrl_cdpp.app.rundir import (
+    agent_layout,
+    check_agent_state,
+    check_checkpoint,
+    check_saved_config,
+    load_run_config,
+)
 from torchrl_cdpp.app.settings import first_line
 from torchrl_cdpp.app.video import record_episode
 
@@ -76,6 +82,26 @@ def checkpoint_config(state: dict, path: Path, device: str) -> DictConfig:
     return cfg
 
 
+def _check_run_config(state: dict, path: Path) -> None:
+    """The run's ``config.yaml`` beside ``checkpoints/``, if any, says what the checkpoint trained.
+
+    The evaluation builds the agent from the checkpoint's own config; a ``config.yaml`` that
+    says otherwise (edited since) is refused by name rather than left to mislead whoever reads
+    the run.
+
+    Raises:
+        CheckpointError: naming ``config.yaml`` and the first key that differs.
+    """
+    run_config = path.parent.parent / "config.yaml"
+    if path.parent.name != "checkpoints" or not run_config.is_file():
+        return
+    try:
+        beside = load_run_config(run_config, "checkpoint")
+    except ConfigError as err:
+        raise CheckpointError(str(err)) from err
+    check_saved_config(state["config"], beside, path, source=str(run_config))
+
+
 def evaluate_checkpoint(
     checkpoint_path: str | Path,
     *,
@@ -87,12 +113,13 @@ def evaluate_checkpoint(
     """Returns ``{"returns": [...], "mean": m, "std": s, "frames": n, "video": path | None}``."""
     path = Path(checkpoint_path)
     state = check_checkpoint(load_checkpoint(path), path, CHECKPOINT_VERSION)
+    _check_run_config(state, path)
     cfg = checkpoint_config(state, path, device)
     env = env_from_config(cfg, seed)
     n_obs = env.observation_spec["observation"].shape[-1]
     agent = make_agent(cfg, n_obs, env.action_spec, resolve_device(device))
     hint = f"algo.name={cfg.algo.name}, network.hidden_sizes={list(cfg.network.hidden_sizes)}"
-    check_agent_state(agent_layout(agent), state["agent"], path, hint)
+    check_agent_state(agent_layout(agent), state["agent"], path, hint, "its own config")
     agent.load_state_dict(state["agent"])
     returns = evaluate(env, agent.eval_policy, episodes)
     video = None

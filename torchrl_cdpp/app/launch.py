@@ -6,7 +6,6 @@ Kept apart from the Hydra entry point so that tests and other scripts can launch
 from __future__ import annotations
 
 import os
-import sys
 from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
@@ -15,6 +14,7 @@ from torchrl_cdpp.app.algorithms import resolve_defaults
 from torchrl_cdpp.app.budget import check_task_and_budget
 from torchrl_cdpp.app.bufferdump import buffer_dir, check_writable
 from torchrl_cdpp.app.checkpoint import CheckpointError
+from torchrl_cdpp.app.cli import refuse
 from torchrl_cdpp.app.config import (
     ConfigError,
     check_algo_choice,
@@ -33,8 +33,8 @@ from torchrl_cdpp.app.rundir import (
     check_logger_dir,
     check_run_path,
     is_resumable,
+    load_run_config,
 )
-from torchrl_cdpp.app.settings import first_line
 from torchrl_cdpp.app.trainer import train
 
 __all__ = [
@@ -94,7 +94,7 @@ def prepare_run(
 def _checked(cfg: DictConfig, run_dir: Path, overrides: list[str]) -> DictConfig:
     """``prepare_run``'s checks once the directory is locked; the config the run uses."""
     if cfg.resume:
-        saved = _load_saved_config(run_dir / "config.yaml")
+        saved = load_run_config(run_dir / "config.yaml", "resume")
         _resolve_auto_mc_dtype(cfg)  # the saved config records what ``auto`` picked
         for key in _override_keys(overrides):
             given, had = OmegaConf.select(cfg, key), OmegaConf.select(saved, key)
@@ -126,35 +126,6 @@ def _checked(cfg: DictConfig, run_dir: Path, overrides: list[str]) -> DictConfig
         check_writable(buffer_dir(cfg, run_dir), "checkpoint.buffer_dir")
     check_logger_dir(cfg, run_dir)
     return cfg
-
-
-def _load_saved_config(path: Path) -> DictConfig:
-    """A run's ``config.yaml`` on today's schema (its values are checked once merged).
-
-    Raises:
-        ConfigError: naming the file (YAML that does not parse or is not a mapping, an unknown
-            key, a value of the wrong type).
-    """
-    from omegaconf.errors import OmegaConfBaseException
-    from yaml import YAMLError
-
-    try:
-        loaded = OmegaConf.load(path)
-    except (YAMLError, UnicodeDecodeError, OmegaConfBaseException, ValueError) as err:
-        first = first_line(err) or type(err).__name__
-        raise ConfigError(f"resume: {str(path)!r} is not valid YAML: {first}") from err
-    if not isinstance(loaded, DictConfig):
-        raise ConfigError(
-            f"resume: {str(path)!r} is invalid: it holds a {type(loaded).__name__}, not the "
-            "mapping of a run's config"
-        )
-    try:
-        saved = config_with_current_defaults(loaded)
-    except ConfigError as err:
-        raise ConfigError(f"resume: {str(path)!r}: {err}") from err
-    except OmegaConfBaseException as err:
-        raise ConfigError(f"resume: {str(path)!r} is invalid: {first_line(err)}") from err
-    return saved
 
 
 def _shown(value) -> str:
@@ -207,19 +178,16 @@ def main(cfg: DictConfig) -> dict:
             check_algo_choice(cfg, hydra_cfg.runtime.choices.get("algo"))
         cfg, run_dir, lock = prepare_run(cfg, hydra_cfg.runtime.output_dir, overrides)
     except (ValueError, CheckpointError) as err:  # ConfigError included; nothing was built
-        print(f"error: {_one_line(err)}", file=sys.stderr)
-        sys.exit(2)
+        refuse(_one_line(err), 2, hydra_cfg)
     print(f"run directory: {run_dir}", flush=True)
     try:
         # train() turns the core's and the environments' ValueErrors of its build phase into
         # ConfigError; a ValueError from the training itself keeps its traceback.
         summary = train(cfg, run_dir, OmegaConf.to_container(cfg, resolve=True))
     except (ConfigError, CheckpointError, MetricsError) as err:
-        print(f"error: {_one_line(err)}", file=sys.stderr)
-        sys.exit(2)
+        refuse(_one_line(err), 2, hydra_cfg)
     except NonFiniteError as err:
-        print(f"error: {err}", file=sys.stderr)
-        sys.exit(3)
+        refuse(str(err), 3, hydra_cfg)
     finally:
         os.close(lock)
     print(

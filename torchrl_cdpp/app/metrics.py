@@ -16,7 +16,7 @@ import warnings
 from collections.abc import Mapping
 from pathlib import Path
 
-from torchrl_cdpp.app.atomic import write_bytes
+from torchrl_cdpp.app.atomic import describe_os_error, write_bytes
 
 __all__ = ["MetricsError", "MetricsWriter", "make_torchrl_logger"]
 
@@ -42,13 +42,14 @@ class MetricsWriter:
     def __init__(self, path: str | os.PathLike, logger=None) -> None:
         self.path = Path(path)
         self.logger = logger
-        new = not self.path.exists() or self.path.stat().st_size == 0
-        self._file = open(self.path, "ab")  # noqa: SIM115 - closed in close()
-        if new:
+        # A raw descriptor, not a buffered file: a write that fails leaves nothing buffered
+        # to land later, so cutting the file back is the whole repair.
+        self._fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        if os.fstat(self._fd).st_size == 0:
             self._append([HEADER])
 
     def log(self, scalars: Mapping[str, float], step: int) -> None:
-        """Appends one row per scalar (converted to float), in one write, and flushes the file."""
+        """Appends one row per scalar (converted to float), in one write."""
         rows = []
         for key, value in scalars.items():
             value = float(value)
@@ -66,27 +67,29 @@ class MetricsWriter:
         """
         text = io.StringIO(newline="")
         csv.writer(text).writerows(rows)
-        data = text.getvalue().encode()
-        start = self._file.tell()
+        data = memoryview(text.getvalue().encode())
+        start = self.position()
         try:
-            self._file.write(data)
-            self._file.flush()
+            while data:
+                data = data[os.write(self._fd, data) :]
         except OSError as err:
-            self._file = _reopen_cut(self.path, start)
+            with contextlib.suppress(OSError):  # (a device such as /dev/full cannot be cut)
+                os.ftruncate(self._fd, start)
             raise MetricsError(
-                f"metrics file {str(self.path)!r} could not be appended to "
-                f"({type(err).__name__}: {err.strerror or err}); it keeps every row before"
+                f"metrics file {str(self.path)!r} could not be appended to: "
+                f"{describe_os_error(err)}; it keeps every row before"
             ) from err
 
     def position(self) -> int:
         """The file's length in bytes, every row so far written (a checkpoint records it)."""
-        return self._file.tell()
+        return os.fstat(self._fd).st_size
 
     def close(self) -> None:
-        if not self._file.closed:
-            self._file.flush()
-            os.fsync(self._file.fileno())
-            self._file.close()
+        if self._fd is not None:
+            with contextlib.suppress(OSError):
+                os.fsync(self._fd)
+            os.close(self._fd)
+            self._fd = None
 
     def __enter__(self) -> MetricsWriter:
         return self
@@ -109,13 +112,6 @@ class MetricsWriter:
 
 class MetricsError(OSError):
     """``metrics.csv`` could not be written; the message names the file and the cause."""
-
-
-def _reopen_cut(path: Path, size: int):
-    """``path`` cut back to ``size`` bytes and reopened for appending (after a failed write)."""
-    with contextlib.suppress(OSError):
-        os.truncate(path, size)
-    return open(path, "ab")  # noqa: SIM115 - the writer's file from now on
 
 
 def make_torchrl_logger(cfg, run_dir: Path, config: dict, run_id: str | None = None):

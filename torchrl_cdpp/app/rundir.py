@@ -22,8 +22,9 @@ import torch
 
 from torchrl_cdpp.app.atomic import probe_writable, write_text
 from torchrl_cdpp.app.checkpoint import CheckpointError
-from torchrl_cdpp.app.config import MAX_FRAMES
+from torchrl_cdpp.app.config import MAX_FRAMES, ConfigError
 from torchrl_cdpp.app.metrics import HEADER, MetricsWriter
+from torchrl_cdpp.app.settings import first_line
 
 __all__ = [
     "RESUMABLE_KEYS",
@@ -38,6 +39,7 @@ __all__ = [
     "check_saved_config",
     "commit_start",
     "is_resumable",
+    "load_run_config",
     "metrics_size",
     "write_status",
 ]
@@ -383,8 +385,11 @@ def optimizer_layout(optimizer: torch.optim.Optimizer) -> dict:
     return state
 
 
-def check_metrics(path: Path) -> list[list[str]]:
+def check_metrics(path: Path, size: int | None = None) -> list[list[str]]:
     """The rows of ``metrics.csv`` (``[]`` when it does not exist yet), checked.
+
+    ``size``: check only the file's first ``size`` bytes, the rows a resume keeps (what was
+    logged after the checkpoint, a row torn by a kill included, is cut).
 
     Raises:
         CheckpointError: the file is unreadable, lacks the ``step,key,value`` header, or has a row
@@ -393,7 +398,9 @@ def check_metrics(path: Path) -> list[list[str]]:
     if not path.exists():
         return []
     try:
-        rows = list(csv.reader(io.StringIO(path.read_text())))
+        with open(path, "rb") as f:
+            text = f.read(size if size is not None else -1).decode()
+        rows = list(csv.reader(io.StringIO(text)))
     except (OSError, UnicodeDecodeError, csv.Error) as err:
         raise CheckpointError(f"metrics file {str(path)!r} is unreadable: {err}") from err
     if not rows:
@@ -465,6 +472,40 @@ def write_status(run_dir: Path, status: str, **fields: Any) -> None:
     the reason of a stop or a divergence.
     """
     write_text(run_dir / "status.json", json.dumps({"status": status, **fields}, indent=1) + "\n")
+
+
+def load_run_config(path: Path, key: str) -> Any:
+    """A run's ``config.yaml`` on today's schema (its values are checked once merged).
+
+    ``key`` names what pointed at the run (``resume``, ``checkpoint``), for the messages.
+
+    Raises:
+        ConfigError: naming the file (YAML that does not parse or is not a mapping, an unknown
+            key, a value of the wrong type).
+    """
+    from omegaconf import DictConfig, OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+    from yaml import YAMLError
+
+    from torchrl_cdpp.app.config import config_with_current_defaults
+
+    try:
+        loaded = OmegaConf.load(path)
+    except (YAMLError, UnicodeDecodeError, OmegaConfBaseException, ValueError) as err:
+        first = first_line(err) or type(err).__name__
+        raise ConfigError(f"{key}: {str(path)!r} is not valid YAML: {first}") from err
+    if not isinstance(loaded, DictConfig):
+        raise ConfigError(
+            f"{key}: {str(path)!r} is invalid: it holds a {type(loaded).__name__}, not the "
+            "mapping of a run's config"
+        )
+    try:
+        saved = config_with_current_defaults(loaded)
+    except ConfigError as err:
+        raise ConfigError(f"{key}: {str(path)!r}: {err}") from err
+    except OmegaConfBaseException as err:
+        raise ConfigError(f"{key}: {str(path)!r} is invalid: {first_line(err)}") from err
+    return saved
 
 
 def check_logger_dir(cfg: Any, run_dir: Path) -> None:

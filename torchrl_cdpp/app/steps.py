@@ -218,9 +218,7 @@ def restore(cfg, run_dir: Path, config_dict: dict) -> Run:
     )
     run.logger = make_torchrl_logger(cfg, run_dir, config_dict, run_id=run.wandb_id)
     # Every check passed and every logger is open: only now is the run directory written.
-    metrics_bytes = None
-    if checkpoint is not None:
-        metrics_bytes = metrics_size(run_dir / "metrics.csv", checkpoint)
+    metrics_bytes = None if checkpoint is None else checkpoint["metrics_bytes"]
     commit_start(run_dir, OmegaConf.to_yaml(cfg, resolve=True), metrics_bytes)
     if checkpoint is not None and cfg.checkpoint.save_buffer:
         prune_dumps(run.buffer_dir, keep=run.frames)  # what a killed save left
@@ -318,7 +316,9 @@ def _check_resume(cfg, run_dir: Path) -> tuple[dict, str | None]:
     checkpoint = check_checkpoint(load_checkpoint(path), path, CHECKPOINT_VERSION)
     check_saved_config(checkpoint["config"], cfg, path)
     check_counters(checkpoint, cfg, path)
-    check_metrics(run_dir / "metrics.csv")
+    # The rows the resume keeps: those the checkpoint had (what came after is cut).
+    checkpoint["metrics_bytes"] = metrics_size(run_dir / "metrics.csv", checkpoint)
+    check_metrics(run_dir / "metrics.csv", checkpoint["metrics_bytes"])
     if not checkpoint.get("buffer_saved"):
         return checkpoint, "the replay buffer was not saved (checkpoint.save_buffer=false)"
     if not cfg.checkpoint.save_buffer:  # the way around a dump that cannot be restored

@@ -1,0 +1,516 @@
+"""A run directory that no two processes share, checkpoints that commit whole, resumes that learn.
+
+Each test is one of the faults a hostile user or an unlucky cluster causes: a second process on
+a run's folder, a fresh run pointed at a finished one, a kill at each write boundary of a
+checkpoint, a resume with no buffer and few frames left, an edited ``config.yaml``, a logger that
+cannot open, a torn metrics row, a full disk, a bad job in a multirun. Where nothing should
+change, the run directory is compared byte for byte before and after.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+from torchrl_cdpp.app.atomic import CRASH_AT
+from torchrl_cdpp.app.checkpoint import load_checkpoint
+from torchrl_cdpp.app.lock import LOCK_NAME
+from torchrl_cdpp.app.metrics import MetricsError, MetricsWriter
+from torchrl_cdpp.app.schedule import Schedule, count_updates, refill_until
+
+from .command_line import EVALUATE, TRAIN, assert_one_error_line, run_command_line
+
+ROOT = Path(__file__).resolve().parents[2]
+
+# Pendulum with 100-step episodes and tiny networks: each run is a few seconds.
+SHORT = [
+    "env=Pendulum-v1",
+    "collector.init_random_frames=100",
+    "collector.frames_per_batch=100",
+    "logger.eval_iter=200",
+    "logger.eval_episodes=1",
+    "env.max_episode_steps=100",
+    "network.hidden_sizes=[16]",
+    "algo.num_samples=4",
+    "algo.policy_num_samples=8",
+    "checkpoint.interval=200",
+]
+
+
+def _snapshot(run_dir: Path) -> dict[str, bytes]:
+    """Every file of the run by content, but Hydra's own records (``.hydra/``, the job's log)
+    and the lock file, which holds the pid of whoever last took the lock."""
+    return {
+        str(p.relative_to(run_dir)): p.read_bytes()
+        for p in sorted(run_dir.rglob("*"))
+        if p.is_file() and ".hydra" not in p.parts and p.suffix != ".log" and p.name != LOCK_NAME
+    }
+
+
+def _status(run_dir: Path) -> dict:
+    return json.loads((run_dir / "status.json").read_text())
+
+
+def _train(run_dir: Path, *args: str, monkeypatch):
+    return run_command_line(TRAIN, *args, f"hydra.run.dir={run_dir}", monkeypatch=monkeypatch)
+
+
+def _child_env(**extra: str) -> dict:
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_SILENT": "true", **extra}
+    env.pop(CRASH_AT, None)
+    env.update(extra)
+    return env
+
+
+def _subprocess(*args: str, timeout: int = 300, **env: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, str(TRAIN), *args],
+        cwd=ROOT,
+        env=_child_env(**env),
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory) -> Path:
+    """A finished 400-frame run with its buffer dumped; each test works on a copy."""
+    run_dir = tmp_path_factory.mktemp("safety") / "run"
+    proc = _subprocess(
+        *SHORT,
+        "collector.total_frames=400",
+        "checkpoint.save_buffer=true",
+        f"hydra.run.dir={run_dir}",
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return run_dir
+
+
+def _copy(finished: Path, tmp_path: Path) -> Path:
+    run_dir = tmp_path / "run"
+    shutil.copytree(finished, run_dir)
+    return run_dir
+
+
+def _as_if_trained_with(run_dir: Path, key: str, value) -> None:
+    """The run as one started with ``key=value``: its config.yaml and its checkpoint's copy."""
+    path = run_dir / "config.yaml"
+    cfg = OmegaConf.load(path)
+    OmegaConf.update(cfg, key, value)
+    path.write_text(OmegaConf.to_yaml(cfg))
+    checkpoint = run_dir / "checkpoints" / "last.pt"
+    state = load_checkpoint(checkpoint)
+    section, name = key.split(".")
+    state["config"][section][name] = value
+    torch.save(state, checkpoint)
+
+
+# -- 1. one process per run directory ----------------------------------------------------------
+
+
+@pytest.fixture
+def lock_holder(tmp_path):
+    """Another process that holds a run directory's lock (as a run in progress does)."""
+
+    def hold(run_dir: Path) -> subprocess.Popen:
+        script = textwrap.dedent(
+            f"""
+            import sys, time
+            from torchrl_cdpp.app.lock import lock_run_dir
+            lock_run_dir(__import__("pathlib").Path({str(run_dir)!r}), "hydra.run.dir")
+            print("locked", flush=True)
+            time.sleep(120)
+            """
+        )
+        proc = subprocess.Popen(
+            [sys.executable, "-c", script], stdout=subprocess.PIPE, text=True, env=_child_env()
+        )
+        assert proc.stdout.readline().strip() == "locked"
+        started.append(proc)
+        return proc
+
+    started: list[subprocess.Popen] = []
+    yield hold
+    for proc in started:
+        proc.kill()
+        proc.wait()
+
+
+@pytest.mark.parametrize("how", ["fresh", "resume"])
+def test_a_second_process_on_a_run_directory_is_refused_naming_the_holder(
+    finished, tmp_path, lock_holder, monkeypatch, how
+):
+    run_dir = _copy(finished, tmp_path)
+    holder = lock_holder(run_dir)
+    before = _snapshot(run_dir)
+    if how == "fresh":
+        proc = _train(run_dir, *SHORT, "collector.total_frames=400", monkeypatch=monkeypatch)
+    else:
+        proc = _train(
+            tmp_path / "u",
+            f"resume={run_dir}",
+            "collector.total_frames=600",
+            monkeypatch=monkeypatch,
+        )
+    assert_one_error_line(proc, f"is in use by process {holder.pid}")
+    assert _snapshot(run_dir) == before
+
+
+def test_the_lock_goes_with_the_process_that_held_it(finished, tmp_path, lock_holder, monkeypatch):
+    run_dir = _copy(finished, tmp_path)
+    holder = lock_holder(run_dir)
+    holder.send_signal(signal.SIGKILL)  # a holder killed -9 leaves no stale lock
+    holder.wait()
+    proc = _train(
+        tmp_path / "u", f"resume={run_dir}", "collector.total_frames=600", monkeypatch=monkeypatch
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert _status(run_dir)["frames"] == 600
+
+
+def test_a_fresh_run_into_a_finished_one_is_refused_with_the_resume_command(
+    finished, tmp_path, monkeypatch
+):
+    run_dir = _copy(finished, tmp_path)
+    before = _snapshot(run_dir)
+    proc = _train(run_dir, *SHORT, "collector.total_frames=400", "seed=1", monkeypatch=monkeypatch)
+    assert_one_error_line(
+        proc, "already holds a run (config.yaml, metrics.csv, checkpoints/last.pt"
+    )
+    assert f"resume={run_dir}" in proc.stderr
+    assert _snapshot(run_dir) == before
+
+
+def test_a_run_without_a_checkpoint_is_not_taken_for_a_resumable_one(tmp_path, monkeypatch):
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / "metrics.csv").write_text("step,key,value\n100,train/return,-1.0\n")
+    proc = _train(run_dir, *SHORT, "collector.total_frames=400", monkeypatch=monkeypatch)
+    assert_one_error_line(proc, "it has no checkpoint to resume from: delete it")
+
+
+# -- 2. a checkpoint commits whole; a resume learns as the uninterrupted run does -------------
+
+#: The write boundaries of a checkpoint with its buffer dump, in the order a save passes them.
+BOUNDARIES = (
+    "before-rename:tensors.pt",
+    "before-rename:buffer.json",
+    "dump-complete",
+    "before-rename:last.pt",
+    "after-rename:last.pt",
+    "checkpoint-committed",
+)
+
+KILLED = [*SHORT, "collector.total_frames=600", "checkpoint.save_buffer=true"]
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory) -> dict:
+    run_dir = tmp_path_factory.mktemp("uninterrupted") / "run"
+    proc = _subprocess(*KILLED, f"hydra.run.dir={run_dir}")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return _status(run_dir)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("boundary", BOUNDARIES)
+def test_a_kill_at_any_write_boundary_leaves_a_run_that_resumes_whole(
+    tmp_path, uninterrupted, boundary
+):
+    run_dir = tmp_path / "run"
+    # The second checkpoint (frame 400): one generation is already there to be replaced.
+    killed = _subprocess(*KILLED, f"hydra.run.dir={run_dir}", **{CRASH_AT: f"{boundary}:2"})
+    assert killed.returncode == -signal.SIGKILL, killed.stderr[-3000:]
+    resumed = _subprocess(f"resume={run_dir}", "collector.total_frames=600")
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert "refilling" not in resumed.stdout  # the buffer came back with its checkpoint
+    status = _status(run_dir)
+    assert status["status"] == "finished" and status["frames"] == 600
+    assert status["updates"] == status["expected_updates"] == uninterrupted["updates"] > 0
+    leftovers = [p.name for p in run_dir.rglob("*") if ".tmp-" in p.name]
+    assert not leftovers
+    assert [p.name for p in (run_dir / "checkpoints" / "buffer").iterdir()] == ["frames-600"]
+    rows = (run_dir / "metrics.csv").read_text().splitlines()[1:]
+    keys = [tuple(row.split(",")[:2]) for row in rows]
+    assert len(keys) == len(set(keys))  # one history: no row logged twice
+
+
+@pytest.mark.slow
+def test_a_kill_during_a_resumes_own_writes_leaves_it_resumable(finished, tmp_path):
+    run_dir = _copy(finished, tmp_path)
+    killed = _subprocess(
+        f"resume={run_dir}",
+        "collector.total_frames=600",
+        **{CRASH_AT: "before-rename:metrics.csv"},
+    )
+    assert killed.returncode == -signal.SIGKILL, killed.stderr[-3000:]
+    assert _snapshot(run_dir).keys() >= {"metrics.csv", "config.yaml", "checkpoints/last.pt"}
+    resumed = _subprocess(f"resume={run_dir}", "collector.total_frames=600")
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert _status(run_dir)["updates"] == _status(run_dir)["expected_updates"]
+
+
+def test_leftovers_of_a_killed_process_are_removed_on_the_next_start(
+    finished, tmp_path, monkeypatch
+):
+    run_dir = _copy(finished, tmp_path)
+    (run_dir / "checkpoints" / ".last.pt.tmp-99999").write_bytes(b"x" * 1000)
+    (run_dir / "checkpoints" / "buffer" / "frames-500.tmp-99999").mkdir()
+    proc = _train(
+        tmp_path / "u", f"resume={run_dir}", "collector.total_frames=600", monkeypatch=monkeypatch
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert not [p for p in run_dir.rglob("*") if ".tmp-" in p.name]
+    assert [p.name for p in (run_dir / "checkpoints" / "buffer").iterdir()] == ["frames-600"]
+
+
+def test_a_resume_without_the_buffer_refills_no_further_than_leaves_a_batch_to_learn(
+    finished, tmp_path, monkeypatch
+):
+    # A run with 400 random frames first, stopped at 400: the refill would take 400 frames,
+    # past the end at 700 (no update, "finished"); it shrinks to 200, and the last batch learns.
+    run_dir = _copy(finished, tmp_path)
+    _as_if_trained_with(run_dir, "collector.init_random_frames", 400)
+    before = _status(run_dir)["updates"]
+    proc = _train(
+        tmp_path / "u",
+        f"resume={run_dir}",
+        "collector.total_frames=700",
+        "checkpoint.save_buffer=false",
+        monkeypatch=monkeypatch,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    status = _status(run_dir)
+    assert status["updates"] == before + 100  # one batch of 100 frames learned, utd 1
+    assert "until frame 600 before updates resume" in proc.stdout
+    schedule = Schedule(100, 64, 1.0, 10**6)
+    assert refill_until(schedule, frames=400, total=700, init_random_frames=400) == 600
+
+
+def test_the_pending_updates_of_a_stop_run_after_the_refill(finished, tmp_path, monkeypatch):
+    run_dir = _copy(finished, tmp_path)
+    path = run_dir / "checkpoints" / "last.pt"
+    state = load_checkpoint(path)
+    state["pending_updates"] = 37.0  # a stop between the updates of a batch
+    torch.save(state, path)
+    before = _status(run_dir)["updates"]
+    proc = _train(
+        tmp_path / "u",
+        f"resume={run_dir}",
+        "collector.total_frames=700",
+        "checkpoint.save_buffer=false",
+        monkeypatch=monkeypatch,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    # The refill (100 frames, as the run had) leaves the batches at 600 and 700 to learn.
+    assert _status(run_dir)["updates"] == before + 37 + 200
+
+
+@pytest.mark.parametrize(
+    ("total", "named"),
+    [
+        (
+            400,
+            "collector.total_frames=400 is invalid when resuming: the checkpoint is at frame 400",
+        ),
+        (
+            300,
+            "collector.total_frames=300 is invalid when resuming: the checkpoint is at frame 400",
+        ),
+    ],
+)
+def test_a_resume_with_nothing_left_to_learn_is_refused_by_name(
+    finished, tmp_path, monkeypatch, total, named
+):
+    run_dir = _copy(finished, tmp_path)
+    before = _snapshot(run_dir)
+    proc = _train(
+        tmp_path / "u",
+        f"resume={run_dir}",
+        f"collector.total_frames={total}",
+        monkeypatch=monkeypatch,
+    )
+    assert_one_error_line(proc, named)
+    assert _snapshot(run_dir) == before
+
+
+def test_a_resume_whose_batches_never_fill_a_batch_is_refused_by_name(
+    finished, tmp_path, monkeypatch
+):
+    run_dir = _copy(finished, tmp_path)
+    _as_if_trained_with(run_dir, "optim.batch_size", 256)
+    before = _snapshot(run_dir)
+    # No buffer, 100 frames left, a batch of 256: as a fresh run would be, refused up front.
+    proc = _train(
+        tmp_path / "u",
+        f"resume={run_dir}",
+        "collector.total_frames=500",
+        "checkpoint.save_buffer=false",
+        monkeypatch=monkeypatch,
+    )
+    assert_one_error_line(proc, "the rest of the run (frames 400 to 500) makes no gradient update")
+    assert _snapshot(run_dir) == before
+
+
+def test_count_updates_is_the_loops_count():
+    # A fresh 1000-frame run: learning after frame 300, one update per frame (the test_behaviour
+    # runs), and a resume from 600 with the buffer's 600 transitions back.
+    schedule = Schedule(100, 64, 1.0, 5000)
+    assert count_updates(schedule, start=0, end=1000, learning_starts=300) == 700
+    resumed = count_updates(schedule, start=600, end=1000, learning_starts=300, buffered=600)
+    assert resumed == 400
+    # utd 0.1 over ten learned batches: the loop's float sum gives 0.999..., no update.
+    tenth = Schedule(1, 1, 0.1, 5000)
+    assert count_updates(tenth, start=0, end=11, learning_starts=1) == 0
+    assert count_updates(tenth, start=0, end=12, learning_starts=1) == 1
+
+
+# -- 3. the saved config is the checkpoint's config -------------------------------------------
+
+EDITS = {
+    "seed": 7,
+    "network.activation": "tanh",
+    "env.frame_skip": 2,
+    "env.reward_scale": 0.5,
+    "algo.tau": 0.01,
+    "algo.operator": "boltzmann",
+}
+
+
+@pytest.mark.parametrize("key", list(EDITS))
+def test_an_edited_config_yaml_is_refused_by_name_on_resume_and_evaluation(
+    finished, tmp_path, monkeypatch, key
+):
+    run_dir = _copy(finished, tmp_path)
+    path = run_dir / "config.yaml"
+    cfg = OmegaConf.load(path)
+    OmegaConf.update(cfg, key, EDITS[key])
+    path.write_text(OmegaConf.to_yaml(cfg))
+    before = _snapshot(run_dir)
+    proc = _train(
+        tmp_path / "u", f"resume={run_dir}", "collector.total_frames=600", monkeypatch=monkeypatch
+    )
+    assert_one_error_line(proc, f"but config.yaml has {key}={EDITS[key]!r}")
+    evaluated = run_command_line(
+        EVALUATE, f"checkpoint={run_dir / 'checkpoints' / 'last.pt'}", monkeypatch=monkeypatch
+    )
+    assert_one_error_line(evaluated, f"config.yaml has {key}={EDITS[key]!r}")
+    assert _snapshot(run_dir) == before
+
+
+def test_the_keys_a_resume_may_change_change(finished, tmp_path, monkeypatch):
+    run_dir = _copy(finished, tmp_path)
+    proc = _train(
+        tmp_path / "u",
+        f"resume={run_dir}",
+        "collector.total_frames=600",
+        "logger=tensorboard",
+        "logger.eval_iter=100",
+        "checkpoint.interval=100",
+        monkeypatch=monkeypatch,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    saved = OmegaConf.load(run_dir / "config.yaml")
+    assert (saved.logger.backend, saved.logger.eval_iter) == ("tensorboard", 100)
+
+
+# -- 4. a failed resume changes nothing -------------------------------------------------------
+
+
+@pytest.mark.parametrize("backend", ["tensorboard", "wandb"])
+def test_a_logger_that_cannot_open_is_refused_before_any_write(
+    finished, tmp_path, monkeypatch, backend
+):
+    run_dir = _copy(finished, tmp_path)
+    (run_dir / backend).write_text("a file where the logger's folder goes")
+    before = _snapshot(run_dir)
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    proc = _train(
+        tmp_path / "u",
+        f"resume={run_dir}",
+        "collector.total_frames=600",
+        f"logger={backend}",
+        monkeypatch=monkeypatch,
+    )
+    assert_one_error_line(proc, f"logger.backend={backend} is invalid")
+    assert _snapshot(run_dir) == before
+
+
+# -- 6. a multirun goes on past a bad job -----------------------------------------------------
+
+
+@pytest.mark.slow
+def test_a_multirun_runs_every_job_and_names_the_failed_ones(tmp_path):
+    proc = _subprocess(
+        "-m",
+        *SHORT,
+        "collector.total_frames=200",
+        "algo.eta=-1,0.05",
+        f"hydra.sweep.dir={tmp_path / 'sweep'}",
+    )
+    assert proc.returncode == 2, proc.stderr[-3000:]
+    summary = [line for line in proc.stderr.splitlines() if line.startswith("error: multirun")]
+    assert len(summary) == 1 and "1 job(s) failed" in summary[0] and "algo.eta=-1" in summary[0]
+    good = next((tmp_path / "sweep").glob("1_*"))
+    assert json.loads((good / "status.json").read_text())["status"] == "finished"
+
+
+# -- 7. appending to metrics.csv never leaves a torn row ----------------------------------------
+
+
+def test_a_torn_last_row_is_cut_on_resume(finished, tmp_path, monkeypatch):
+    run_dir = _copy(finished, tmp_path)
+    with open(run_dir / "metrics.csv", "ab") as f:
+        f.write(b"500,train/ret")  # a kill in the middle of a row
+    proc = _train(
+        tmp_path / "u", f"resume={run_dir}", "collector.total_frames=600", monkeypatch=monkeypatch
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    lines = (run_dir / "metrics.csv").read_text().splitlines()
+    assert all(len(line.split(",")) == 3 for line in lines)
+    assert "500,train/ret" not in lines
+
+
+def test_a_write_that_fails_part_way_leaves_the_rows_before_it(tmp_path):
+    path = tmp_path / "metrics.csv"
+    with MetricsWriter(path) as writer:
+        writer.log({"eval/return": 1.5}, step=100)
+    size = path.stat().st_size
+    script = textwrap.dedent(
+        f"""
+        import resource, signal
+        from torchrl_cdpp.app.metrics import MetricsError, MetricsWriter
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # past the limit a write fails (EFBIG)
+        resource.setrlimit(resource.RLIMIT_FSIZE, ({size + 20}, {size + 20}))
+        writer = MetricsWriter({str(path)!r})
+        try:
+            writer.log({{"train/" + "x" * 40: 2.5, "train/y": 3.5}}, step=200)
+        except MetricsError as err:
+            print(err)
+        """
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, env=_child_env()
+    )
+    assert "could not be appended to" in proc.stdout, proc.stderr[-3000:]
+    assert "\n" not in proc.stdout.strip()
+    assert path.read_text().splitlines() == ["step,key,value", "100,eval/return,1.5"]
+    assert path.stat().st_size == size
+
+
+def test_a_full_disk_while_logging_is_named():
+    with pytest.raises(
+        MetricsError, match=r"'/dev/full' could not be appended to: the disk is full"
+    ):
+        MetricsWriter("/dev/full")  # every write there fails with ENOSPC
