@@ -27,8 +27,8 @@ from pathlib import Path
 import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from torchrl_cdpp.analysis.report import markdown_table
 from torchrl_cdpp.app.agents import make_agent
-from torchrl_cdpp.app.analysis import markdown_table
 from torchrl_cdpp.app.checkpoint import load_checkpoint
 from torchrl_cdpp.app.envs import env_from_config
 from torchrl_cdpp.app.launch import config_with_current_defaults

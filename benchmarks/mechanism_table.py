@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from torchrl_cdpp.app.analysis import markdown_table
+from torchrl_cdpp.analysis.report import markdown_table
 
 
 def row(run: Path, last: int) -> list[str]:

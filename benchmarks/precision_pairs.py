@@ -20,7 +20,9 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from torchrl_cdpp.app.analysis import load_suite, markdown_table, run_scores
+from torchrl_cdpp.analysis.loading import load_suite
+from torchrl_cdpp.analysis.report import markdown_table
+from torchrl_cdpp.analysis.statistics import run_scores
 
 DTYPES = ("float32", "bfloat16")
 #: (metrics key, label, what to take of its curve): the quantities compared per seed.

@@ -25,7 +25,7 @@ import the package of the worktree (PYTHONPATH), and every invocation appends th
 to <results>/<suite>/pins.log.
 
     python benchmarks/run_suite.py --suite cheetah100k --task cheetah-run --frames 100000
-    python -m torchrl_cdpp.app.analysis benchmarks/results/cheetah100k
+    python -m torchrl_cdpp.analysis benchmarks/results/cheetah100k
 """
 
 from __future__ import annotations

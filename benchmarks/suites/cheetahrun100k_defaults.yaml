@@ -12,7 +12,7 @@
 #     --frames 100000 --seeds 0 1 2 3 4 --arms benchmarks/suites/cheetahrun100k_defaults.yaml \
 #     --jobs 1 --results <main checkout>/benchmarks/results
 # Analyse with:
-#   python -m torchrl_cdpp.app.analysis benchmarks/results/cheetahrun100k_defaults \
+#   python -m torchrl_cdpp.analysis benchmarks/results/cheetahrun100k_defaults \
 #     --frames 100000 --budgets 25000 50000 100000 --area 20000 100000 --reference cdpp
 arms:
   cdpp:

@@ -15,7 +15,7 @@
 #     --seeds 0 1 2 3 4 --arms benchmarks/suites/hopper200k.yaml --jobs 1 \
 #     --results <main checkout>/benchmarks/results -- compile=true
 # Analyse with:
-#   python -m torchrl_cdpp.app.analysis benchmarks/results/hopper200k --frames 200000 \
+#   python -m torchrl_cdpp.analysis benchmarks/results/hopper200k --frames 200000 \
 #     --budgets 50000 100000 200000 --threshold 1000 2000 --area 20000 200000 --reference cdpp \
 #     --family ddpg:cdpp control:cdpp cdpp_online:cdpp sac:cdpp
 arms:

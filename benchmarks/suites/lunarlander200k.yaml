@@ -16,7 +16,7 @@
 #     --seeds 0 1 2 3 4 --arms benchmarks/suites/lunarlander200k.yaml --jobs 1 \
 #     --results <main checkout>/benchmarks/results -- compile=true
 # Analyse with:
-#   python -m torchrl_cdpp.app.analysis benchmarks/results/lunarlander200k --frames 200000 \
+#   python -m torchrl_cdpp.analysis benchmarks/results/lunarlander200k --frames 200000 \
 #     --budgets 50000 100000 200000 --threshold 100 200 --area 20000 200000 --reference cdpp \
 #     --family ddpg:cdpp control:cdpp cdpp_online:cdpp sac:cdpp
 arms:

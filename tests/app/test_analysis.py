@@ -3,27 +3,35 @@
 from __future__ import annotations
 
 import csv
+import json
 from pathlib import Path
 
 import pytest
 
-from torchrl_cdpp.app.analysis import (
-    bands_figure,
-    compare,
-    complete_runs,
-    default_threshold,
-    diagnostic_table,
-    largest_drop,
+from torchrl_cdpp.analysis.cli import main
+from torchrl_cdpp.analysis.loading import (
+    STATUS_FILE,
     load_suite,
-    main,
-    measures,
+    read_status,
+    read_statuses,
+    split_runs,
+)
+from torchrl_cdpp.analysis.plots import bands_figure
+from torchrl_cdpp.analysis.report import (
+    diagnostic_table,
     overestimation_table,
-    probability_of_improvement,
     significance_table,
     stability_table,
-    steps_to_threshold,
     summary_table,
     threshold_table,
+)
+from torchrl_cdpp.analysis.statistics import (
+    compare,
+    default_threshold,
+    largest_drop,
+    measures,
+    probability_of_improvement,
+    steps_to_threshold,
 )
 
 
@@ -152,23 +160,99 @@ def test_largest_drop_measures_falls_below_the_running_best(suite):
     assert td3 == "| td3 | 2 | 200.0 +- 50.0 (n=2) | 91.7 +- 8.3 (n=2) | 1.5 +- 0.5 (n=2) |"
 
 
+def complete_and_left_out(root: Path, task: str = "cheetah-run", frames: int | None = None):
+    """:func:`split_runs` of one task of a suite on disk: its complete runs, the others."""
+    df, left_out = split_runs(load_suite(root), read_statuses(root / task), frames)
+    return set(zip(df["algo"], df["seed"], strict=True)), left_out
+
+
 def test_runs_in_progress_are_left_out_and_listed(suite):
     # A third seed stopped after two evaluations: it must not pull the curves or the table.
     write_run(suite / "cheetah-run" / "cdpp" / "seed2", [0.0, 0.0], [99, 99])
-    df, incomplete = complete_runs(load_suite(suite))
-    assert incomplete == {("cdpp", 2): 10000}
-    assert set(zip(df["algo"], df["seed"], strict=True)) == {
-        ("cdpp", 0),
-        ("cdpp", 1),
-        ("ddpg", 0),
-        ("ddpg", 1),
-    }
+    complete, left_out = complete_and_left_out(suite)
+    assert {run: r.last_eval for run, r in left_out.items()} == {("cdpp", 2): 10000}
+    assert complete == {("cdpp", 0), ("cdpp", 1), ("ddpg", 0), ("ddpg", 1)}
     args = [str(suite), "--budgets", "10000", "20000", "--no-plots"]
     summary = (main(args) / "summary.md").read_text()
     assert "cdpp seed2 at 10000" in summary
     assert "| cdpp | 2 | 305.0 +- 5.0 (n=2)" in summary  # seed 2 is not averaged in
     # With an explicit budget no run is complete yet.
-    assert complete_runs(load_suite(suite), frames=25_000)[0].empty
+    assert complete_and_left_out(suite, frames=25_000)[0] == set()
+
+
+def write_status(run_dir: Path, status: str, frames: int, updates=None, expected=None, reason=None):
+    """The run's status.json, as the app writes it."""
+    fields = {"status": status, "frames": frames, "updates": updates}
+    fields |= {"expected_updates": expected, "reason": reason}
+    (run_dir / STATUS_FILE).write_text(json.dumps(fields))
+
+
+def test_a_status_json_says_which_runs_are_complete(suite):
+    runs = suite / "cheetah-run"
+    write_status(runs / "cdpp" / "seed0", "finished", 20000)
+    # Evaluated at the final budget, yet still running (its last checkpoint, say): unfinished.
+    write_status(runs / "cdpp" / "seed1", "running", 20000)
+    write_status(
+        runs / "ddpg" / "seed0", "diverged", 20000, reason="train/loss_value is not finite"
+    )
+    complete, left_out = complete_and_left_out(suite)
+    assert complete == {("cdpp", 0), ("ddpg", 1)}  # ddpg seed1: no status.json, evaluated at 20k
+    assert left_out[("cdpp", 1)] == ("unfinished", 20000, "running")
+    assert left_out[("ddpg", 0)] == ("diverged", 20000, "train/loss_value is not finite")
+    # A run that finished its own budget, short of the suite's: not complete at the suite's.
+    complete, left_out = complete_and_left_out(suite, frames=25_000)
+    assert left_out[("cdpp", 0)] == ("unfinished", 20000, "finished")
+    summary = (main([str(suite), "--budgets", "10000", "--no-plots"]) / "summary.md").read_text()
+    assert "cdpp seed1 at 20000 (running)" in summary
+    assert "ddpg seed0 at 20000 (train/loss_value is not finite)" in summary
+
+
+def test_an_older_runs_logs_are_not_searched_for_a_divergence(suite):
+    # No status.json: the non-finite stop's message and checkpoint do not make it "diverged".
+    run = suite / "cheetah-run" / "cdpp" / "seed2"
+    write_run(run, [0.0, 0.0], [99, 99])
+    (run / "stdout.log").write_text("error: train/loss_value is not finite at frame 10300\n")
+    (run / "checkpoints").mkdir()
+    (run / "checkpoints" / "nonfinite.pt").write_bytes(b"")
+    assert complete_and_left_out(suite)[1] == {("cdpp", 2): ("unfinished", 10000, "")}
+
+
+def test_runs_whose_update_count_differs_get_a_table(suite):
+    runs = suite / "cheetah-run"
+    args = [str(suite), "--budgets", "10000", "--no-plots"]
+    heading = "Runs whose update count differs from an uninterrupted run's"
+    # Counts that agree, or that a backfilled status does not know: no table.
+    write_status(runs / "cdpp" / "seed0", "finished", 20000, 10000, 10000)
+    write_status(runs / "cdpp" / "seed1", "finished", 20000)
+    assert heading not in (main(args) / "summary.md").read_text()
+    write_status(runs / "ddpg" / "seed1", "finished", 20000, 9900, 10000)
+    write_status(runs / "ddpg" / "seed0", "stopped", 15000, 5100, 5000, reason="SIGTERM")
+    summary = (main(args) / "summary.md").read_text()
+    assert heading in summary
+    assert table_rows(summary, "ddpg seed1") == [
+        ["ddpg seed1", "complete", "finished", "20000", "9900", "10000", "-100"]
+    ]
+    assert table_rows(summary, "ddpg seed0") == [
+        ["ddpg seed0", "unfinished", "stopped", "15000", "5100", "5000", "+100"]
+    ]
+    assert not table_rows(summary, "cdpp seed0")
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("{not json", "not JSON"),
+        ('{"status": "done", "frames": 1}', "'status' must be one of"),
+        ('{"status": "finished", "frames": "20000"}', "'frames' must be int"),
+        ('{"status": "finished", "frames": 1, "updates": true}', "'updates' must be int"),
+    ],
+)
+def test_a_malformed_status_json_is_an_error_before_anything_is_written(suite, text, match):
+    (suite / "cheetah-run" / "cdpp" / "seed0" / STATUS_FILE).write_text(text)
+    with pytest.raises(ValueError, match=match):
+        main([str(suite), "--no-plots"])
+    assert not (suite / "analysis").exists()
+    assert read_status(suite / "cheetah-run" / "cdpp" / "seed1") is None
 
 
 def test_empty_results_dir_is_a_clear_error(tmp_path):
@@ -182,6 +266,18 @@ def test_probability_of_improvement_counts_pairs_of_runs():
     # 200 loses both pairs, 400 wins both; a tie counts half.
     assert probability_of_improvement([200, 400], [375, 382.5]) == 0.5
     assert probability_of_improvement([1.0], [1.0]) == 0.5
+
+
+def test_probability_of_improvement_is_rliables():
+    # rliable's (Agarwal et al.'s own code) on one task; ours is vectorised for the bootstrap.
+    import numpy as np
+    from rliable import metrics
+
+    rng = np.random.default_rng(0)
+    for n, m in ((3, 3), (5, 2), (4, 6)):
+        x, y = rng.integers(0, 5, n).astype(float), rng.integers(0, 5, m).astype(float)
+        ours = probability_of_improvement(x, y)
+        assert ours == pytest.approx(metrics.probability_of_improvement(x[:, None], y[:, None]))
 
 
 def test_compare_intervals_of_the_mean():
@@ -311,21 +407,18 @@ def ablation(tmp_path: Path) -> Path:
 
 
 def add_left_out_runs(root: Path) -> None:
-    """Seed 3 of each arm, none finished: stopped, diverged (two markers), not started."""
-    write_metrics(root / TASK / "cdpp" / "seed3", ablation_rows(0.0, "cdpp", 3, last=15_000))
+    """Seed 3 of each arm, none finished: stopped, diverged, an older stopped run with no
+    status.json, not started."""
+    stopped = root / TASK / "cdpp" / "seed3"
+    write_metrics(stopped, ablation_rows(0.0, "cdpp", 3, last=15_000))
+    write_status(stopped, "stopped", 15_500, reason="pre-empted (SIGTERM)")
     diverged = root / TASK / "cdpp_alpha0" / "seed3"
     write_metrics(diverged, ablation_rows(0.0, "cdpp_alpha0", 3, last=20_000))
-    # What run_suite's stdout.log holds after launch.main's exit 3 (steps._check_finite's text).
-    (diverged / "stdout.log").write_text(
-        "frames=20000 eval/return=10.0 fps=30\n"
-        "error: train/loss_value is not finite at frame 21300 (a diagnostic checkpoint is in "
-        f"{diverged}/checkpoints/nonfinite.pt; consider optim.max_grad_norm or smaller learning "
-        "rates)\n"
+    reason = "train/loss_value is not finite at frame 21300"
+    write_status(diverged, "diverged", 21_300, reason=reason)
+    write_metrics(
+        root / TASK / "cdpp_noise0" / "seed3", ablation_rows(0.0, "cdpp_noise0", 3, 10_000)
     )
-    marked = root / TASK / "cdpp_noise0" / "seed3"
-    write_metrics(marked, ablation_rows(0.0, "cdpp_noise0", 3, last=10_000))
-    (marked / "checkpoints").mkdir()
-    (marked / "checkpoints" / "nonfinite.pt").write_bytes(b"")
     (root / TASK / "control" / "seed3").mkdir()  # started, nothing logged yet
 
 
@@ -380,7 +473,7 @@ def welch(a: list[float], b: list[float]) -> tuple[float, float, float, float]:
 
 
 def test_area_scores_average_the_window_inclusively(ablation):
-    from torchrl_cdpp.app.analysis import area_scores
+    from torchrl_cdpp.analysis.statistics import area_scores
 
     df = load_suite(ablation)
     area = area_scores(df, 10_000, 20_000)
@@ -397,7 +490,7 @@ def pd_isnan(value) -> bool:
 
 
 def test_holm_steps_down_and_keeps_the_family_size():
-    from torchrl_cdpp.app.analysis import holm
+    from torchrl_cdpp.analysis.statistics import holm
 
     # Sorted 0.01, 0.03, 0.04: x3, x2, x1 = 0.03, 0.06, 0.04 -> running max 0.03, 0.06, 0.06.
     assert holm([0.01, 0.04, 0.03]) == pytest.approx([0.03, 0.06, 0.06])
@@ -475,34 +568,24 @@ def test_unfinished_and_diverged_runs_are_listed_per_arm(ablation):
         "0",
     ]
     assert table_rows(summary, "cdpp_alpha0")[0][3:] == ["0", "1 (seed3 at 20000)"]
-    assert table_rows(summary, "cdpp_noise0")[0][3:] == ["0", "1 (seed3 at 10000)"]
+    assert table_rows(summary, "cdpp_noise0")[0][3:] == ["1 (seed3 at 10000)", "0"]
     assert table_rows(summary, "control")[0][3:] == ["1 (seed3 at no eval)", "0"]
     assert (
-        "Not included, unfinished (their last evaluation is before the final budget: in "
-        "progress or stopped): cdpp seed3 at 15000, control seed3 at no evaluation." in summary
+        "Not included, unfinished (not finished at the final budget: in progress or stopped): "
+        "cdpp seed3 at 15000 (stopped: pre-empted (SIGTERM)), cdpp_noise0 seed3 at 10000, "
+        "control seed3 at no evaluation." in summary
     )
     assert (
         "Not included, diverged (a non-finite stop, exit 3): cdpp_alpha0 seed3 at 20000 "
-        "(train/loss_value not finite at frame 21300), cdpp_noise0 seed3 at 10000 "
-        "(checkpoints/nonfinite.pt)." in summary
+        "(train/loss_value is not finite at frame 21300)." in summary
     )
     # The statistics say on how many of each arm's runs they rest, and leave the others out.
     assert area_row(summary, "cdpp")[1:3] == ["3 of 4", "110.0 +- 8.2 (n=3)"]
     assert area_row(summary, "control")[1] == "3 of 4"  # the run with no metrics.csv counts
 
 
-def test_the_diverged_message_is_the_apps():
-    import inspect
-
-    from torchrl_cdpp.app import steps
-    from torchrl_cdpp.app.analysis import DIVERGED_MESSAGE, NONFINITE_CHECKPOINT
-
-    source = inspect.getsource(steps._check_finite)
-    assert DIVERGED_MESSAGE in source and NONFINITE_CHECKPOINT.name in source
-
-
 def test_landscape_table_late_evaluations_or_given_steps(ablation):
-    from torchrl_cdpp.app.analysis import landscape_table
+    from torchrl_cdpp.analysis.report import landscape_table
 
     df = load_suite(ablation)
     late = landscape_table(df, after=20_000)  # the evaluations at 25k and 30k
@@ -554,16 +637,16 @@ def test_effects_file_entries_are_checked(ablation, tmp_path):
 def test_detectable_difference_has_the_power_it_claims():
     from scipy import stats
 
-    from torchrl_cdpp.app.analysis import detectable_difference
+    from torchrl_cdpp.analysis.statistics import detectable_difference
 
-    # The issue's example: 5 seeds, seed SD 130, Holm's first step over 7 tests: about 400.
+    # The issue's example: 5 seeds, seed SD 130, Holm's first step over 7 tests: about 380.
     diff = detectable_difference(130.0, 5, 0.05 / 7)
-    assert 350 < diff < 400
+    assert 370 < diff < 385
     # The exact power of the two-sided two-sample t-test at that difference (noncentral t).
     df, crit = 8, stats.t.ppf(1 - 0.05 / 14, 8)
     shift = diff / (130.0 * (2 / 5) ** 0.5)
     power = stats.nct.sf(crit, df, shift) + stats.nct.cdf(-crit, df, shift)
-    assert power == pytest.approx(0.8, abs=0.03)
+    assert power == pytest.approx(0.8, abs=1e-4)
 
 
 @pytest.mark.parametrize(

@@ -14,12 +14,13 @@ from pathlib import Path
 
 import pytest
 
-from torchrl_cdpp.app.analysis import main
+from torchrl_cdpp.analysis.cli import main
+from torchrl_cdpp.analysis.loading import STATUS_FILE
 
 ROOT = Path(__file__).resolve().parents[2]
 RESULTS = ROOT / "benchmarks" / "results"
 PAGE = ROOT / "docs" / "RESULTS.md"
-COMMAND = "python -m torchrl_cdpp.app.analysis benchmarks/results/"
+COMMAND = "python -m torchrl_cdpp.analysis benchmarks/results/"
 
 
 def _documented_commands() -> dict[str, list[str]]:
@@ -76,9 +77,9 @@ def test_committed_summary_is_the_analysis_of_the_committed_logs(suite, tmp_path
         copy = tmp_path / suite / log.relative_to(RESULTS / suite)
         copy.parent.mkdir(parents=True)
         shutil.copy(log, copy)
-        # The analysis reads a run's stdout.log for a non-finite stop (a diverged seed).
-        if (log.parent / "stdout.log").exists():
-            shutil.copy(log.parent / "stdout.log", copy.parent / "stdout.log")
+        # How the run ended (finished, stopped, diverged): what says which runs are complete.
+        if (log.parent / STATUS_FILE).exists():
+            shutil.copy(log.parent / STATUS_FILE, copy.parent / STATUS_FILE)
     # --no-plots: the tables are the point here (the committed page also points to its figures).
     out = main([str(tmp_path / suite), *SUITES[suite], "--no-plots"])
     expected = re.sub(r" \(plot: `scores_[^`]+\.png`\)", "", committed.read_text())
