@@ -201,7 +201,7 @@ def test_a_status_json_says_which_runs_are_complete(suite):
     assert left_out[("ddpg", 0)] == ("diverged", 20000, "train/loss_value is not finite")
     # A run that finished its own budget, short of the suite's: not complete at the suite's.
     complete, left_out = complete_and_left_out(suite, frames=25_000)
-    assert left_out[("cdpp", 0)] == ("unfinished", 20000, "finished")
+    assert left_out[("cdpp", 0)] == ("unfinished", 20000, "finished at 20000 frames")
     summary = (main([str(suite), "--budgets", "10000", "--no-plots"]) / "summary.md").read_text()
     assert "cdpp seed1 at 20000 (running)" in summary
     assert "ddpg seed0 at 20000 (train/loss_value is not finite)" in summary

@@ -4,8 +4,9 @@ A suite (what ``benchmarks/run_suite.py`` writes) holds one directory per run,
 ``<results>/<task>/<algo>/seed<k>/``, with the app's ``metrics.csv`` (long format: ``step, key,
 value``) and, from the app that writes it on, ``status.json``: how the run ended, as data
 (:class:`RunStatus`). This module reads both and decides which runs the tables rest on
-(:func:`split_runs`): the complete ones. Everything else here reshapes the long format into the
-``step x (algo, seed)`` tables the statistics and plots work on (:func:`curves`).
+(:func:`split_runs`): the complete ones. The rest reshapes the long format into the ``step x
+(algo, seed)`` tables the statistics and plots work on (:func:`curves`), and names the
+diagnostics the analysis shows (:data:`DIAGNOSTICS`).
 """
 
 from __future__ import annotations
@@ -251,9 +252,11 @@ def split_runs(task_df: pd.DataFrame, statuses: dict, frames: int | None = None)
                 left_out[run] = LeftOut("unfinished", step, "")
         elif status.status == "diverged":
             left_out[run] = LeftOut("diverged", step, status.reason or "")
-        elif status.status != "finished" or not reached:
+        elif status.status != "finished":
             detail = status.status + (f": {status.reason}" if status.reason else "")
             left_out[run] = LeftOut("unfinished", step, detail)
+        elif not reached:  # its own budget was below the suite's
+            left_out[run] = LeftOut("unfinished", step, f"finished at {status.frames} frames")
     keep = ~task_df.set_index(["algo", "seed"]).index.isin(list(left_out))
     return task_df[keep], left_out
 
