@@ -39,10 +39,11 @@ def test_each_outcome_is_read_from_what_the_run_left(tmp_path, backfill):
     finished = _run(tmp_path, "finished", 20_000)
     stopped = _run(tmp_path, "stopped", 10_000)
     diverged = _run(tmp_path, "diverged", 10_000)
-    (diverged / "stdout.log").write_text(
-        "frames=10000 eval/return=-200.0\nerror: train/loss_value is not finite at frame 10300 "
-        "(a diagnostic checkpoint is in .../checkpoints/nonfinite.pt; consider ...)\n"
+    message = (
+        "train/loss_value is not finite at frame 10300 (a diagnostic checkpoint is in "
+        ".../checkpoints/nonfinite.pt; consider ...)"
     )
+    (diverged / "stdout.log").write_text(f"frames=10000 eval/return=-200.0\nerror: {message}\n")
     marked = _run(tmp_path, "marked", 5_000)
     (marked / "checkpoints").mkdir()
     (marked / "checkpoints" / "nonfinite.pt").write_bytes(b"")
@@ -54,7 +55,7 @@ def test_each_outcome_is_read_from_what_the_run_left(tmp_path, backfill):
     expected = {
         finished: ("finished", 20_300, None),
         stopped: ("stopped", 10_300, None),
-        diverged: ("diverged", 10_300, "train/loss_value is not finite at frame 10300"),
+        diverged: ("diverged", 10_300, message),
         marked: ("diverged", 5_300, "checkpoints/nonfinite.pt"),
     }
     for run, (status, frames, reason) in expected.items():
