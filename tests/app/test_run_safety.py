@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -514,3 +515,123 @@ def test_a_full_disk_while_logging_is_named():
         MetricsError, match=r"'/dev/full' could not be appended to: the disk is full"
     ):
         MetricsWriter("/dev/full")  # every write there fails with ENOSPC
+
+
+# -- 5, 7 and 9: tasks that misbehave, and what the run says of them ---------------------------
+
+HOSTILE = [
+    "collector.init_random_frames=100",
+    "collector.frames_per_batch=100",
+    "collector.total_frames=300",
+    "logger.eval_iter=300",
+    "logger.eval_episodes=1",
+    "network.hidden_sizes=[16]",
+    "algo=ddpg",
+]
+
+
+@pytest.fixture
+def hostile(monkeypatch):
+    from .hostile_envs import register_hostile_envs
+
+    register_hostile_envs()
+
+
+def test_an_evaluation_episode_without_a_time_limit_ends_at_its_cap(hostile, tmp_path, monkeypatch):
+    from .hostile_envs import NO_TIME_LIMIT
+
+    run_dir = tmp_path / "run"
+    proc = _train(
+        run_dir,
+        f"env.name={NO_TIME_LIMIT}",
+        *HOSTILE,
+        "env.max_episode_steps=100",  # the training's episodes; the evaluation's is the cap
+        "logger.eval_max_steps=50",
+        monkeypatch=monkeypatch,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert _status(run_dir)["status"] == "finished"
+
+
+def test_non_finite_observations_are_blamed_on_the_environment(hostile, tmp_path, monkeypatch):
+    from .hostile_envs import NAN_OBSERVATIONS
+
+    run_dir = tmp_path / "run"
+    proc = _train(run_dir, f"env.name={NAN_OBSERVATIONS}", *HOSTILE, monkeypatch=monkeypatch)
+    assert proc.returncode == 3, proc.stderr[-3000:]
+    assert "the environment returned a non-finite observation" in proc.stderr
+    assert "max_grad_norm" not in proc.stderr
+    status = _status(run_dir)
+    assert status["status"] == "diverged" and NAN_OBSERVATIONS in status["reason"]
+
+
+def test_an_environment_whose_reset_raises_is_one_line_naming_its_error(
+    hostile, tmp_path, monkeypatch
+):
+    from .hostile_envs import RESET_RAISES
+
+    run_dir = tmp_path / "run"
+    proc = _train(run_dir, f"env.name={RESET_RAISES}", *HOSTILE, monkeypatch=monkeypatch)
+    assert_one_error_line(proc, "the environment failed to start (RuntimeError: sensor offline)")
+    assert not (run_dir / "config.yaml").exists()
+
+
+def test_a_matrix_or_empty_action_space_is_refused_as_not_a_vector():
+    from gymnasium import spaces
+
+    from torchrl_cdpp.app.envs import check_gym_spaces
+
+    observations = spaces.Box(-1, 1, (3,))
+    for shape in [(2, 2), (0,)]:
+        with pytest.raises(ValueError, match=rf"a vector Box of at least one action .* {re.escape(str(shape))}"):
+            check_gym_spaces("Mine-v0", observations, spaces.Box(-1, 1, shape))
+
+
+def test_a_text_file_as_last_pt_is_called_unreadable_not_code(finished, tmp_path, monkeypatch):
+    run_dir = _copy(finished, tmp_path)
+    (run_dir / "checkpoints" / "last.pt").write_text("class: notes\nconfig: mine\n")
+    proc = _train(
+        tmp_path / "u", f"resume={run_dir}", "collector.total_frames=600", monkeypatch=monkeypatch
+    )
+    assert_one_error_line(proc, "is unreadable: it is not a file that torch.save wrote")
+    assert "execute code" not in proc.stderr
+
+
+@pytest.mark.slow
+def test_sigterm_during_an_evaluation_stops_within_seconds_and_the_resume_owes_it(tmp_path):
+    import time
+
+    run_dir = tmp_path / "run"
+    # 1000 evaluation episodes of 100 steps at frame 200: a minute of evaluation.
+    args = [*SHORT, "collector.total_frames=400", "logger.eval_episodes=1000"]
+    proc = subprocess.Popen(
+        [sys.executable, str(TRAIN), *args, f"hydra.run.dir={run_dir}"],
+        cwd=ROOT,
+        env=_child_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    metrics = run_dir / "metrics.csv"
+    deadline = time.monotonic() + 180
+    while not (metrics.exists() and "\r\n100," in metrics.read_text()):
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[1][-3000:]
+        time.sleep(0.2)
+    time.sleep(3)  # the batch of frame 200, its updates, then into the evaluation
+    proc.send_signal(signal.SIGTERM)
+    stopped = time.monotonic()
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err[-3000:]
+    assert time.monotonic() - stopped < 15
+    assert load_checkpoint(run_dir / "checkpoints" / "last.pt")["eval_pending"] is True
+    resumed = _subprocess(
+        f"resume={run_dir}", "collector.total_frames=400", "logger.eval_episodes=1"
+    )
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert "frames=200 eval/return=" in resumed.stdout and "(the evaluation owed)" in resumed.stdout
+    steps = [
+        int(line.split(",")[0])
+        for line in metrics.read_text().splitlines()
+        if ",eval/return," in line
+    ]
+    assert steps == [200, 400]

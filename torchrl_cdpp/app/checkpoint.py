@@ -10,13 +10,14 @@ from __future__ import annotations
 import os
 import pickle
 import random
+import zipfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from torchrl_cdpp.app.atomic import replace_file
+from torchrl_cdpp.app.atomic import describe_os_error, replace_file
 
 __all__ = [
     "CHECKPOINT_VERSION",
@@ -52,9 +53,16 @@ def save_checkpoint(state: dict[str, Any], path: str | os.PathLike) -> Path:
         return replace_file(path, lambda f: torch.save(state, f))
     except (OSError, RuntimeError) as err:
         raise CheckpointError(
-            f"checkpoint {str(path)!r} could not be written: {_reason(err)}; the previous "
-            "checkpoint, if any, is unchanged"
+            f"checkpoint {str(path)!r} could not be written: {describe_os_error(err, path)}; "
+            "the previous checkpoint, if any, is unchanged"
         ) from err
+
+
+def _torch_or_pickle_format(path: Path) -> bool:
+    """Whether ``path`` is in torch.save's zip format or a binary pickle (protocol 2 and up)."""
+    with open(path, "rb") as f:
+        head = f.read(1)
+    return head == b"\x80" or zipfile.is_zipfile(path)
 
 
 def _unsafe_part(err: BaseException) -> str:
@@ -89,6 +97,11 @@ def load_tensors(
     try:
         return torch.load(path, map_location=map_location, weights_only=True, mmap=mmap)
     except pickle.UnpicklingError as err:
+        if not _torch_or_pickle_format(path):  # text, garbage: refused, but not as code
+            raise CheckpointError(
+                f"{what} {str(path)!r} is unreadable: it is not a file that torch.save wrote "
+                f"(not written by this app?){suffix}"
+            ) from err
         raise CheckpointError(
             f"{what} {str(path)!r} was refused: it holds objects other than tensors and plain "
             f"containers, and loading it could execute code{_unsafe_part(err)}{suffix}"

@@ -272,6 +272,13 @@ class LoggerConfig:
         le=MAX_EPISODES,
         doc="episodes per evaluation; at most 1000, as training waits for them",
     )
+    eval_max_steps: int = setting(
+        10_000,
+        ge=1,
+        le=10**6,
+        doc="agent steps at most per evaluation episode, so that a task without a time limit "
+        "still ends its evaluation (the bundled tasks end within 1000 steps); at most 1e6",
+    )
     video: bool = setting(False, doc="record an MP4 of one evaluation episode at the end")
 
 

@@ -162,6 +162,12 @@ def check_gym_spaces(name: str, observation_space, action_space) -> tuple[int, i
             f"env.name={name!r} is invalid: {_UNSUPPORTED} a continuous Box action space; "
             f"{name} has {action_space}"
         )
+    if len(action_space.shape) != 1 or action_space.shape[0] == 0:
+        raise ValueError(
+            f"env.name={name!r} is invalid: the action space must be a vector Box of at least one "
+            f"action (shape (n,), n >= 1), as the actor outputs one vector; {name} has shape "
+            f"{action_space.shape}"
+        )
     if not (np.isfinite(action_space.low).all() and np.isfinite(action_space.high).all()):
         raise ValueError(
             f"env.name={name!r} is invalid: the action space must be bounded (finite low and "
@@ -377,12 +383,25 @@ def make_env(
 
 
 def env_from_config(cfg, seed: int, *, from_pixels: bool = False) -> EnvBase:
-    """One environment of ``cfg.env`` (training, evaluation and video all build it this way)."""
-    return make_env(
-        cfg.env.name,
-        backend=cfg.env.backend,
-        seed=seed,
-        frame_skip=cfg.env.frame_skip,
-        max_episode_steps=cfg.env.max_episode_steps,
-        from_pixels=from_pixels,
-    )
+    """One environment of ``cfg.env`` (training, evaluation and video all build it this way).
+
+    Raises:
+        ValueError: the task is not one the app trains on, or its library failed to build or
+            reset it (the library's own exception, named on one line).
+    """
+    try:
+        return make_env(
+            cfg.env.name,
+            backend=cfg.env.backend,
+            seed=seed,
+            frame_skip=cfg.env.frame_skip,
+            max_episode_steps=cfg.env.max_episode_steps,
+            from_pixels=from_pixels,
+        )
+    except ValueError:
+        raise
+    except Exception as err:  # noqa: BLE001 - a simulator raises what it likes
+        raise ValueError(
+            f"env.name={cfg.env.name!r}: the environment failed to start "
+            f"({type(err).__name__}: {first_line(err)})"
+        ) from err

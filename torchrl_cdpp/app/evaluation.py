@@ -15,6 +15,7 @@ from omegaconf import DictConfig
 from omegaconf.errors import OmegaConfBaseException
 
 from torchrl_cdpp.app.agents import make_agent
+from torchrl_cdpp.app.atomic import describe_os_error
 from torchrl_cdpp.app.budget import check_task_and_budget
 from torchrl_cdpp.app.checkpoint import CHECKPOINT_VERSION, CheckpointError, load_checkpoint
 from torchrl_cdpp.app.config import (
@@ -37,23 +38,42 @@ from torchrl_cdpp.app.rundir import (
 from torchrl_cdpp.app.settings import first_line
 from torchrl_cdpp.app.video import record_episode
 
-__all__ = ["checkpoint_config", "evaluate", "evaluate_checkpoint", "main"]
+__all__ = ["EvaluationStopped", "checkpoint_config", "evaluate", "evaluate_checkpoint", "main"]
+
+
+class EvaluationStopped(Exception):
+    """A stop was requested (SIGTERM, SIGINT) while the evaluation's episodes ran."""
 
 
 @torch.no_grad()
 def evaluate(
-    env, policy, num_episodes: int, max_steps: int = 100_000, *, return_rollouts: bool = False
+    env, policy, num_episodes: int, max_steps: int, *, return_rollouts: bool = False, stop=None
 ):
     """Returns of ``num_episodes`` deterministic episodes (``ExplorationType.DETERMINISTIC``).
 
-    With ``return_rollouts=True``, also the episodes themselves (for the diagnostics).
+    Each episode ends at the task's own end or after ``max_steps`` steps
+    (``logger.eval_max_steps``), whichever comes first. With ``return_rollouts=True``, also the
+    episodes themselves (for the diagnostics).
+
+    Raises:
+        EvaluationStopped: ``stop`` (polled at every step) became truthy: a stop request is
+            honoured within a step, not after the episodes.
     """
     from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    def poll(*_) -> None:
+        if stop:
+            raise EvaluationStopped
 
     returns, rollouts = [], []
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         for _ in range(num_episodes):
-            rollout = env.rollout(max_steps, policy, break_when_any_done=True)
+            rollout = env.rollout(
+                max_steps,
+                policy,
+                callback=poll if stop is not None else None,
+                break_when_any_done=True,
+            )
             returns.append(rollout["next", "reward"].sum().item())
             rollouts.append(rollout)
     return (returns, rollouts) if return_rollouts else returns
@@ -121,7 +141,7 @@ def evaluate_checkpoint(
     hint = f"algo.name={cfg.algo.name}, network.hidden_sizes={list(cfg.network.hidden_sizes)}"
     check_agent_state(agent_layout(agent), state["agent"], path, hint, "its own config")
     agent.load_state_dict(state["agent"])
-    returns = evaluate(env, agent.eval_policy, episodes)
+    returns = evaluate(env, agent.eval_policy, episodes, cfg.logger.eval_max_steps)
     video = None
     if video_path is not None:
         video = record_episode(cfg, agent.eval_policy, video_path, seed=seed)
@@ -162,6 +182,13 @@ def main(cfg) -> dict:
         )
     except (ConfigError, CheckpointError) as err:
         print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
+    except OSError as err:  # the video's folder: read-only, full, not a folder
+        where = f" {str(err.filename)!r}" if err.filename else ""
+        print(
+            f"error: video_path:{where} could not be written: {describe_os_error(err)}",
+            file=sys.stderr,
+        )
         sys.exit(2)
     print(
         f"checkpoint at {result['frames']} frames: return {result['mean']:.1f} +- {result['std']:.1f} "

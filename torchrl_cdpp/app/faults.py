@@ -13,7 +13,11 @@ from collections.abc import Iterable
 
 import torch
 
-__all__ = ["GracefulStop", "NonFiniteError", "first_non_finite"]
+__all__ = ["EnvironmentFailed", "GracefulStop", "NonFiniteError", "first_non_finite"]
+
+
+class EnvironmentFailed(RuntimeError):
+    """The environment (or a collector worker stepping it) failed while the run collected."""
 
 
 class NonFiniteError(FloatingPointError):

@@ -23,7 +23,7 @@ from torchrl_cdpp.app.config import (
     validate_config,
 )
 from torchrl_cdpp.app.devices import resolve_device, resolve_mc_dtype
-from torchrl_cdpp.app.faults import NonFiniteError
+from torchrl_cdpp.app.faults import EnvironmentFailed, NonFiniteError
 from torchrl_cdpp.app.lock import lock_run_dir
 from torchrl_cdpp.app.metrics import MetricsError
 from torchrl_cdpp.app.render import configure_gl_backend
@@ -184,7 +184,14 @@ def main(cfg: DictConfig) -> dict:
         # train() turns the core's and the environments' ValueErrors of its build phase into
         # ConfigError; a ValueError from the training itself keeps its traceback.
         summary = train(cfg, run_dir, OmegaConf.to_container(cfg, resolve=True))
-    except (ConfigError, CheckpointError, MetricsError) as err:
+    except KeyboardInterrupt:  # while starting, or a second Ctrl-C: the loop stops on the first
+        refuse(
+            f"interrupted (SIGINT); {run_dir} keeps its last checkpoint, if it has one "
+            f"(resume={run_dir})",
+            2,
+            hydra_cfg,
+        )
+    except (ConfigError, CheckpointError, MetricsError, EnvironmentFailed) as err:
         refuse(_one_line(err), 2, hydra_cfg)
     except NonFiniteError as err:
         refuse(str(err), 3, hydra_cfg)

@@ -20,7 +20,7 @@ from typing import Any
 
 import torch
 
-from torchrl_cdpp.app.atomic import probe_writable, write_text
+from torchrl_cdpp.app.atomic import describe_os_error, probe_writable, write_text
 from torchrl_cdpp.app.checkpoint import CheckpointError
 from torchrl_cdpp.app.config import MAX_FRAMES, ConfigError
 from torchrl_cdpp.app.metrics import HEADER, MetricsWriter
@@ -86,6 +86,7 @@ _OPTIONAL = {
     "wandb_id": (str, type(None)),
     "pending_updates": (int, float),
     "metrics_bytes": int,
+    "eval_pending": bool,
 }
 #: Entries of the agent's state that older checkpoints lack (``Agent.load_state_dict``).
 _AGENT_OPTIONAL = ("num_updates", "policy_temperatures")
@@ -471,7 +472,13 @@ def write_status(run_dir: Path, status: str, **fields: Any) -> None:
     frames collected, the updates made and those an uninterrupted run makes to that frame, and
     the reason of a stop or a divergence.
     """
-    write_text(run_dir / "status.json", json.dumps({"status": status, **fields}, indent=1) + "\n")
+    path = run_dir / "status.json"
+    try:
+        write_text(path, json.dumps({"status": status, **fields}, indent=1) + "\n")
+    except OSError as err:
+        raise CheckpointError(
+            f"{str(path)!r} could not be written: {describe_os_error(err)}"
+        ) from err
 
 
 def load_run_config(path: Path, key: str) -> Any:

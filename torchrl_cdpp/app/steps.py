@@ -29,7 +29,7 @@ from torchrl.envs import EnvBase, RewardScaling
 
 from torchrl_cdpp.app import evaluation
 from torchrl_cdpp.app.agents import Agent, make_agent
-from torchrl_cdpp.app.atomic import crash_point
+from torchrl_cdpp.app.atomic import crash_point, describe_os_error
 from torchrl_cdpp.app.bufferdump import (
     STORED_EXTRAS,
     Layout,
@@ -42,6 +42,7 @@ from torchrl_cdpp.app.bufferdump import (
 )
 from torchrl_cdpp.app.checkpoint import (
     CHECKPOINT_VERSION,
+    CheckpointError,
     load_checkpoint,
     rng_state,
     save_checkpoint,
@@ -58,7 +59,7 @@ from torchrl_cdpp.app.diagnostics import (
     policy_shift,
 )
 from torchrl_cdpp.app.envs import env_from_config
-from torchrl_cdpp.app.faults import NonFiniteError, first_non_finite
+from torchrl_cdpp.app.faults import EnvironmentFailed, NonFiniteError, first_non_finite
 from torchrl_cdpp.app.metrics import MetricsWriter, make_torchrl_logger
 from torchrl_cdpp.app.rundir import (
     agent_layout,
@@ -72,7 +73,7 @@ from torchrl_cdpp.app.rundir import (
     write_status,
 )
 from torchrl_cdpp.app.schedule import Schedule, count_updates, refill_until, updates_for_batch
-from torchrl_cdpp.app.settings import ConfigError
+from torchrl_cdpp.app.settings import ConfigError, first_line
 from torchrl_cdpp.sampling import action_bounds
 
 __all__ = [
@@ -90,6 +91,7 @@ __all__ = [
     "log",
     "make_replay_buffer",
     "mean_over_updates",
+    "owed_evaluation",
     "restore",
     "save",
     "say",
@@ -132,6 +134,7 @@ class Run:
     probe_actions: torch.Tensor | None = None
     probe_noise: torch.Tensor | None = None  # the landscape probe's fixed perturbations
     status: str = "finished"
+    eval_pending: bool = False  # an evaluation a stop cut short, owed at run.frames
     start: float = 0.0  # time.perf_counter() when the loop began
     tic: float = 0.0  # when, and at which frame, the last time/fps was measured
     tic_frames: int = 0
@@ -219,7 +222,13 @@ def restore(cfg, run_dir: Path, config_dict: dict) -> Run:
     run.logger = make_torchrl_logger(cfg, run_dir, config_dict, run_id=run.wandb_id)
     # Every check passed and every logger is open: only now is the run directory written.
     metrics_bytes = None if checkpoint is None else checkpoint["metrics_bytes"]
-    commit_start(run_dir, OmegaConf.to_yaml(cfg, resolve=True), metrics_bytes)
+    try:
+        commit_start(run_dir, OmegaConf.to_yaml(cfg, resolve=True), metrics_bytes)
+    except OSError as err:  # each write is atomic: the previous file stays whole
+        raise CheckpointError(
+            f"run directory {str(run_dir)!r} could not be written: {describe_os_error(err)}; "
+            "its files are as they were"
+        ) from err
     if checkpoint is not None and cfg.checkpoint.save_buffer:
         prune_dumps(run.buffer_dir, keep=run.frames)  # what a killed save left
     run.metrics = MetricsWriter(run_dir / "metrics.csv", logger=run.logger)
@@ -339,6 +348,7 @@ def _load(run: Run, checkpoint: dict, missing: str | None) -> None:
     run.wandb_id = checkpoint.get("wandb_id")
     run.inert_check.done = bool(checkpoint.get("inert_check_done"))  # once per run
     run.pending_updates = float(checkpoint.get("pending_updates", 0.0))
+    run.eval_pending = bool(checkpoint.get("eval_pending", False))
     if missing is None:
         return
     run.learning_starts = refill_until(
@@ -375,12 +385,23 @@ def collect(run: Run, batches: Iterator[TensorDictBase]) -> Batch | None:
     diagnostic, not replay data; random warm-up frames carry none) and advances the
     exploration module's annealing, if it has one.
     """
-    data = next(batches, None)
+    try:
+        data = next(batches, None)
+    except Exception as err:  # noqa: BLE001 - the simulator's or a dead worker's, whatever it is
+        save(run)  # everything up to the last stored batch, for a resume
+        error = EnvironmentFailed(
+            f"the environment failed while collecting after frame {run.frames} "
+            f"(env.name={run.cfg.env.name}: {type(err).__name__}: {first_line(err)}); the run "
+            f"has a checkpoint at frame {run.frames}: resume={run.run_dir}"
+        )
+        write_run_status(run, "stopped", reason=str(error))
+        raise error from err
     if data is None or run.frames >= run.total:
         return None
     data = data.reshape(-1)
     from_policy = run.frames >= run.cfg.collector.init_random_frames
     run.frames += data.numel()
+    _check_env_values(run, data)
     sampling_entropy = None
     key = run.agent.sampling_entropy_key
     if key is not None and key in data.keys():
@@ -393,6 +414,31 @@ def collect(run: Run, batches: Iterator[TensorDictBase]) -> Batch | None:
     if step_schedule is not None:  # the annealing hook of exploration modules
         step_schedule(data.numel())
     return Batch(data, sampling_entropy)
+
+
+#: What the environment gives, checked in every batch before it is stored.
+_ENV_ENTRIES = (("next", "observation"), ("next", "reward"))
+
+
+def _check_env_values(run: Run, data: TensorDictBase) -> None:
+    """Stops the run by name when the environment itself returned NaN or infinity.
+
+    Such values would reach the losses and read as a divergence of the training.
+
+    Raises:
+        NonFiniteError: naming the entry, the frame and ``env.name``.
+    """
+    named = [(key[-1], data.get(key)) for key in _ENV_ENTRIES if key in data.keys(True, True)]
+    bad = first_non_finite(named)
+    if bad is None:
+        return
+    error = NonFiniteError(
+        f"the environment returned a non-finite {bad} in the batch ending at frame {run.frames} "
+        f"(env.name={run.cfg.env.name}): the task's values, not the training's; the batch was "
+        "not stored"
+    )
+    write_run_status(run, "diverged", reason=str(error))
+    raise error
 
 
 def mean_over_updates(outputs: list[TensorDictBase]) -> TensorDict:
@@ -505,12 +551,40 @@ def evaluate(run: Run) -> dict:
     diagnostics: overestimation on those episodes, and, on fixed replay states drawn at the
     first evaluation, the policy's shift and the action landscape of the online critic
     (``diag/action_grad_norm``, ``diag/local_curvature``; every algorithm logs them).
+
+    A stop request during the episodes ends them at once: the log is empty and the evaluation
+    is owed (``run.eval_pending``, saved with the checkpoint); a resume runs it first
+    (:func:`owed_evaluation`).
     """
+    run.next_eval += run.cfg.logger.eval_iter
+    return _evaluation_log(run)
+
+
+def owed_evaluation(run: Run) -> None:
+    """The evaluation a stop cut short, run and logged at its frame before the loop goes on."""
+    if not run.eval_pending:
+        return
+    eval_log = _evaluation_log(run)
+    if eval_log:
+        run.metrics.log(eval_log, step=run.frames)
+        say(f"frames={run.frames} eval/return={run.last_eval:.1f} (the evaluation owed)")
+
+
+def _evaluation_log(run: Run) -> dict:
     cfg = run.cfg
-    run.next_eval += cfg.logger.eval_iter
-    returns, rollouts = evaluation.evaluate(
-        run.eval_env, run.agent.eval_policy, cfg.logger.eval_episodes, return_rollouts=True
-    )
+    try:
+        returns, rollouts = evaluation.evaluate(
+            run.eval_env,
+            run.agent.eval_policy,
+            cfg.logger.eval_episodes,
+            max_steps=cfg.logger.eval_max_steps,
+            return_rollouts=True,
+            stop=run.stop,
+        )
+    except evaluation.EvaluationStopped:
+        run.eval_pending = True
+        return {}
+    run.eval_pending = False
     run.last_eval = float(np.mean(returns))
     eval_log = {"eval/return": run.last_eval, "eval/return_std": float(np.std(returns))}
     if run.frames > run.learning_starts:
@@ -599,6 +673,7 @@ def save(run: Run, path: Path | None = None) -> None:
             "wandb_id": getattr(getattr(run.logger, "experiment", None), "id", None),
             "inert_check_done": run.inert_check.done,
             "pending_updates": run.pending_updates,
+            "eval_pending": run.eval_pending,
             "metrics_bytes": run.metrics.position(),
         },
         path,

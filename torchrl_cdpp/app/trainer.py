@@ -51,7 +51,8 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
             raise ConfigError(" ".join(str(err).split()) or type(err).__name__) from err
     try:
         with GracefulStop() as stop:
-            run.stop = stop  # steps.update polls it between updates
+            run.stop = stop  # steps.update polls it between updates, the evaluation every step
+            steps.owed_evaluation(run)  # one a stop cut short before this resume
             batches = iter(run.collector)
             while True:
                 with timeit("collect"):
