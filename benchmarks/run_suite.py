@@ -195,14 +195,36 @@ def run_arguments(args, arm: Arm, seed: int) -> list[str]:
     return [*cmd, f"hydra.run.dir={run_dir}"]
 
 
+def _restart_if_never_checkpointed(run_dir: Path) -> None:
+    """A run stopped before its first checkpoint has nothing to resume: it starts again.
+
+    The app refuses a fresh run in a folder that holds a run; the runner owns its folders, so
+    it clears such a run's files (its ``stdout.log`` keeps the record, with a line saying so).
+    """
+    from torchrl_cdpp.app.rundir import RUN_FILES
+
+    if (run_dir / "checkpoints" / "last.pt").exists():
+        return
+    found = [name for name in RUN_FILES if (run_dir / name).is_file()]
+    if not found:
+        return
+    for name in found:
+        (run_dir / name).unlink()
+    with open(run_dir / "stdout.log", "a") as log:
+        log.write(
+            f"run_suite: no checkpoint to resume from; removed {', '.join(found)} and restarted\n"
+        )
+
+
 def run_one(args, arm: Arm, seed: int) -> str:
     algo = arm.name
     run_dir, cache = _run_paths(args, arm, seed)
     if finished(run_dir, args.frames):
         _tidy_finished(run_dir, cache)
         return f"{algo} seed{seed}: done already"
-    cmd = [sys.executable, str(ROOT / "examples" / "cdpp.py"), *run_arguments(args, arm, seed)]
     run_dir.mkdir(parents=True, exist_ok=True)
+    _restart_if_never_checkpointed(run_dir)
+    cmd = [sys.executable, str(ROOT / "examples" / "cdpp.py"), *run_arguments(args, arm, seed)]
     # PYTHONPATH: the runs use this checkout's package even where another one is installed.
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
     start = time.time()
