@@ -676,3 +676,48 @@ def test_a_diagnostic_whose_arms_differ_tenfold_is_plotted_on_a_symlog_axis(key,
             assert ax.get_ylim()[0] == 0  # a norm: no negative half
     finally:
         plt.close(fig)
+
+
+def test_figure_draws_the_complete_runs_of_several_suites_on_one_axis(suite, tmp_path, monkeypatch):
+    import matplotlib.pyplot as plt
+
+    import torchrl_cdpp.analysis.cli as cli
+    from torchrl_cdpp.analysis.plots import suites_figure
+
+    other = tmp_path / "other"
+    write_run(other / "cheetah-run" / "cdpp_online" / "seed0", [100, 200, 300, 700], [1, 1, 1, 1])
+    write_run(other / "cheetah-run" / "cdpp_online" / "seed1", [100, 200], [1, 1])  # unfinished
+    drawn = {}
+
+    def keep(suites, title, path):
+        drawn["fig"] = suites_figure(suites, title)
+        drawn["fig"].savefig(path)
+
+    monkeypatch.setattr(cli, "plot_suites", keep)
+    image = tmp_path / "images" / "cheetah.png"
+    args = ["figure", str(suite), str(other), "--task", "cheetah-run", "--out", str(image)]
+    assert main(args) == image and image.stat().st_size > 1000
+    try:
+        ax = drawn["fig"].axes[0]
+        lines = ax.get_lines()
+        # Each suite's arms, over their complete seeds only; one line style per suite.
+        assert [line.get_label() for line in lines] == [
+            "suite: cdpp (2 seeds)",
+            "suite: ddpg (2 seeds)",
+            "other: cdpp_online (1 seed)",
+        ]
+        assert [line.get_linestyle() for line in lines] == ["-", "-", "--"]
+        assert len({line.get_color() for line in lines}) == 3
+        assert list(lines[2].get_ydata()) == [100, 200, 300, 700]
+        assert ax.get_title() == "cheetah-run: evaluation return"
+    finally:
+        plt.close(drawn["fig"])
+
+
+def test_figure_of_a_task_a_suite_lacks_is_an_error_before_anything_is_written(suite, tmp_path):
+    image = tmp_path / "images" / "x.png"
+    with pytest.raises(ValueError, match="no runs of 'Pendulum-v1'; its tasks are cheetah-run"):
+        main(["figure", str(suite), "--task", "Pendulum-v1", "--out", str(image)])
+    with pytest.raises(ValueError, match="at most 4 suites"):
+        main(["figure", *[str(suite)] * 5, "--task", "cheetah-run", "--out", str(image)])
+    assert not image.parent.exists()

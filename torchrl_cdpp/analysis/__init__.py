@@ -52,6 +52,14 @@ A suite with a primary endpoint, such as the HalfCheetah-v5 ablation, adds:
         "smoothing=cdpp_noise0:cdpp_alpha0" "kl_center policy=cdpp_klpolicy:cdpp" \
         "kl_center policy, alpha 0.9=cdpp_klpolicy09:cdpp"
 
+Several suites of one task on one axis (the README's figure): ``figure`` draws every arm's
+evaluation-return curve from each suite's complete runs, the mean over seeds with a +- std band,
+one line style per suite:
+
+    python -m torchrl_cdpp.analysis figure benchmarks/results/halfcheetah200k \
+        benchmarks/results/online200k --task HalfCheetah-v5 --frames 200000 \
+        --out docs/images/halfcheetah.png
+
 The modules, each with one job: :mod:`~torchrl_cdpp.analysis.loading` (run directories,
 ``status.json``, ``metrics.csv``, which runs are complete), :mod:`~torchrl_cdpp.analysis.statistics`
 (the per-run measures, intervals and tests), :mod:`~torchrl_cdpp.analysis.plots` (the figures),

@@ -1,4 +1,6 @@
-"""``python -m torchrl_cdpp.analysis RESULTS [options]``: a suite's plots and ``summary.md``.
+"""``python -m torchrl_cdpp.analysis RESULTS [options]``: a suite's plots and ``summary.md``;
+``python -m torchrl_cdpp.analysis figure SUITE... --task T --out F``: several suites' curves of one
+task on one axis (:func:`figure`).
 
 The options are read and checked here, before anything is written (an arm that is not in the
 suite, a window that is not one, an effects file that is not a mapping of pairs), then each
@@ -10,13 +12,14 @@ The package docstring (``--help``) says what the summary holds.
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import yaml
 
 import torchrl_cdpp.analysis as package
 from torchrl_cdpp.analysis.loading import load_suite, read_statuses, split_runs, suite_algos
-from torchrl_cdpp.analysis.plots import draw_task
+from torchrl_cdpp.analysis.plots import SUITE_STYLES, draw_task, plot_suites
 from torchrl_cdpp.analysis.report import Options, no_complete_run, task_section
 
 
@@ -195,9 +198,59 @@ def options(args: argparse.Namespace, algos: list[str]) -> Options:
     )
 
 
+def parse_figure_args(argv: list[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        prog="python -m torchrl_cdpp.analysis figure",
+        description="The evaluation-return curves of several suites' arms on one task, on one "
+        "axis: per arm the mean over its complete seeds and a +- std band, each suite in its own "
+        "line style.",
+    )
+    parser.add_argument("suites", type=Path, nargs="+", help="suite result folders")
+    parser.add_argument("--task", required=True, help="the task folder every suite has")
+    parser.add_argument("--out", type=Path, required=True, help="the image file to write")
+    parser.add_argument(
+        "--frames",
+        type=int,
+        default=None,
+        help="a run is complete when it was evaluated at this step (default: per suite, its "
+        "latest step)",
+    )
+    parser.add_argument("--title", default=None, help="default: '<task>: evaluation return'")
+    return parser.parse_args(argv)
+
+
+def figure(argv: list[str]) -> Path:
+    """Draws ``--out`` from the complete runs of ``--task`` in each suite; returns its path.
+
+    Every suite is read and checked (it has the task, and a complete run of it) before anything
+    is written."""
+    args = parse_figure_args(argv)
+    if len(args.suites) > len(SUITE_STYLES):
+        raise ValueError(f"at most {len(SUITE_STYLES)} suites on one axis, got {len(args.suites)}")
+    suites = []
+    for results in args.suites:
+        df = load_suite(results)
+        task_df = df[df["task"] == args.task]
+        if task_df.empty:
+            tasks = ", ".join(sorted(set(df["task"])))
+            raise ValueError(f"{results}: no runs of {args.task!r}; its tasks are {tasks}")
+        task_df, _ = split_runs(task_df, read_statuses(results / args.task), args.frames)
+        if task_df.empty:
+            raise ValueError(f"{results}: no complete run of {args.task!r}")
+        suites.append((results.name, task_df))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    plot_suites(suites, args.title or f"{args.task}: evaluation return", args.out)
+    print(f"wrote {args.out}")
+    return args.out
+
+
 def main(argv: list[str] | None = None) -> Path:
     """Writes ``<results>/analysis/``: the plots (none with ``--no-plots``; figures an earlier
-    run drew there are left as they are) and ``summary.md``; returns that folder."""
+    run drew there are left as they are) and ``summary.md``; returns that folder. With
+    ``figure`` first, :func:`figure` instead."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["figure"]:
+        return figure(argv[1:])
     args = parse_args(argv)
     df = load_suite(args.results)
     opts = options(args, sorted(set(suite_algos(args.results)) | set(df["algo"])))

@@ -103,9 +103,47 @@ def bands_figure(df: pd.DataFrame, key: str, ylabel: str, title: str):
     return fig
 
 
+#: One line style per suite in :func:`suites_figure` (the colours tell the arms apart).
+SUITE_STYLES = ("-", "--", "-.", ":")
+
+
+def suites_figure(suites: Sequence[tuple[str, pd.DataFrame]], title: str):
+    """Several suites' evaluation returns on one axis: per arm the mean over seeds and a +- std
+    band, labelled ``<suite>: <arm> (<n> seeds)``, each suite in its own line style.
+
+    ``suites`` pairs each suite's name with its complete runs of one task (``algo, seed, step,
+    key, value`` rows, as :func:`~torchrl_cdpp.analysis.loading.split_runs` keeps them).
+    """
+    if len(suites) > len(SUITE_STYLES):
+        raise ValueError(f"at most {len(SUITE_STYLES)} suites on one axis, got {len(suites)}")
+    fig, ax = _pyplot().subplots(figsize=(7.5, 4.5))
+    colour = 0
+    for (name, df), style in zip(suites, SUITE_STYLES, strict=False):
+        table = curves(df, "eval/return")
+        for algo in algos(table):
+            runs = table[algo]
+            mean, std = runs.mean(axis=1), runs.std(axis=1, ddof=0).fillna(0)
+            label = f"{name}: {algo} ({_n_seeds(runs.shape[1])})"
+            ax.plot(mean.index, mean, style, color=f"C{colour % 10}", label=label)
+            ax.fill_between(mean.index, mean - std, mean + std, color=f"C{colour % 10}", alpha=0.12)
+            colour += 1
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("evaluation return")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    return fig
+
+
 def plot_bands(df: pd.DataFrame, key: str, ylabel: str, title: str, path: Path) -> None:
     """:func:`bands_figure`, saved to ``path``."""
     _save(bands_figure(df, key, ylabel, title), path)
+
+
+def plot_suites(suites: Sequence[tuple[str, pd.DataFrame]], title: str, path: Path) -> None:
+    """:func:`suites_figure`, saved to ``path``."""
+    _save(suites_figure(suites, title), path)
 
 
 def plot_threshold(df: pd.DataFrame, thresholds: Sequence[float], title: str, path: Path) -> None:
