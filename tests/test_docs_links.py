@@ -1,5 +1,7 @@
-"""Every relative link in the README and docs/ resolves: the file exists, and so does the heading
-an ``#anchor`` names (GitHub's heading slugs), so that renaming a section cannot strand a link."""
+"""Every relative link in the README, docs/, the suites' pages (``benchmarks/results/<suite>/
+README.md``) and the performance history resolves: the file exists, and so does the heading an
+``#anchor`` names (GitHub's heading slugs), so that renaming a section cannot strand a link. The
+results page links every suite's page."""
 
 from __future__ import annotations
 
@@ -11,7 +13,13 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+SUITE_PAGES = sorted((ROOT / "benchmarks" / "results").glob("*/README.md"))
+PAGES = [
+    ROOT / "README.md",
+    *sorted((ROOT / "docs").glob("*.md")),
+    *SUITE_PAGES,
+    ROOT / "benchmarks" / "PERFORMANCE_HISTORY.md",
+]
 LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)\)")
 
 
@@ -36,9 +44,28 @@ def anchors(page: Path) -> set[str]:
 def test_anchor_slugs_follow_github():
     page = ROOT / "docs" / "RESULTS.md"
     slugs = anchors(page)
-    # The page has a cheetah-run and a HalfCheetah-v5 "Were the mechanisms active?" section.
+    # Each suite's section has a "Were the mechanisms active?" subsection: repeats get -1, -2, ...
     assert {"were-the-mechanisms-active", "were-the-mechanisms-active-1"} <= slugs
     assert "pendulum-v1-a-second-cheap-task" in slugs
+    # Backquotes and parentheses go, underscores and hyphens stay.
+    assert "the-cdpp_online-preset-at-200k" in slugs
+    assert "cheetah-run-dm-control-100k-steps" in slugs
+
+
+def test_the_pages_are_all_there():
+    # A page missing from the list would drop out of the link check unnoticed.
+    assert all(page.exists() for page in PAGES)
+    assert len(SUITE_PAGES) >= 10
+
+
+def test_the_results_page_links_every_suite_page():
+    page = ROOT / "docs" / "RESULTS.md"
+    linked = {
+        (page.parent / target.partition("#")[0]).resolve()
+        for target in LINK.findall(_prose(page.read_text()))
+    }
+    missing = [str(p.relative_to(ROOT)) for p in SUITE_PAGES if p.resolve() not in linked]
+    assert not missing, f"docs/RESULTS.md links no page of {missing}"
 
 
 @pytest.mark.parametrize("page", PAGES, ids=lambda p: str(p.relative_to(ROOT)))

@@ -31,7 +31,8 @@ def _commands(program: str) -> list[list[str]]:
     """The README's shell command lines that run ``program``, split as the shell would."""
     found = []
     for block in _blocks("bash"):
-        for line in block.splitlines():
+        # A command continued with a trailing backslash is one line to the shell.
+        for line in block.replace("\\\n", " ").splitlines():
             words = shlex.split(line, comments=True)
             if words[:2] == ["python", program] or words[:1] == [program]:
                 found.append(words[2:] if words[0] == "python" else words[1:])
@@ -63,6 +64,21 @@ def test_the_readme_shows_each_kind_of_command():
     for needle in ("env=", "resume=", "-m ", "collector.kind="):
         assert any(needle in line for line in train), needle
     assert _commands("examples/evaluate.py") and _commands("benchmarks/run_suite.py")
+
+
+def test_the_readme_shows_the_main_command_as_typed_beside_make_train_and_one_figure():
+    assert len(README.splitlines()) <= 200
+    lines = [line.split("#")[0].strip() for block in _blocks("bash") for line in block.splitlines()]
+    assert "python examples/cdpp.py env=cheetah-run" in lines
+    # `make train` runs that command: the Makefile's default task is cheetah-run.
+    makefile = (ROOT / "Makefile").read_text()
+    assert re.search(r"^ENV \?= cheetah-run$", makefile, flags=re.MULTILINE)
+    assert "examples/cdpp.py env=$(ENV)" in makefile
+    # One figure, committed, with the command that draws it beside it.
+    figures = re.findall(r"!\[[^\]]*\]\(([^)\s]+)\)", README)
+    assert len(figures) == 1 and (ROOT / figures[0]).is_file(), figures
+    drawn = [block for block in _blocks("bash") if "torchrl_cdpp.analysis figure" in block]
+    assert len(drawn) == 1 and f"--out {figures[0]}" in drawn[0]
 
 
 def test_each_make_target_of_the_readme_exists():
@@ -119,9 +135,10 @@ def test_each_python_block_of_the_readme_is_a_runnable_example_file():
 
 def test_each_number_of_the_readme_results_is_on_the_results_pages():
     # The front page copies its results; it computes none. Every number with a decimal point or
-    # of three digits or more is in docs/RESULTS.md or a committed summary.md.
+    # of three digits or more is in docs/RESULTS.md, a suite's page or a committed summary.md.
     section = README.split("\n## Results at a glance\n", 1)[1].split("\n## ", 1)[0]
     sources = [ROOT / "docs" / "RESULTS.md"]
+    sources += sorted((ROOT / "benchmarks" / "results").glob("*/README.md"))
     sources += sorted((ROOT / "benchmarks" / "results").glob("*/analysis/summary.md"))
     text = "\n".join(path.read_text() for path in sources)
     numbers = {

@@ -1,8 +1,9 @@
 """The committed suite summaries are what the analysis makes of the committed raw logs.
 
-docs/RESULTS.md quotes these summaries; regenerating one from its suite's ``metrics.csv`` files
-with the documented command must give the committed file byte for byte, so that neither an
-analysis change nor an edited log can leave a published table behind.
+docs/RESULTS.md and each suite's page, ``benchmarks/results/<suite>/README.md``, quote these
+summaries; regenerating one from its suite's ``metrics.csv`` files with the command its page
+documents must give the committed file byte for byte, so that neither an analysis change nor an
+edited log can leave a published table behind.
 """
 
 from __future__ import annotations
@@ -19,18 +20,22 @@ from torchrl_cdpp.analysis.loading import STATUS_FILE
 
 ROOT = Path(__file__).resolve().parents[2]
 RESULTS = ROOT / "benchmarks" / "results"
-PAGE = ROOT / "docs" / "RESULTS.md"
+OVERVIEW = ROOT / "docs" / "RESULTS.md"
 COMMAND = "python -m torchrl_cdpp.analysis benchmarks/results/"
 
 
-def _documented_commands() -> dict[str, list[str]]:
-    """Each suite's analysis arguments, read from the command docs/RESULTS.md gives for it.
+def _page(suite: str) -> Path:
+    """The suite's own page, where its analysis command is written."""
+    return RESULTS / suite / "README.md"
 
-    The page is the one place these arguments are written, so the command a reader copies is the
-    one this test runs. A command spans its indented line and the ``\\``-continued lines after it.
+
+def _commands_on(page: Path) -> list[tuple[str, list[str]]]:
+    """The analysis commands a page gives: ``(suite, arguments)`` in the page's order.
+
+    A command spans its line and the ``\\``-continued lines after it.
     """
-    lines = iter(PAGE.read_text().splitlines())
-    found = {}
+    lines = iter(page.read_text().splitlines())
+    found = []
     for line in lines:
         text = line.strip()
         if not text.startswith(COMMAND):
@@ -38,24 +43,42 @@ def _documented_commands() -> dict[str, list[str]]:
         while text.endswith("\\"):
             text = text[:-1] + " " + next(lines, "").strip()
         words = shlex.split(text)
-        suite = Path(words[3]).name
-        assert suite not in found, f"{PAGE} gives two analysis commands for {suite}"
-        found[suite] = words[4:]
+        found.append((Path(words[3]).name, words[4:]))
+    return found
+
+
+def _documented_commands() -> dict[str, list[str]]:
+    """Each suite's analysis arguments, read from the command its page gives for it.
+
+    The suite's page is the one place these arguments are written, so the command a reader copies
+    is the one this test runs: a page gives one command, for its own suite, and docs/RESULTS.md
+    (which links every suite's page) gives none.
+    """
+    assert not _commands_on(OVERVIEW), (
+        f"{OVERVIEW} gives an analysis command: it belongs on the suite's page, {_page('<suite>')}"
+    )
+    found = {}
+    for page in sorted(RESULTS.glob("*/README.md")):
+        commands = _commands_on(page)
+        assert len(commands) <= 1, f"{page} gives {len(commands)} analysis commands"
+        for suite, args in commands:
+            assert page == _page(suite), f"{page} gives the analysis command of {suite}"
+            found[suite] = args
     return found
 
 
 SUITES = _documented_commands()
-# Runs per suite: 5 algorithms x 3 seeds, except the ablation (8 arms x 5 seeds, null 2 seeds)
-# and its 200k follow-up (2 arms x 3 seeds).
-RUNS = {"ablation60k": 42, "online200k": 6}
+# Runs per suite: 5 algorithms x 3 seeds, except the ablation (8 arms x 5 seeds, null 2 seeds),
+# its 200k follow-up (2 arms x 3 seeds) and Hopper-v5 (5 arms x 5 seeds; cheetah-run at the
+# defaults is 3 arms x 5 seeds, 15).
+RUNS = {"ablation60k": 42, "online200k": 6, "hopper200k": 25}
 
 
 def test_every_committed_summary_has_its_command_on_the_page():
     # A summary without a documented command would drop out of the check below unnoticed.
     committed = {path.parents[1].name for path in RESULTS.glob("*/analysis/summary.md")}
-    assert committed <= set(SUITES), (
-        f"{PAGE} gives no analysis command for {committed - set(SUITES)}"
-    )
+    missing = sorted(committed - set(SUITES))
+    assert not missing, f"no analysis command on {[str(_page(s)) for s in missing]}"
     assert {
         "cheetah100k",
         "pendulum15k",
@@ -84,6 +107,6 @@ def test_committed_summary_is_the_analysis_of_the_committed_logs(suite, tmp_path
     out = main([str(tmp_path / suite), *SUITES[suite], "--no-plots"])
     expected = re.sub(r" \(plot: `scores_[^`]+\.png`\)", "", committed.read_text())
     assert (out / "summary.md").read_text() == expected, (
-        f"{committed} is stale: regenerate it with the command {PAGE.name} gives: "
+        f"{committed} is stale: regenerate it with the command {_page(suite)} gives: "
         f"`{COMMAND}{suite} {shlex.join(SUITES[suite])}`"
     )
