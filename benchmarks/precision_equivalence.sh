@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Learning equivalence of algo.mc_dtype=float32 and bfloat16 (docs/PERFORMANCE.md, issue 13 item 4):
+# Learning equivalence of algo.mc_dtype=float32 and bfloat16 (benchmarks/results/precision_*/README.md):
 # the same seeds, the same code, one run per precision and seed, the two precisions side by side.
 # CDPP with automatic temperatures (algo=cdpp_auto), so that both mechanisms are active and the
 # bfloat16 rounding of the Monte Carlo target can show in what they do.

@@ -1,4 +1,4 @@
-"""torch.profiler table of CDPP's Monte Carlo critic target (docs/PERFORMANCE.md, section 1).
+"""torch.profiler table of CDPP's Monte Carlo critic target (docs/PERFORMANCE.md).
 
 Profiles ``MellowmaxEstimator.target_and_diagnostics`` alone (the target actor on s', both Monte
 Carlo sets, one critic call on 2 x B x (m + 1) rows, Mellowmax and the diagnostics), with the
