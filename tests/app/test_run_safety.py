@@ -452,12 +452,14 @@ def test_a_logger_that_cannot_open_is_refused_before_any_write(
 
 
 @pytest.mark.slow
-def test_a_multirun_runs_every_job_and_names_the_failed_ones(tmp_path):
+@pytest.mark.parametrize("launcher", ["basic", "local"])  # in this process; joblib's processes
+def test_a_multirun_runs_every_job_and_names_the_failed_ones(tmp_path, launcher):
     proc = _subprocess(
         "-m",
         *SHORT,
         "collector.total_frames=200",
         "algo.eta=-1,0.05",
+        f"hydra/launcher={launcher}",
         f"hydra.sweep.dir={tmp_path / 'sweep'}",
     )
     assert proc.returncode == 2, proc.stderr[-3000:]
@@ -508,6 +510,15 @@ def test_a_write_that_fails_part_way_leaves_the_rows_before_it(tmp_path):
     assert "\n" not in proc.stdout.strip()
     assert path.read_text().splitlines() == ["step,key,value", "100,eval/return,1.5"]
     assert path.stat().st_size == size
+
+
+def test_a_failed_job_survives_the_trip_back_from_a_launchers_process():
+    import pickle
+
+    from torchrl_cdpp.app.cli import JobFailed
+
+    back = pickle.loads(pickle.dumps(JobFailed("#0 (seed=1): bad", 3)))
+    assert (str(back), back.code) == ("#0 (seed=1): bad", 3)
 
 
 def test_a_full_disk_while_logging_is_named():
@@ -583,7 +594,9 @@ def test_a_matrix_or_empty_action_space_is_refused_as_not_a_vector():
 
     observations = spaces.Box(-1, 1, (3,))
     for shape in [(2, 2), (0,)]:
-        with pytest.raises(ValueError, match=rf"a vector Box of at least one action .* {re.escape(str(shape))}"):
+        with pytest.raises(
+            ValueError, match=rf"a vector Box of at least one action .* {re.escape(str(shape))}"
+        ):
             check_gym_spaces("Mine-v0", observations, spaces.Box(-1, 1, shape))
 
 

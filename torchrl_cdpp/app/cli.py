@@ -31,8 +31,15 @@ class JobFailed(Exception):
     """A job of a multirun was refused; Hydra records it as failed and runs the next one."""
 
     def __init__(self, message: str, code: int) -> None:
-        super().__init__(message)
-        self.code = code
+        # Both in args: a launcher of other processes (joblib) pickles it back to the sweep.
+        super().__init__(message, code)
+
+    @property
+    def code(self) -> int:
+        return self.args[1]
+
+    def __str__(self) -> str:
+        return self.args[0]
 
 
 #: The failed jobs of this process's multirun (the basic launcher runs them all here).
