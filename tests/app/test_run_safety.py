@@ -648,3 +648,63 @@ def test_sigterm_during_an_evaluation_stops_within_seconds_and_the_resume_owes_i
         if ",eval/return," in line
     ]
     assert steps == [200, 400]
+
+
+def _workers(pid: int) -> list[int]:
+    """The collector worker processes a learner spawned."""
+    found = subprocess.run(["pgrep", "-P", str(pid), "-f", "spawn_main"], capture_output=True)
+    return [int(p) for p in found.stdout.split()]
+
+
+MULTI = [
+    "env=Pendulum-v1",
+    "algo=ddpg",
+    "collector.kind=multi_sync",
+    "collector.num_workers=2",
+    "collector.total_frames=40000",
+    "collector.init_random_frames=200",
+    "network.hidden_sizes=[16]",
+    "logger.eval_iter=1000",
+    "logger.eval_episodes=1",
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("when", ["learning", "starting"])
+def test_a_collector_worker_killed_ends_the_run_by_name_within_seconds(tmp_path, when):
+    import time
+
+    run_dir = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, str(TRAIN), *MULTI, f"hydra.run.dir={run_dir}"],
+        cwd=ROOT,
+        env=_child_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 240
+    while not (
+        _workers(proc.pid)
+        and (
+            when == "starting"
+            or (run_dir / "metrics.csv").is_file()
+            and ",eval/return," in (run_dir / "metrics.csv").read_text()
+        )
+    ):
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[1][-3000:]
+        time.sleep(0.05)
+    os.kill(_workers(proc.pid)[0], signal.SIGKILL)
+    killed = time.monotonic()
+    out, err = proc.communicate(timeout=120)
+    assert time.monotonic() - killed < 30
+    done = subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+    if when == "learning":
+        assert_one_error_line(done, "died with exit code -9")
+        assert _status(run_dir)["status"] == "stopped"
+        assert (run_dir / "checkpoints" / "last.pt").is_file()
+    else:  # killed while it started, or just after: either way one line that says so
+        assert done.returncode == 2, err[-3000:]
+        errors = [line for line in err.splitlines() if line.startswith("error: ")]
+        assert len(errors) == 1 and "Traceback" not in err, err[-3000:]
+        assert "failed to start" in errors[0] or "died with exit code" in errors[0]

@@ -74,6 +74,7 @@ from torchrl_cdpp.app.rundir import (
 )
 from torchrl_cdpp.app.schedule import Schedule, count_updates, refill_until, updates_for_batch
 from torchrl_cdpp.app.settings import ConfigError, first_line
+from torchrl_cdpp.app.watchdog import WorkerDied, WorkerWatchdog
 from torchrl_cdpp.sampling import action_bounds
 
 __all__ = [
@@ -135,6 +136,7 @@ class Run:
     probe_noise: torch.Tensor | None = None  # the landscape probe's fixed perturbations
     status: str = "finished"
     eval_pending: bool = False  # an evaluation a stop cut short, owed at run.frames
+    watchdog: Any = None  # the collector's workers (watchdog.WorkerWatchdog)
     start: float = 0.0  # time.perf_counter() when the loop began
     tic: float = 0.0  # when, and at which frame, the last time/fps was measured
     tic_frames: int = 0
@@ -211,14 +213,21 @@ def restore(cfg, run_dir: Path, config_dict: dict) -> Run:
         _check_the_rest_learns(run)
     if cfg.compile:
         agent.compile(cudagraphs=cfg.cudagraphs, backend=cfg.compile_backend)
-    run.collector = make_collector(
-        cfg,
-        agent.exploration_policy,
-        seed=cfg.seed + run.frames,
-        total_frames=max(run.total - run.frames, 1),
-        init_random_frames=max(cfg.collector.init_random_frames - run.frames, 0),
-        policy_device=device,
-    )
+    try:
+        run.collector = make_collector(
+            cfg,
+            agent.exploration_policy,
+            seed=cfg.seed + run.frames,
+            total_frames=max(run.total - run.frames, 1),
+            init_random_frames=max(cfg.collector.init_random_frames - run.frames, 0),
+            policy_device=device,
+        )
+    except (RuntimeError, OSError, EOFError) as err:  # a worker that died while it started
+        raise EnvironmentFailed(
+            f"the collector (collector.kind={cfg.collector.kind}) failed to start: "
+            f"{type(err).__name__}: {first_line(err)}; nothing of the run was written"
+        ) from err
+    run.watchdog = WorkerWatchdog(run.collector).start()
     run.logger = make_torchrl_logger(cfg, run_dir, config_dict, run_id=run.wandb_id)
     # Every check passed and every logger is open: only now is the run directory written.
     metrics_bytes = None if checkpoint is None else checkpoint["metrics_bytes"]
@@ -386,16 +395,10 @@ def collect(run: Run, batches: Iterator[TensorDictBase]) -> Batch | None:
     exploration module's annealing, if it has one.
     """
     try:
-        data = next(batches, None)
+        with run.watchdog.waiting():
+            data = next(batches, None)
     except Exception as err:  # noqa: BLE001 - the simulator's or a dead worker's, whatever it is
-        save(run)  # everything up to the last stored batch, for a resume
-        error = EnvironmentFailed(
-            f"the environment failed while collecting after frame {run.frames} "
-            f"(env.name={run.cfg.env.name}: {type(err).__name__}: {first_line(err)}); the run "
-            f"has a checkpoint at frame {run.frames}: resume={run.run_dir}"
-        )
-        write_run_status(run, "stopped", reason=str(error))
-        raise error from err
+        _collector_failed(run, err)
     if data is None or run.frames >= run.total:
         return None
     data = data.reshape(-1)
@@ -439,6 +442,24 @@ def _check_env_values(run: Run, data: TensorDictBase) -> None:
     )
     write_run_status(run, "diverged", reason=str(error))
     raise error
+
+
+def _collector_failed(run: Run, err: Exception) -> None:
+    """Saves a checkpoint of the run so far and ends it with one line naming the failure.
+
+    Raises:
+        EnvironmentFailed: always (from ``err``).
+    """
+    run.eval_pending = evaluation_due(run)  # an evaluation this frame was owed, if any
+    save(run)  # everything up to the last stored batch, for a resume
+    what = str(err) if isinstance(err, WorkerDied) else f"{type(err).__name__}: {first_line(err)}"
+    error = EnvironmentFailed(
+        f"the environment failed while collecting at frame {run.frames} "
+        f"(env.name={run.cfg.env.name}: {what}); the run has a checkpoint at frame "
+        f"{run.frames}: resume={run.run_dir}"
+    )
+    write_run_status(run, "stopped", reason=str(error))
+    raise error from err
 
 
 def mean_over_updates(outputs: list[TensorDictBase]) -> TensorDict:
@@ -487,7 +508,11 @@ def update(run: Run, batch: Batch) -> dict:
         losses.append(run.agent.update(run.buffer.sample()))
     if losses:
         # Workers of the multi-process kinds get the new weights (a no-op in-process).
-        run.collector.update_policy_weights_()
+        try:
+            with run.watchdog.waiting():
+                run.collector.update_policy_weights_()
+        except WorkerDied as err:
+            _collector_failed(run, err)
         # One host sync per batch rather than one per update.
         mean = mean_over_updates(losses)
         train_log.update(_update_log(run, mean))
@@ -691,7 +716,14 @@ def finish_inert_check(run: Run) -> None:
 def close(run: Run) -> None:
     """Closes the progress bar, the collector and the loggers (whatever ended the run)."""
     run.bar.close()
-    run.collector.shutdown()
+    run.watchdog.stop()
+    if run.watchdog.dead is None:
+        run.collector.shutdown()
+    else:  # its pipes and queues to the dead worker would never answer: the others are ended
+        for proc in run.watchdog.procs:
+            if proc.is_alive():
+                proc.kill()
+                proc.join(timeout=5)
     run.metrics.close()
     if run.logger is not None and hasattr(getattr(run.logger, "experiment", None), "finish"):
         run.logger.experiment.finish()
