@@ -30,22 +30,11 @@ from torchrl_cdpp.app.metrics import MetricsError, MetricsWriter
 from torchrl_cdpp.app.schedule import Schedule, count_updates, refill_until
 
 from .command_line import EVALUATE, TRAIN, assert_one_error_line, run_command_line
+from .test_rundir import SHORT
 
 ROOT = Path(__file__).resolve().parents[2]
 
-# Pendulum with 100-step episodes and tiny networks: each run is a few seconds.
-SHORT = [
-    "env=Pendulum-v1",
-    "collector.init_random_frames=100",
-    "collector.frames_per_batch=100",
-    "logger.eval_iter=200",
-    "logger.eval_episodes=1",
-    "env.max_episode_steps=100",
-    "network.hidden_sizes=[16]",
-    "algo.num_samples=4",
-    "algo.policy_num_samples=8",
-    "checkpoint.interval=200",
-]
+# SHORT: Pendulum with 100-step episodes and tiny networks; each run is a few seconds.
 
 
 def _snapshot(run_dir: Path) -> dict[str, bytes]:
