@@ -10,6 +10,7 @@ The core components import no environment library, Hydra or W&B; the training ap
 
 from torchrl_cdpp.actor import BoltzmannSamplingActor, BoltzmannSamplingModule
 from torchrl_cdpp.loss import CDPPLoss
+from torchrl_cdpp.nstep import NStepReturns
 from torchrl_cdpp.operators import boltzmann_softmax, mellowmax
 from torchrl_cdpp.sampling import monte_carlo_actions
 from torchrl_cdpp.value import BoltzmannEstimator, MellowmaxEstimator
@@ -20,6 +21,7 @@ __all__ = [
     "BoltzmannSamplingModule",
     "CDPPLoss",
     "MellowmaxEstimator",
+    "NStepReturns",
     "boltzmann_softmax",
     "mellowmax",
     "monte_carlo_actions",

@@ -32,6 +32,7 @@ __all__ = [
     "MC_DTYPES",
     "check_choice",
     "check_count",
+    "check_flag",
     "check_mc_dtype",
     "check_non_negative",
     "check_positive",
@@ -64,6 +65,22 @@ def check_count(value: Any, name: str = "num_samples") -> int:
     """Validates a count such as the Monte Carlo sample count ``m``: an integer >= 1."""
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
         raise ValueError(f"{name} must be an integer >= 1, got {value!r}.")
+    return value
+
+
+def check_flag(value: Any, name: str) -> bool:
+    """Validates a switch such as ``separate_losses``: ``True`` or ``False``, nothing else.
+
+    ``1`` or ``"yes"`` are refused: a switch given a number is more likely a misplaced argument.
+
+    Example:
+        >>> check_flag(1, "separate_losses")
+        Traceback (most recent call last):
+        ...
+        ValueError: separate_losses must be True or False, got 1.
+    """
+    if not isinstance(value, bool):
+        raise ValueError(f"{name} must be True or False, got {value!r}.")
     return value
 
 

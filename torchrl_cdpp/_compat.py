@@ -7,8 +7,14 @@ newest of them and the fast tier (``pytest -m "not slow"``) on the older one, ea
 virtual environment.
 
 Every TorchRL and tensordict API the project uses behaves the same in both releases (the whole
-suite passes on each), so no shim is needed yet. When a release changes one, the code that tells
-the releases apart goes here, and ``tests/test_compat.py`` tests it under each.
+suite passes on each), except the one told apart here, and ``tests/test_compat.py`` tests it
+under each:
+
+* :data:`ATOMIC_WEIGHT_SYNC`: TorchRL 0.15's ``SharedMemWeightSyncScheme`` takes ``atomic``
+  (workers of the multi-process collectors keep a private copy of the weights and take each
+  update whole, between two policy calls; without it, 0.15 warns that 0.16 will make it the
+  default). TorchRL 0.14's has no such option: its workers always read the learner's weights in
+  place. :func:`torchrl_cdpp.app.collectors.weight_sync_schemes` picks the scheme from it.
 
 Example:
     >>> minor_release("0.15.7")
@@ -19,12 +25,19 @@ Example:
 
 from __future__ import annotations
 
+import inspect
 from importlib.metadata import version
 
-__all__ = ["SUPPORTED_RELEASES", "installed_releases", "minor_release"]
+from torchrl.weight_update import SharedMemWeightSyncScheme
+
+__all__ = ["ATOMIC_WEIGHT_SYNC", "SUPPORTED_RELEASES", "installed_releases", "minor_release"]
 
 #: The TorchRL / tensordict minor releases the project is tested on, oldest first.
 SUPPORTED_RELEASES: tuple[str, ...] = ("0.14", "0.15")
+
+#: Whether TorchRL's shared-memory weight sync takes ``atomic`` (TorchRL 0.15; not 0.14). Read
+#: from the signature rather than the version, so a patch release that adds it counts.
+ATOMIC_WEIGHT_SYNC: bool = "atomic" in inspect.signature(SharedMemWeightSyncScheme).parameters
 
 
 def minor_release(full_version: str) -> str:

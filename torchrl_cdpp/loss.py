@@ -12,7 +12,7 @@ from torchrl.data import TensorSpec
 from torchrl.objectives.common import LossModule
 from torchrl.objectives.utils import _cache_values, dispatch_value_estimator, distance_loss
 
-from torchrl_cdpp._checks import check_choice
+from torchrl_cdpp._checks import check_choice, check_flag
 from torchrl_cdpp.operators import check_operator
 from torchrl_cdpp.sampling import action_bounds
 from torchrl_cdpp.temperature import ETA_TARGET_ENTROPY, PAPER_ETA
@@ -64,7 +64,9 @@ class CDPPLoss(LossModule):
     deviation of Psi^- over that set; and ``eta``, the inverse temperature used.
 
     Both losses use the prioritized-replay weights (``priority_weight``) when present, and the
-    squared TD error is written to the input under ``td_error`` for priority updates.
+    squared TD error is written to the input under ``td_error`` for priority updates. A batch of
+    n-step transitions (``steps_to_next_obs``, written by TorchRL's multi-step transforms) gets
+    the ``gamma ** n`` discount on the next state's soft value, as ``DDPGLoss`` does.
 
     Args:
         actor_network: the deterministic actor mu, writing ``action``.
@@ -105,6 +107,10 @@ class CDPPLoss(LossModule):
             worst) on Psi minus its set mean; docs/PERFORMANCE.md has the measured bounds.
             See :class:`~torchrl_cdpp.MellowmaxEstimator`.
         delay_actor, delay_value: keep target copies of the actor / critic (the paper uses both).
+        separate_losses: ``False`` (default) or ``True``, as in ``DDPGLoss``: with ``True``, the
+            parameters the critic shares with the actor (a shared trunk) are trained by the
+            actor's loss only; ``loss_value`` then reaches the critic's own parameters alone.
+            Either way ``loss_actor`` never reaches the critic's parameters.
         loss_function: ``"l2"`` (paper), ``"l1"`` or ``"smooth_l1"``.
         reduction: ``"mean"``, ``"sum"`` or ``"none"`` (per-sample losses).
         use_prioritized_weights: ``"auto"`` (use ``priority_weight`` when the batch has it),
@@ -168,6 +174,9 @@ class CDPPLoss(LossModule):
             priority: where the squared TD error is written. Defaults to ``"td_error"``.
             reward, done, terminated: the transition entries under ``"next"``.
             priority_weight: importance weights of a prioritized replay buffer.
+            steps_to_next_obs: the steps ``n`` of an n-step transition, as TorchRL's
+                multi-step transforms write it; optional (without it ``n = 1``), forwarded to
+                the value estimator. Defaults to ``"steps_to_next_obs"``.
         """
 
         state_action_value: NestedKey = "state_action_value"
@@ -177,6 +186,7 @@ class CDPPLoss(LossModule):
         done: NestedKey = "done"
         terminated: NestedKey = "terminated"
         priority_weight: NestedKey = "priority_weight"
+        steps_to_next_obs: NestedKey = "steps_to_next_obs"
 
     tensor_keys: _AcceptedKeys
     default_keys = _AcceptedKeys
@@ -218,6 +228,7 @@ class CDPPLoss(LossModule):
         mc_dtype: torch.dtype | None = None,
         delay_actor: bool = True,
         delay_value: bool = True,
+        separate_losses: bool = False,
         loss_function: str = "l2",
         reduction: str = "mean",
         use_prioritized_weights: str | bool = "auto",
@@ -228,6 +239,7 @@ class CDPPLoss(LossModule):
         check_choice(loss_function, "loss_function", _LOSS_FUNCTIONS)
         check_choice(reduction, "reduction", _REDUCTIONS)
         check_choice(use_prioritized_weights, "use_prioritized_weights", (True, False, "auto"))
+        check_flag(separate_losses, "separate_losses")
         low, high = action_bounds(action_spec, actor=actor_network)
 
         self._in_keys = None
@@ -240,6 +252,7 @@ class CDPPLoss(LossModule):
         self.use_prioritized_weights = use_prioritized_weights
         self.delay_actor = delay_actor
         self.delay_value = delay_value
+        self.separate_losses = separate_losses
         self.register_buffer("action_low", low)
         self.register_buffer("action_high", high)
         # eta="auto": the tuner shared with the estimator, owned (and checkpointed) here. The
@@ -247,7 +260,15 @@ class CDPPLoss(LossModule):
         self.register_module("eta_tuner", None)
 
         self.convert_to_functional(actor_network, "actor_network", create_target_params=delay_actor)
-        self.convert_to_functional(value_network, "value_network", create_target_params=delay_value)
+        # separate_losses, as DDPGLoss: the critic's copy of a parameter it shares with the
+        # actor is detached, so only the actor's loss trains a shared trunk.
+        shared = list(actor_network.parameters()) if separate_losses else None
+        self.convert_to_functional(
+            value_network,
+            "value_network",
+            create_target_params=delay_value,
+            compare_against=shared,
+        )
         self.actor_in_keys = list(actor_network.in_keys)
         self.value_exclusive_keys = set(self.value_network.in_keys) - (
             set(self.actor_in_keys) | set(self.actor_network.out_keys)
@@ -321,6 +342,7 @@ class CDPPLoss(LossModule):
                 "reward": keys.reward,
                 "done": keys.done,
                 "terminated": keys.terminated,
+                "steps_to_next_obs": keys.steps_to_next_obs,
             }
             # Only the renamed ones: the estimator checks a new value key against the critic's
             # out_keys, and the loss's keys may be renamed one call at a time.

@@ -13,6 +13,14 @@ the target actor's action ``mu^-(s)`` instead, so that the relative-entropy term
 advantage of ``a`` against the policy's soft value at ``s``, as in DPP and advantage learning. (Algorithm 3 in the paper swaps
 ``s_j`` and ``s_{j+1}`` in this line; that is a typo, eq. 16 and eq. 19 are followed here.)
 Truncation is not termination: only ``terminated`` stops the bootstrap.
+
+With n-step returns (TorchRL's :class:`~torchrl.data.postprocs.MultiStep` or
+:class:`~torchrl.envs.transforms.MultiStepTransform`, which sum the window's rewards into ``r``
+and write ``steps_to_next_obs``), the next state's soft value is discounted by ``gamma ** n``, as
+TorchRL's TD(0) estimator does; the relative-entropy term stays on the sampled state ``s``::
+
+    y = r_{t:t+n} + gamma^n * (1 - terminated) * M_eta[Psi^-(s_{t+n}, A_MC(s_{t+n}, mu^-(s_{t+n})))]
+          + alpha * (Psi^-(s, a) - M_eta[Psi^-(s, A_MC(s, a))])
 """
 
 from __future__ import annotations
@@ -123,6 +131,11 @@ class MellowmaxEstimator(ValueEstimatorBase):
     entries ``"actor"`` and ``"value"`` (parameters of the actor and the critic); missing
     entries mean the networks' own parameters.
 
+    A batch with ``steps_to_next_obs`` (n-step returns from TorchRL's multi-step transforms)
+    gets ``gamma ** n`` on the next state's soft value, as TorchRL's TD(0) estimator; the
+    relative-entropy term is the sampled state's either way. The key is
+    ``tensor_keys.steps_to_next_obs`` (``set_keys`` renames it).
+
     Example:
         >>> import torch
         >>> from tensordict import TensorDict
@@ -154,6 +167,9 @@ class MellowmaxEstimator(ValueEstimatorBase):
             value: the critic's output Psi(s, a). Defaults to ``"state_action_value"``.
             action: the critic's action input and the actor's output. Defaults to ``"action"``.
             reward, done, terminated: the transition entries, read under ``"next"``.
+            steps_to_next_obs: the steps ``n`` from ``s`` to the ``("next", ...)`` state, as
+                TorchRL's multi-step transforms write it (optional: without it ``n = 1``).
+                Defaults to ``"steps_to_next_obs"``.
         """
 
         advantage: NestedKey = "advantage"
@@ -163,6 +179,7 @@ class MellowmaxEstimator(ValueEstimatorBase):
         reward: NestedKey = "reward"
         done: NestedKey = "done"
         terminated: NestedKey = "terminated"
+        steps_to_next_obs: NestedKey = "steps_to_next_obs"
 
     default_keys = _AcceptedKeys
 
@@ -434,7 +451,7 @@ class MellowmaxEstimator(ValueEstimatorBase):
         kl_term = psi_sa - soft_s
         target = (
             reward
-            + self.gamma * not_terminated * soft_next.unsqueeze(-1)
+            + self._discount(tensordict, reward) * not_terminated * soft_next.unsqueeze(-1)
             + self.alpha * kl_term.unsqueeze(-1)
         )
         diagnostics = {
@@ -446,6 +463,26 @@ class MellowmaxEstimator(ValueEstimatorBase):
         if tuner is not None and self.training:
             tuner.step(psi_next)
         return target, diagnostics
+
+    def _discount(self, tensordict: TensorDictBase, reward: torch.Tensor) -> float | torch.Tensor:
+        """``gamma ** n`` per transition with ``steps_to_next_obs``, else ``gamma`` itself.
+
+        Without the entry the discount is the Python float, so a one-step batch gets the
+        target it always had, bit for bit. With it, the power is taken in the reward's dtype
+        (a float64 batch keeps float64's ``gamma``), shaped like the reward.
+        """
+        key = self.tensor_keys.steps_to_next_obs
+        steps = tensordict.get(key, None)
+        if steps is None:
+            return self.gamma
+        if steps.shape not in (reward.shape, reward.shape[:-1]):
+            raise ValueError(
+                f"{type(self).__name__}: the entry {key!r} (steps_to_next_obs) has shape "
+                f"{tuple(steps.shape)}; it must have the batch shape {tuple(reward.shape[:-1])} "
+                f"or the reward's shape {tuple(reward.shape)}."
+            )
+        gamma = torch.as_tensor(self.gamma, dtype=reward.dtype, device=reward.device)
+        return gamma ** steps.reshape(reward.shape).to(reward.dtype)
 
     def forward(
         self,

@@ -20,6 +20,21 @@ process. How stale the exploring policy can be with each kind:
   share of a batch, updates, then pushes the new weights (TorchRL's Ray weight-sync scheme)
   before asking again, so the staleness is the same as ``multi_sync``.
 
+How the workers of ``multi_sync`` and ``multi_async`` get the learner's weights
+(:func:`weight_sync_schemes`): with TorchRL 0.15, TorchRL's ``SharedMemWeightSyncScheme`` with
+``atomic=True``, chosen explicitly (0.15 warns without a choice, and 0.16 makes it the default).
+Each worker keeps its own copy and takes a new one whole, between two policy calls, when
+``update_policy_weights_()`` sends it (after each batch of updates): no environment step acts
+with a mix of two updates, which a ``multi_async`` worker could otherwise read while an
+optimiser step writes the weights in place. It costs one copy of the policy's weights per
+worker. TorchRL 0.14 has no such option: its workers read the learner's weights in place.
+``multi_sync`` is unaffected (its workers wait while the learner updates); a ``multi_async``
+worker can then act with a half-applied update, and the app says so when it builds one.
+
+``replay_buffer.n_steps > 1`` makes every collected batch n-step transitions
+(:class:`~torchrl_cdpp.NStepReturns`, TorchRL's ``MultiStep`` as the collector's ``postproc``,
+on each batch with time last, for every kind); windows stop at a batch's end.
+
 A local Ray instance starts its workers at normal priority (``RAY_worker_niceness=0`` unless
 set): Ray's default of nice 15 lets a busy learner starve its own collectors on a small machine.
 
@@ -32,15 +47,25 @@ from __future__ import annotations
 
 import functools
 import os
+import warnings
 
 import torch
 from torchrl.envs import EnvBase, ParallelEnv, SerialEnv
+from torchrl.weight_update import SharedMemWeightSyncScheme
 
+from torchrl_cdpp._compat import ATOMIC_WEIGHT_SYNC
 from torchrl_cdpp.app.config import COLLECTOR_KINDS, ConfigError
 from torchrl_cdpp.app.envs import env_from_config
+from torchrl_cdpp.nstep import NStepReturns
 
 # COLLECTOR_KINDS (the values of collector.kind) is config.py's, which validates them.
-__all__ = ["COLLECTOR_KINDS", "make_collector", "make_train_env"]
+__all__ = [
+    "COLLECTOR_KINDS",
+    "make_collector",
+    "make_n_step_postproc",
+    "make_train_env",
+    "weight_sync_schemes",
+]
 
 
 def _env_factory(cfg, seed: int):
@@ -58,17 +83,55 @@ def make_train_env(cfg, seed: int, *, in_worker: bool = False) -> EnvBase:
     return env
 
 
+def make_n_step_postproc(cfg) -> NStepReturns | None:
+    """The collector's ``postproc`` for ``replay_buffer.n_steps``: ``None`` for one step.
+
+    With one step the collector gets no postproc at all, so that a run is what it always was.
+    The window's rewards are discounted with the algorithm's ``gamma``, the loss's.
+    """
+    n_steps = int(cfg.replay_buffer.n_steps)
+    if n_steps == 1:
+        return None
+    return NStepReturns(gamma=float(cfg.algo.gamma), n_steps=n_steps)
+
+
+def weight_sync_schemes(kind: str) -> dict | None:
+    """The ``weight_sync_schemes`` of a multi-process collector (see the module docstring).
+
+    TorchRL 0.15: ``SharedMemWeightSyncScheme(atomic=True)``. TorchRL 0.14: ``None``, its
+    default and only behaviour (weights read in place), with a warning for ``multi_async``.
+    """
+    if ATOMIC_WEIGHT_SYNC:
+        return {"policy": SharedMemWeightSyncScheme(atomic=True)}
+    if kind == "multi_async":
+        warnings.warn(
+            "collector.kind=multi_async with TorchRL 0.14: the workers read the learner's weights "
+            "in place (0.14 has no atomic weight sync), so a step collected during an optimiser "
+            "step can act with a mix of two updates; TorchRL 0.15 (or collector.kind=multi_sync, "
+            "whose workers wait while the learner updates) avoids it",
+            UserWarning,
+            stacklevel=3,
+        )
+    return None
+
+
 def make_collector(
     cfg, policy, *, seed: int, total_frames: int, init_random_frames: int, policy_device
 ):
     """The collector named by ``cfg.collector.kind`` (see the module docstring)."""
     kind = cfg.collector.kind
+    if kind not in COLLECTOR_KINDS:
+        allowed = ", ".join(repr(k) for k in COLLECTOR_KINDS)
+        raise ConfigError(f"collector.kind={kind!r} is invalid: must be one of {allowed}")
     common = {
         "frames_per_batch": cfg.collector.frames_per_batch,
         "total_frames": total_frames,
         "init_random_frames": init_random_frames,
         "policy_device": policy_device,
     }
+    postproc = make_n_step_postproc(cfg)
+    if postproc is not None:
+        common["postproc"] = postproc
     if kind == "sync":
         from torchrl.collectors import Collector
 
@@ -92,11 +155,8 @@ def make_collector(
         from torchrl.collectors import MultiAsyncCollector, MultiSyncCollector
 
         cls = MultiSyncCollector if kind == "multi_sync" else MultiAsyncCollector
-        return cls(env_fns, policy, **common)
-    if kind == "ray":
-        return _make_ray_collector(cfg, policy, env_fns, common)
-    allowed = ", ".join(repr(k) for k in COLLECTOR_KINDS)
-    raise ConfigError(f"collector.kind={kind!r} is invalid: must be one of {allowed}")
+        return cls(env_fns, policy, weight_sync_schemes=weight_sync_schemes(kind), **common)
+    return _make_ray_collector(cfg, policy, env_fns, common)  # kind == "ray"
 
 
 def _make_ray_collector(cfg, policy, env_fns, common):

@@ -107,6 +107,7 @@ MAX_UTD = 64
 MAX_FRAME_SKIP = 100
 MAX_EPISODES = 1_000
 MAX_GRAD_NORM = 1e6
+MAX_N_STEPS = 100
 _FRAMES_DOC = "at most 1e10 (months of collection at a thousand frames per second)"
 
 
@@ -202,6 +203,16 @@ class ReplayBufferConfig:
         le=10**9,
         doc="transitions kept; at most 1e9, and the run is refused when size times the bytes "
         "of a transition exceeds the available memory",
+    )
+    n_steps: int = setting(
+        1,
+        ge=1,
+        le=MAX_N_STEPS,
+        doc="n of the stored n-step transitions (TorchRL's MultiStep on each collected batch; "
+        "every algorithm's target then discounts its bootstrap by gamma**n); 1: one-step "
+        "transitions, no MultiStep; at most 100, where gamma**n at gamma=0.99 is 0.37 and the "
+        "target is mostly a Monte Carlo return; at most the steps of one environment in a "
+        "collected batch",
     )
 
 
@@ -610,6 +621,34 @@ def _batches_fit_the_collector(cfg: Any) -> None:
         )
 
 
+def steps_per_row(collector: Any) -> int:
+    """The consecutive steps of one environment in a collected batch (its time dimension).
+
+    ``sync`` and ``multi_async`` batches hold one collector's ``env_per_collector`` rows;
+    ``multi_sync`` and ``ray`` batches stack every worker's share.
+    """
+    workers = collector.num_workers if collector.kind in ("multi_sync", "ray") else 1
+    return collector.frames_per_batch // (workers * collector.env_per_collector)
+
+
+def _n_step_windows_fit_a_batch(cfg: Any) -> None:
+    # MultiStep runs on each collected batch: a window cannot reach past its row.
+    collector, n_steps = cfg.collector, cfg.replay_buffer.n_steps
+    steps = steps_per_row(collector)
+    if n_steps <= steps:
+        return
+    split = f"collector.env_per_collector={collector.env_per_collector}"
+    if collector.kind in ("multi_sync", "ray"):
+        split += f" x collector.num_workers={collector.num_workers}"
+    _fail(
+        "replay_buffer.n_steps",
+        n_steps,
+        f"must be <= {steps}, the steps of one environment in a collected batch "
+        f"(collector.frames_per_batch={collector.frames_per_batch} / {split} with "
+        f"collector.kind={collector.kind}): windows do not reach across batches",
+    )
+
+
 def _ray_is_installed(cfg: Any) -> None:
     # Checked here, before any environment or network is built.
     if cfg.collector.kind == "ray" and importlib.util.find_spec("ray") is None:
@@ -643,6 +682,7 @@ CROSS_FIELD_RULES: tuple[Callable[[Any], None], ...] = (
     _cudagraphs_need_cuda,
     _env_name_is_known,
     _batches_fit_the_collector,
+    _n_step_windows_fit_a_batch,
     _learning_has_frames,
     _ray_is_installed,
     _ray_learns_on_cpu,

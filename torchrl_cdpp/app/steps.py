@@ -44,7 +44,7 @@ from torchrl_cdpp.app.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
-from torchrl_cdpp.app.collectors import make_collector
+from torchrl_cdpp.app.collectors import make_collector, make_n_step_postproc
 from torchrl_cdpp.app.config import learns_from_batch
 from torchrl_cdpp.app.devices import resolve_device, seed_everything
 from torchrl_cdpp.app.diagnostics import (
@@ -195,7 +195,8 @@ def restore(cfg, run_dir: Path, config_dict: dict) -> Run:
         )
         check_agent_state(agent_layout(agent), checkpoint["agent"], run.ckpt_path, hint)
         if missing is None:
-            load_buffer(run.buffer, run.buffer_dir, stored_layout(eval_env, agent, device))
+            layout = stored_layout(eval_env, agent, device, make_n_step_postproc(cfg))
+            load_buffer(run.buffer, run.buffer_dir, layout)
         commit_resume(run_dir, OmegaConf.to_yaml(cfg, resolve=True), checkpoint["frames"])
         _load(run, checkpoint, missing)
     if cfg.compile:
@@ -218,15 +219,18 @@ def restore(cfg, run_dir: Path, config_dict: dict) -> Run:
     return run
 
 
-def stored_layout(env: EnvBase, agent: Agent, device: torch.device) -> Layout:
+def stored_layout(env: EnvBase, agent: Agent, device: torch.device, postproc=None) -> Layout:
     """What the run stores per transition: the env's entries, the policy's, the collector's.
 
     One forward of the exploration policy on the env's fake data, with the RNG states put back
-    after it, so that the run draws the random numbers it would without it.
+    after it, so that the run draws the random numbers it would without it; then the
+    collector's ``postproc``, if any (n-step transitions: the entries ``MultiStep`` adds).
     """
     devices = [device] if device.type == "cuda" else []
     with torch.random.fork_rng(devices=devices), torch.no_grad():
         data = agent.exploration_policy(env.fake_tensordict().to(device))
+    if postproc is not None:  # on a one-step trajectory: it needs a time dimension
+        data = postproc(data.unsqueeze(-1)).squeeze(-1)
     key = agent.sampling_entropy_key  # taken out of the data before it is stored (collect)
     if key is not None and key in data.keys():
         data = data.exclude(key)
