@@ -13,11 +13,17 @@ from builders import make_actor, make_batch, make_critic, make_spec
 M = 30
 
 
-def reference_target(actor, critic, data, noise, *, gamma, eta, noise_std, alpha, op=mellowmax):
-    """Eq. 19 written the obvious way: a Python loop over samples and candidates."""
+def reference_target(
+    actor, critic, data, noise, *, gamma, eta, noise_std, alpha, op=mellowmax, steps=None
+):
+    """Eq. 19 written the obvious way: a Python loop over samples and candidates.
+
+    ``steps``: the n of each row's n-step transition (gamma ** n on the next state's value).
+    """
     low, high = -1.0, 1.0
     out = []
     for i in range(data.shape[0]):
+        discount = gamma if steps is None else gamma ** int(steps[i])
         s, a = data["observation"][i], data["action"][i]
         s2 = data["next", "observation"][i]
         r = data["next", "reward"][i, 0]
@@ -32,7 +38,7 @@ def reference_target(actor, critic, data, noise, *, gamma, eta, noise_std, alpha
         m_next = soft_value(s2, mu2, noise[1, i])
         m_cur = soft_value(s, a, noise[0, i])
         psi_sa = critic.module(s, a).squeeze()
-        out.append(r + gamma * (1 - term) * m_next + alpha * (psi_sa - m_cur))
+        out.append(r + discount * (1 - term) * m_next + alpha * (psi_sa - m_cur))
     return torch.stack(out).unsqueeze(-1)
 
 
@@ -55,6 +61,92 @@ def test_matches_reference_in_float64_with_the_same_noise(cls, op):
         actor, critic, data, noise, gamma=0.99, eta=0.3, noise_std=0.2, alpha=0.7, op=op
     )
     torch.testing.assert_close(ours, ref, rtol=1e-10, atol=1e-10)
+
+
+# -- n-step transitions: steps_to_next_obs, as TorchRL's MultiStep writes it ---------------------
+
+
+@pytest.mark.parametrize(
+    "cls, op", [(MellowmaxEstimator, mellowmax), (BoltzmannEstimator, boltzmann_softmax)]
+)
+def test_n_step_target_discounts_the_next_soft_value_by_gamma_to_the_n(cls, op):
+    # The relative-entropy term stays on the sampled state: only M(s') is discounted gamma^n.
+    actor, critic = make_actor(dtype=torch.float64), make_critic(dtype=torch.float64)
+    data = make_batch((6,), dtype=torch.float64)
+    data["next", "terminated"][4] = True
+    steps = torch.tensor([1, 2, 3, 3, 2, 5])
+    data["steps_to_next_obs"] = steps
+    est = make_estimator(
+        actor, critic, cls, gamma=0.9, eta=0.3, num_samples=M, noise_std=0.2, alpha=0.7
+    )
+    noise = torch.randn(2, 6, M, 2, dtype=torch.float64)
+    ours = est.value_estimate(data, noise=noise)
+    kwargs = {"gamma": 0.9, "eta": 0.3, "noise_std": 0.2, "alpha": 0.7, "op": op}
+    ref = reference_target(actor, critic, data, noise, steps=steps, **kwargs)
+    torch.testing.assert_close(ours, ref, rtol=1e-10, atol=1e-10)
+    one_step = reference_target(actor, critic, data, noise, **kwargs)
+    # Rows with n = 1 and the terminated row are the one-step target; the others are not.
+    same = torch.isclose(ours, one_step, rtol=1e-10, atol=1e-10).squeeze(-1)
+    assert same.tolist() == [True, False, False, False, True, False]
+
+
+def test_n_step_target_by_hand_at_zero_noise():
+    # Zero noise, alpha = 0: y = R + gamma^n (1 - terminated) Psi^-(s', mu^-(s')).
+    actor, critic = make_actor(dtype=torch.float64), make_critic(dtype=torch.float64)
+    data = make_batch((3,), dtype=torch.float64)
+    data["next", "reward"] = torch.tensor([[1.0], [2.0], [0.5]], dtype=torch.float64)
+    data["steps_to_next_obs"] = torch.tensor([[3], [1], [2]])  # [B, 1] is accepted as well
+    est = make_estimator(actor, critic, gamma=0.5, noise_std=0.0, alpha=0.0)
+    with torch.no_grad():
+        q_next = critic(actor(data["next"].clone()))["state_action_value"].squeeze(-1)
+    expected = torch.stack(
+        [1.0 + 0.125 * q_next[0], 2.0 + 0.5 * q_next[1], 0.5 + 0.25 * q_next[2]]
+    ).unsqueeze(-1)
+    torch.testing.assert_close(est.value_estimate(data), expected, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_without_steps_to_next_obs_the_target_is_the_one_step_one_bit_for_bit(dtype):
+    # The entry is optional: a batch without it is discounted by the float gamma, as always;
+    # n = 1 everywhere gives the same bits (gamma ** 1 in the reward's dtype).
+    actor, critic = make_actor(dtype=dtype), make_critic(dtype=dtype)
+    data = make_batch((16,), dtype=dtype)
+    data["next", "terminated"][::5] = True
+    est = make_estimator(actor, critic, gamma=0.97, eta=0.3, num_samples=M, alpha=0.7)
+    noise = torch.randn(2, 16, M, 2, dtype=dtype)
+    without = est.value_estimate(data, noise=noise)
+    ones = est.value_estimate(
+        data.set("steps_to_next_obs", torch.ones(16, dtype=torch.long)), noise=noise
+    )
+    assert torch.equal(without, ones)
+    twos = est.value_estimate(data.set("steps_to_next_obs", torch.full((16,), 2)), noise=noise)
+    assert not torch.allclose(twos, without)
+
+
+def test_steps_to_next_obs_is_a_key_that_set_keys_renames():
+    actor, critic = make_actor(dtype=torch.float64), make_critic(dtype=torch.float64)
+    est = make_estimator(actor, critic, noise_std=0.0)
+    data = make_batch((5,), dtype=torch.float64)
+    one_step = est.value_estimate(data)
+    n_step = est.value_estimate(data.clone().set("steps_to_next_obs", torch.full((5,), 3)))
+    assert not torch.allclose(n_step, one_step)
+    est.set_keys(steps_to_next_obs="horizon")
+    assert est.tensor_keys.steps_to_next_obs == "horizon"
+    torch.testing.assert_close(
+        est.value_estimate(data.clone().set("horizon", torch.full((5,), 3))), n_step
+    )
+    # Under its old name the entry is no longer read.
+    old_name = data.clone().set("steps_to_next_obs", torch.full((5,), 3))
+    torch.testing.assert_close(est.value_estimate(old_name), one_step)
+
+
+def test_steps_to_next_obs_of_another_shape_is_refused_by_name():
+    est = make_estimator(make_actor(), make_critic())
+    data = make_batch((4,)).set("steps_to_next_obs", torch.ones(4, 2, dtype=torch.long))
+    with pytest.raises(
+        ValueError, match=r"'steps_to_next_obs' \(steps_to_next_obs\) has shape \(4, 2\)"
+    ):
+        est.value_estimate(data)
 
 
 def test_zero_noise_gives_the_ddpg_target():

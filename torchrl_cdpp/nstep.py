@@ -80,7 +80,7 @@ class NStepReturns(MultiStep):
         if key not in tensordict.keys(True, True):
             raise KeyError(
                 f"NStepReturns: the batch has no {key!r} entry (terminated_key): the window's "
-                f"termination is read from it. Entries: {sorted(map(str, tensordict.keys(True)))}"
+                f"termination is read from it. Entries: {sorted(map(str, tensordict.keys(True, True)))}"
             )
         carried = ("next", _CARRIED)
         data = tensordict.clone(False)  # the caller's batch keeps its entries
