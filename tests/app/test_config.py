@@ -266,6 +266,22 @@ def test_sweep_dir_is_under_multirun() -> None:
         (["collector.env_per_collector=3"], "must be a multiple of collector.env_per_collector=3"),
         (["collector.kind=async"], "collector.kind='async' is invalid: must be one of 'sync'"),
         (["replay_buffer.size=0"], "replay_buffer.size=0 is invalid"),
+        (
+            ["replay_buffer.n_steps=0"],
+            "replay_buffer.n_steps=0 is invalid: must be an integer in [1, 100]",
+        ),
+        (["replay_buffer.n_steps=101"], "replay_buffer.n_steps=101 is invalid"),
+        (
+            ["replay_buffer.n_steps=51", "collector.env_per_collector=2"],
+            "replay_buffer.n_steps=51 is invalid: must be <= 50, the steps of one environment "
+            "in a collected batch (collector.frames_per_batch=100 / collector.env_per_collector=2",
+        ),
+        (
+            ["replay_buffer.n_steps=26", "collector.kind=multi_sync", "collector.num_workers=4"],
+            "must be <= 25, the steps of one environment in a collected batch "
+            "(collector.frames_per_batch=100 / collector.env_per_collector=1 x "
+            "collector.num_workers=4 with collector.kind=multi_sync)",
+        ),
         (["optim.batch_size=0"], "optim.batch_size=0 is invalid"),
         (
             ["replay_buffer.size=32"],
@@ -304,6 +320,9 @@ def test_config_error_is_a_one_line_value_error() -> None:
         ["algo.mc_dtype=bfloat16"],
         ["algo.mc_dtype=auto"],
         ["algo=cdpp_b", "algo.mc_dtype=float32"],
+        ["replay_buffer.n_steps=100"],  # one environment, frames_per_batch=100: one full window
+        ["replay_buffer.n_steps=25", "collector.kind=multi_sync", "collector.num_workers=4"],
+        ["replay_buffer.n_steps=100", "collector.kind=multi_async", "collector.num_workers=4"],
     ],
 )
 def test_validate_accepts_optional_values(overrides: list[str]) -> None:

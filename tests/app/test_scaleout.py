@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 import os
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import pandas as pd
@@ -14,7 +16,8 @@ import torch
 from hydra import compose, initialize_config_dir
 from tensordict.nn import TensorDictModule
 
-from torchrl_cdpp.app.collectors import make_collector
+from torchrl_cdpp._compat import ATOMIC_WEIGHT_SYNC
+from torchrl_cdpp.app.collectors import make_collector, make_train_env
 from torchrl_cdpp.app.config import ConfigError, config_dir, register_configs, validate_config
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -168,6 +171,107 @@ def test_the_adapted_beta_reaches_the_workers_with_the_weights(kind):
     )
     assert before["sampling_entropy"].min() > 0.99
     assert after["sampling_entropy"].mean() < 0.6
+
+
+class VersionedPolicy(torch.nn.Module):
+    """A constant policy whose two parameters say which weights acted at each step.
+
+    The action is ``first`` and ``second`` is written beside it: an update sets both, so a
+    step with ``action != second`` acted with half of one.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.first = torch.nn.Parameter(torch.zeros(1))
+        self.second = torch.nn.Parameter(torch.zeros(1))
+
+    def forward(self, observation):
+        shape = (*observation.shape[:-1], 1)
+        return self.first.detach().expand(shape).clone(), self.second.detach().expand(shape).clone()
+
+
+def _versions(batch) -> tuple[set, int]:
+    """The versions whole steps acted with, and the number of steps that mixed two."""
+    first, second = batch["action"].flatten(), batch["second"].flatten()
+    return set(first[first == second].tolist()), int((first != second).sum())
+
+
+def _batches_around_a_half_written_update(collector, net) -> tuple[list, list]:
+    """Batches after half of an update is written in place, then after it is whole and sent."""
+    batches = iter(collector)
+    with torch.no_grad():
+        next(batches)
+        net.first.fill_(1.0)  # an optimiser step under way: one tensor of two written
+        half = [next(batches) for _ in range(2)]
+        net.second.fill_(1.0)
+    collector.update_policy_weights_()
+    return half, [next(batches) for _ in range(4)]
+
+
+def _versioned_collector(kind: str, net: VersionedPolicy, scheme=None):
+    """The app's collector of ``kind`` for ``net``; with ``scheme``, TorchRL's with that one."""
+    policy = TensorDictModule(net, in_keys=["observation"], out_keys=["action", "second"])
+    cfg = _compose("env=Pendulum-v1", f"collector.kind={kind}", "collector.frames_per_batch=20")
+    if scheme is None:
+        return make_collector(
+            cfg, policy, seed=0, total_frames=400, init_random_frames=0, policy_device="cpu"
+        )
+    from torchrl.collectors import MultiSyncCollector
+
+    env_fn = functools.partial(make_train_env, cfg, 0, in_worker=True)
+    return MultiSyncCollector(
+        [env_fn, env_fn],
+        policy,
+        frames_per_batch=20,
+        total_frames=400,
+        weight_sync_schemes={"policy": scheme},
+    )
+
+
+@pytest.mark.parametrize(
+    "kind", ["multi_sync", pytest.param("multi_async", marks=pytest.mark.slow)]
+)
+def test_workers_act_with_the_weights_of_one_update(kind):
+    net = VersionedPolicy()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        collector = _versioned_collector(kind, net)
+        try:
+            half, after = _batches_around_a_half_written_update(collector, net)
+        finally:
+            collector.shutdown()
+    # The choice is explicit: TorchRL 0.15 does not warn that the default will change.
+    assert not [w for w in caught if issubclass(w.category, FutureWarning)]
+    if not ATOMIC_WEIGHT_SYNC and kind == "multi_async":
+        # TorchRL 0.14: workers read the learner's weights in place, and multi_async's keep
+        # collecting while it writes them: the app says so.
+        assert any("multi_async with TorchRL 0.14" in str(w.message) for w in caught)
+        return
+    # However the batches fall, each step acted with whole weights once they were sent.
+    assert all(_versions(batch)[1] == 0 for batch in after)
+    assert any(_versions(batch)[0] == {1.0} for batch in after)
+    if kind == "multi_sync":  # its workers wait while the learner updates
+        assert all(_versions(batch) == ({1.0}, 0) for batch in after)
+    if ATOMIC_WEIGHT_SYNC:  # TorchRL 0.15, atomic=True: a worker never sees a write in place
+        assert all(_versions(batch) == ({0.0}, 0) for batch in half)
+    else:  # TorchRL 0.14's in-place weights: what multi_sync's waiting makes harmless
+        assert all(_versions(batch) == (set(), 20) for batch in half)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not ATOMIC_WEIGHT_SYNC, reason="TorchRL 0.14 has no atomic weight sync")
+def test_the_half_written_update_is_seen_by_workers_that_read_weights_in_place():
+    # The check above can fail: TorchRL's in-place scheme (atomic=False) shows the mix it avoids.
+    from torchrl.weight_update import SharedMemWeightSyncScheme
+
+    net = VersionedPolicy()
+    collector = _versioned_collector("multi_sync", net, SharedMemWeightSyncScheme(atomic=False))
+    try:
+        half, after = _batches_around_a_half_written_update(collector, net)
+    finally:
+        collector.shutdown()
+    assert all(_versions(batch) == (set(), 20) for batch in half)
+    assert all(_versions(batch) == ({1.0}, 0) for batch in after)
 
 
 def test_ray_needs_a_cpu_learner():
