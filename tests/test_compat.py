@@ -13,7 +13,12 @@ import pytest
 from packaging.requirements import Requirement
 from packaging.version import Version
 
-from torchrl_cdpp._compat import SUPPORTED_RELEASES, installed_releases, minor_release
+from torchrl_cdpp._compat import (
+    ATOMIC_WEIGHT_SYNC,
+    SUPPORTED_RELEASES,
+    installed_releases,
+    minor_release,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 LIBRARIES = ("torchrl", "tensordict")
@@ -61,6 +66,18 @@ def test_minor_release():
     assert minor_release("0.14.1") == "0.14" and minor_release("2.13.0+cpu") == "2.13"
     with pytest.raises(ValueError, match="full_version='dev'"):
         minor_release("dev")
+
+
+def test_atomic_weight_sync_is_told_apart_by_the_release():
+    # TorchRL 0.15's SharedMemWeightSyncScheme takes `atomic`; 0.14's does not.
+    from torchrl.weight_update import SharedMemWeightSyncScheme
+
+    assert ATOMIC_WEIGHT_SYNC is (installed_releases()["torchrl"] != "0.14")
+    if ATOMIC_WEIGHT_SYNC:
+        assert SharedMemWeightSyncScheme(atomic=True).atomic is True
+    else:
+        with pytest.raises(TypeError, match="atomic"):
+            SharedMemWeightSyncScheme(atomic=True)
 
 
 def _imported_names() -> set[tuple[str, str | None]]:
