@@ -52,6 +52,8 @@ def train(tmp_path: Path, *args: str) -> tuple[Path, subprocess.CompletedProcess
 
 def check_trained(run_dir: Path, proc: subprocess.CompletedProcess) -> pd.DataFrame:
     assert proc.returncode == 0, proc.stderr[-3000:]
+    # The multi-process kinds choose their weight sync: TorchRL 0.15 has nothing to warn about.
+    assert "SharedMemWeightSyncScheme was created without" not in proc.stderr
     df = pd.read_csv(run_dir / "metrics.csv")
     assert df[df["key"] == "eval/return"]["step"].tolist() == [400, 800]
     assert df[df["key"] == "train/loss_value"]["value"].notna().all()

@@ -621,7 +621,7 @@ def _batches_fit_the_collector(cfg: Any) -> None:
         )
 
 
-def steps_per_row(collector: Any) -> int:
+def _steps_per_row(collector: Any) -> int:
     """The consecutive steps of one environment in a collected batch (its time dimension).
 
     ``sync`` and ``multi_async`` batches hold one collector's ``env_per_collector`` rows;
@@ -634,7 +634,7 @@ def steps_per_row(collector: Any) -> int:
 def _n_step_windows_fit_a_batch(cfg: Any) -> None:
     # MultiStep runs on each collected batch: a window cannot reach past its row.
     collector, n_steps = cfg.collector, cfg.replay_buffer.n_steps
-    steps = steps_per_row(collector)
+    steps = _steps_per_row(collector)
     if n_steps <= steps:
         return
     split = f"collector.env_per_collector={collector.env_per_collector}"
