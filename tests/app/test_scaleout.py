@@ -83,6 +83,19 @@ def test_multi_sync_with_two_workers_and_two_envs_each(tmp_path):
 
 
 @pytest.mark.slow
+def test_n_step_transitions_from_worker_processes(tmp_path):
+    # Batches of [worker, env, time]: MultiStep's windows run along each environment's row.
+    from .test_nstep import dumped_steps
+
+    args = ["collector.kind=multi_sync", "collector.env_per_collector=2", "replay_buffer.n_steps=3"]
+    run_dir, proc = train(tmp_path, *args, "checkpoint.save_buffer=true")
+    check_trained(run_dir, proc)
+    steps = dumped_steps(run_dir)
+    # 4 rows of 50 steps per batch, Pendulum's 200-step episodes: 2 cut windows per row.
+    assert len(steps) == 800 and (steps < 3).sum() == 2 * 4 * 4
+
+
+@pytest.mark.slow
 def test_multi_async_collects_and_trains(tmp_path):
     run_dir, proc = train(tmp_path, "collector.kind=multi_async", "collector.num_workers=2")
     check_trained(run_dir, proc)
