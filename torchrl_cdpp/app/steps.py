@@ -48,7 +48,7 @@ from torchrl_cdpp.app.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
-from torchrl_cdpp.app.collectors import make_collector
+from torchrl_cdpp.app.collectors import make_collector, make_n_step_postproc
 from torchrl_cdpp.app.devices import resolve_device, seed_everything
 from torchrl_cdpp.app.diagnostics import (
     InertMechanismWarning,
@@ -208,7 +208,8 @@ def restore(cfg, run_dir: Path, config_dict: dict) -> Run:
         check_agent_state(agent_layout(agent), checkpoint["agent"], run.ckpt_path, hint)
         if missing is None:
             dump = dump_folder(run.buffer_dir, checkpoint["frames"])
-            load_buffer(run.buffer, dump, stored_layout(eval_env, agent, device))
+            layout = stored_layout(eval_env, agent, device, make_n_step_postproc(cfg))
+            load_buffer(run.buffer, dump, layout)
         _load(run, checkpoint, missing)
         _check_the_rest_learns(run)
     if cfg.compile:
@@ -300,15 +301,18 @@ def write_run_status(run: Run, status: str, reason: str | None = None) -> None:
     )
 
 
-def stored_layout(env: EnvBase, agent: Agent, device: torch.device) -> Layout:
+def stored_layout(env: EnvBase, agent: Agent, device: torch.device, postproc=None) -> Layout:
     """What the run stores per transition: the env's entries, the policy's, the collector's.
 
     One forward of the exploration policy on the env's fake data, with the RNG states put back
-    after it, so that the run draws the random numbers it would without it.
+    after it, so that the run draws the random numbers it would without it; then the
+    collector's ``postproc``, if any (n-step transitions: the entries ``MultiStep`` adds).
     """
     devices = [device] if device.type == "cuda" else []
     with torch.random.fork_rng(devices=devices), torch.no_grad():
         data = agent.exploration_policy(env.fake_tensordict().to(device))
+    if postproc is not None:  # on a one-step trajectory: it needs a time dimension
+        data = postproc(data.unsqueeze(-1)).squeeze(-1)
     key = agent.sampling_entropy_key  # taken out of the data before it is stored (collect)
     if key is not None and key in data.keys():
         data = data.exclude(key)
