@@ -425,7 +425,7 @@ def test_an_evaluation_counts_only_the_networks_against_memory():
     with pytest.raises(ConfigError, match="replay_buffer.size"):
         check_budget(big_buffer, 17, 6, available_bytes=10**10)
     cost = check_budget(big_buffer, 17, 6, available_bytes=10**10, training=False)
-    assert cost.buffer_bytes == 0 and cost.mc_bytes == 0 and cost.network_bytes > 0
+    assert cost.buffer_bytes == 0 and cost.algorithm.update_bytes == 0 and cost.network_bytes > 0
     wide = Config(algo=CDPPConfig(), network=NetworkConfig(hidden_sizes=[65536, 65536]))
     with pytest.raises(ConfigError, match="network.hidden_sizes"):
         check_budget(wide, 17, 6, available_bytes=10**10, training=False)

@@ -20,10 +20,10 @@ from torchrl_cdpp.app.algorithms import (
     DDPG,
     CDPPConfig,
     DDPGConfig,
-    resolve_cdpp_temperatures,
     resolve_defaults,
     schemas,
 )
+from torchrl_cdpp.app.algorithms.cdpp import resolve_cdpp_temperatures
 from torchrl_cdpp.app.config import (
     Config,
     ConfigError,

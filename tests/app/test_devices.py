@@ -12,13 +12,9 @@ from torchrl.data import Bounded
 from torchrl_cdpp.app import config
 from torchrl_cdpp.app.agents import make_agent
 from torchrl_cdpp.app.algorithms import CDPPConfig, cdpp
+from torchrl_cdpp.app.algorithms.cdpp import MC_DTYPE_NAMES, resolve_mc_dtype
 from torchrl_cdpp.app.config import Config
-from torchrl_cdpp.app.devices import (
-    MC_DTYPE_NAMES,
-    bf16_matmul_units,
-    cpu_flags,
-    resolve_mc_dtype,
-)
+from torchrl_cdpp.app.devices import bf16_matmul_units, cpu_flags
 
 CPU = torch.device("cpu")
 

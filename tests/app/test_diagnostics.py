@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 import math
 
 import torch
@@ -106,9 +105,13 @@ def test_every_algorithm_gives_the_landscape_probe_its_online_critic():
         cfg.network.hidden_sizes = [16]
         agent = make_agent(cfg, 3, spec, torch.device("cpu"))
         _, actions = policy_shift(agent.eval_policy, probe, None)
-        value = functools.partial(agent.value_predictor, agent.loss)
         result = action_landscape(
-            value, probe, actions, landscape_noise(32, 2, seed=0), spec.space.low, spec.space.high
+            agent.critic_value,
+            probe,
+            actions,
+            landscape_noise(32, 2, seed=0),
+            spec.space.low,
+            spec.space.high,
         )
         assert all(math.isfinite(v) for v in result) and result[0] > 0, name
         assert all(p.grad is None for p in agent.loss.parameters()), name

@@ -7,8 +7,8 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_cdpp.app.algorithms import CDPPConfig
+from torchrl_cdpp.app.algorithms.cdpp import InertMechanismWarning, active_when_inert
 from torchrl_cdpp.app.config import Config, EnvConfig
-from torchrl_cdpp.app.diagnostics import InertMechanismWarning
 from torchrl_cdpp.app.steps import make_replay_buffer
 
 from .test_train_app import metrics, train
@@ -42,17 +42,26 @@ def test_reward_scale_scales_what_the_loss_samples_but_not_what_is_stored():
     assert set(plain.sample(16)["next", "reward"].flatten().tolist()) <= stored
 
 
+def _entropies(mellowmax: float, sampling: float | None) -> dict:
+    """A batch's train/ log as the trainer gives it to the check (no sampling entropy: None)."""
+    log = {"train/mellowmax_entropy": torch.tensor(mellowmax)}
+    if sampling is not None:
+        log["train/sampling_entropy"] = torch.tensor(sampling)
+    return log
+
+
 def test_the_inert_warning_fires_once_only_when_both_entropies_are_near_one():
     check = InertMechanismWarning(window=10)
-    assert check.observe(5, torch.tensor(0.999), torch.tensor(0.999)) is None
-    message = check.observe(5, torch.tensor(0.998), torch.tensor(0.9995))
+    assert check.observe(5, _entropies(0.999, 0.999)) is None
+    assert check.observe(5, _entropies(0.999, None)) is None  # random frames: not counted
+    message = check.observe(5, _entropies(0.998, 0.9995))
     assert "inert" in message and "algo.eta=auto" in message and "env.reward_scale" in message
     assert "is DDPG with CDPP's learning rates" in message  # nothing else of CDPP is on
-    assert check.observe(5, torch.tensor(1.0), torch.tensor(1.0)) is None  # once
+    assert check.observe(5, _entropies(1.0, 1.0)) is None  # once
     active = InertMechanismWarning(window=10)
-    assert active.observe(10, torch.tensor(0.999), torch.tensor(0.9)) is None
+    assert active.observe(10, _entropies(0.999, 0.9)) is None
     short = InertMechanismWarning(window=1000)  # a run shorter than the window
-    short.observe(3, torch.tensor(1.0), torch.tensor(1.0))
+    short.observe(3, _entropies(1.0, 1.0))
     assert "over the first 3 updates" in short.finish()
 
 
@@ -109,12 +118,10 @@ def test_the_run_logs_the_mechanisms_and_warns_when_they_are_inert(tmp_path):
 def test_the_inert_warning_names_what_stays_active_for_the_runs_config():
     from types import SimpleNamespace
 
-    from torchrl_cdpp.app.diagnostics import active_when_inert
-
     paper = SimpleNamespace(alpha=1.0, noise_std=0.1, policy_use_target=True)
     assert len(active_when_inert(paper)) == 3
     check = InertMechanismWarning(window=1, active=active_when_inert(paper))
-    message = check.observe(1, torch.tensor(1.0), torch.tensor(1.0))
+    message = check.observe(1, _entropies(1.0, 1.0))
     assert "still differs from DDPG" in message and "is DDPG with" not in message
     for part in ("algo.alpha=1.0", "algo.noise_std=0.1", "algo.policy_use_target=true"):
         assert part in message
@@ -124,5 +131,3 @@ def test_the_inert_warning_names_what_stays_active_for_the_runs_config():
         parts = active_when_inert(SimpleNamespace(**{**vars(paper), key: value}))
         assert len(parts) == 2 and not any(f"algo.{key}=" in p for p in parts)
     assert active_when_inert(SimpleNamespace(**off)) == []
-    # The baselines have none of these keys.
-    assert active_when_inert(SimpleNamespace(tau=0.005)) == []

@@ -280,7 +280,7 @@ def test_a_new_algorithm_needs_one_module_and_one_yaml_file(delayed_ddpg) -> Non
         assert (agent.critic_params != critic).any()
         assert bool((agent.loss.actor_network_params != actor).any()) == (n % 3 == 0)
         assert ("loss_actor" in out.keys()) == (n % 3 == 0)
-    assert agent.predict_value(_batch()).shape == (BATCH,)
+    assert agent.critic_value(_batch()).shape == (BATCH,)
     # A run of it resumes: its saved config is read on its schema.
     saved = OmegaConf.to_container(cfg)
     assert OmegaConf.get_type(config_with_current_defaults(saved).algo) is DelayedDDPGConfig
@@ -297,7 +297,6 @@ def test_the_names_that_moved_stay_importable_from_config() -> None:
     from torchrl_cdpp.app import agents, config
 
     assert config.CDPPConfig is algorithms.CDPPConfig and config.AlgoConfig is algorithms.AlgoConfig
-    assert config.resolve_cdpp_temperatures is algorithms.resolve_cdpp_temperatures
     assert config.ALGO_SCHEMAS == algorithms.schemas()
     assert agents.ALGORITHMS is algorithms.ALGORITHMS
     with pytest.raises(AttributeError):

@@ -583,7 +583,9 @@ def test_a_matrix_or_empty_action_space_is_refused_as_not_a_vector():
 
     observations = spaces.Box(-1, 1, (3,))
     for shape in [(2, 2), (0,)]:
-        with pytest.raises(ValueError, match=rf"a vector Box of at least one action .* {re.escape(str(shape))}"):
+        with pytest.raises(
+            ValueError, match=rf"a vector Box of at least one action .* {re.escape(str(shape))}"
+        ):
             check_gym_spaces("Mine-v0", observations, spaces.Box(-1, 1, shape))
 
 

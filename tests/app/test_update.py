@@ -348,7 +348,8 @@ def _compare_compiled_and_eager_cdpp_agents(backend: str):
     torch.testing.assert_close(
         eager.loss.state_dict(), comp.loss.state_dict(), rtol=1e-5, atol=1e-6
     )
-    assert eager.current_beta() == pytest.approx(float(comp.current_beta()), rel=1e-5)
+    beta = [agent.exploration_policy[-1].current_beta() for agent in (eager, comp)]
+    assert beta[0] == pytest.approx(float(beta[1]), rel=1e-5)
 
 
 def _capturable(agent: Agent) -> list[bool]:

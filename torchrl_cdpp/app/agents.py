@@ -22,11 +22,9 @@ from torch import nn
 from torchrl.data import Bounded
 from torchrl.objectives import LossModule, SoftUpdate
 
-from torchrl_cdpp import BoltzmannSamplingActor
 from torchrl_cdpp.app.algorithms import ALGORITHMS, Algorithm, get_algorithm
 from torchrl_cdpp.app.devices import COMPILE_BACKENDS, compile_with_eager_random
 from torchrl_cdpp.app.networks import make_actor, make_critic, make_stochastic_actor
-from torchrl_cdpp.temperature import AutoTemperature
 
 __all__ = [
     "ALGORITHMS",
@@ -42,21 +40,22 @@ __all__ = [
 class Agent:
     """Everything that learns: the loss (networks and targets), optimisers and target updater.
 
-    ``optimizers`` maps the algorithm's parameter groups (``"actor"``, ``"critic"`` and, for
-    SAC, ``"alpha"``: :meth:`Algorithm.param_groups`) to Adam optimisers; ``loss_keys`` maps
-    the same names to the loss terms they minimise. ``critic_terms`` and ``actor_terms``
-    compute the two halves of the loss, and ``value_predictor`` the online critic's value
-    (the algorithm's methods of those names).
+    ``optimizers`` maps the algorithm's parameter groups (``"actor"``, ``"critic"`` and any
+    other, such as a temperature: :meth:`Algorithm.param_groups`) to Adam optimisers;
+    ``loss_keys`` maps the same names to the loss terms they minimise. ``algorithm`` computes
+    the two halves of the loss, the online critic's value and what runs after the actor step.
 
     An update is two steps, in the paper's order (Algorithm 3: the critic, then the actor with
     the gradient of the updated critic, then the targets), Fujimoto's TD3 and LeanRL's:
-    :meth:`critic_step` on every update, :meth:`actor_step` (actor, SAC's temperature, targets,
-    and ``beta="auto"``) on every ``policy_delay``-th one (TD3: 2; the others: 1). Each step
+    :meth:`critic_step` on every update, :meth:`actor_step` (the actor and every other group,
+    the targets, then :meth:`Algorithm.after_actor_step`) on every ``policy_delay``-th one
+    (TD3: 2; the others: 1). Each step
     takes only the batch, so each can be captured as its own CUDA graph: a graph
     replays the branch it was captured with, so one graph of an update with an ``update_actor``
     flag would never move the actor again after a capture on a critic-only update.
     """
 
+    algorithm: Algorithm
     loss: LossModule
     updater: SoftUpdate
     exploration_policy: TensorDictModuleBase
@@ -64,9 +63,6 @@ class Agent:
     optimizers: dict[str, torch.optim.Optimizer]
     loss_keys: dict[str, str]
     critic_params: TensorDictBase
-    critic_terms: Callable[[LossModule, TensorDictBase], dict]
-    actor_terms: Callable[[LossModule, TensorDictBase], dict]
-    value_predictor: Callable[[LossModule, TensorDictBase], torch.Tensor]
     policy_delay: int = 1
     max_grad_norm: float | None = None
 
@@ -78,11 +74,6 @@ class Agent:
         self._actor_update = self.actor_step
         self._cudagraphs = False
         self._num_updates = 0
-        # beta="auto" adapts in the update, on replay states (BoltzmannSamplingActor).
-        policy = self.exploration_policy
-        self._adapts_beta = (
-            isinstance(policy, BoltzmannSamplingActor) and policy[-1].beta_tuner is not None
-        )
 
     def compile(self, *, cudagraphs: bool = False, backend: str = COMPILE_BACKENDS[0]) -> None:
         """Compiles the loss terms of each step (forward and, through AOTAutograd, backward).
@@ -124,10 +115,10 @@ class Agent:
         self._cudagraphs = cudagraphs
 
     def _critic_terms(self, batch: TensorDictBase) -> dict:
-        return self.critic_terms(self.loss, batch)
+        return self.algorithm.critic_terms(self.loss, batch)
 
     def _actor_terms(self, batch: TensorDictBase) -> dict:
-        return self.actor_terms(self.loss, batch)
+        return self.algorithm.actor_terms(self.loss, batch)
 
     def critic_step(self, batch: TensorDictBase) -> TensorDict:
         """One step of the critic on its own loss; the critic's terms and diagnostics, detached.
@@ -149,21 +140,16 @@ class Agent:
         return out[self.loss_keys["critic"]]
 
     def actor_step(self, batch: TensorDictBase) -> TensorDict:
-        """One step of the actor (and SAC's temperature), then the targets and ``beta="auto"``.
-
-        beta is adapted here, not in :meth:`critic_step`: it scores the exploring networks (the
-        targets by default), which move only in this step. Only CDPP adapts beta, and its
-        ``policy_delay`` is 1, so this is every update.
-        """
+        """One step of the actor (and every other group), the targets, then the algorithm's own
+        :meth:`~Algorithm.after_actor_step` (CDPP adapts ``beta="auto"`` there)."""
         out = self._actor_forward(batch)
         names = [name for name in self.optimizers if name != "critic"]
-        # The actor's and the temperature's losses reach disjoint parameters: one backward.
+        # The actor's and the other groups' losses reach disjoint parameters: one backward.
         sum(out[self.loss_keys[name]] for name in names).backward()
         self._clip_grads("actor", self.loss.actor_network_params, out)
         self._step(names)
         self.updater.step()
-        if self._adapts_beta:
-            self.exploration_policy.adapt_temperature(batch)
+        self.algorithm.after_actor_step(self.exploration_policy, batch)
         return TensorDict(out, []).detach()
 
     def _clip_grads(self, name: str, params: TensorDictBase, out: dict) -> None:
@@ -202,32 +188,31 @@ class Agent:
             torch.compiler.cudagraph_mark_step_begin()
         return step(batch)
 
-    @property
-    def sampling_entropy_key(self):
-        """Where the exploration policy writes its sampling entropy (None if it does not)."""
-        policy = self.exploration_policy
-        return policy[-1].entropy_key if isinstance(policy, BoltzmannSamplingActor) else None
+    def without_policy_diagnostics(
+        self, data: TensorDictBase
+    ) -> tuple[TensorDictBase, dict[str, torch.Tensor]]:
+        """``data`` without the exploration policy's diagnostic entries, and those entries.
 
-    def current_beta(self) -> torch.Tensor | float | None:
-        """The Boltzmann policy's inverse temperature (None for other exploration policies)."""
-        policy = self.exploration_policy
-        if not isinstance(policy, BoltzmannSamplingActor):
-            return None
-        return policy[-1].current_beta()
+        :meth:`Algorithm.policy_diagnostics` names them: they are logged, not replayed.
+        """
+        found = {}
+        for name, key in self.algorithm.policy_diagnostics(self.exploration_policy).items():
+            if key in data.keys(True):
+                found[name] = data.get(key)
+                data = data.exclude(key)
+        return data, found
 
-    @torch.no_grad()
-    def predict_value(self, tensordict: TensorDictBase) -> torch.Tensor:
-        """The online critic's Psi(s, a) (first Q-network for TD3 / SAC) on given state-actions."""
-        td = tensordict.select("observation", "action").clone(False)
-        return self.value_predictor(self.loss, td)
+    def critic_value(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """The online critic's Psi(s, a) (the first Q-network of several) on given state-actions.
 
-    def _policy_temperatures(self) -> dict[str, AutoTemperature]:
-        # The exploration policy's own state (beta="auto"); its networks are the loss's.
-        return {
-            name: module
-            for name, module in self.exploration_policy.named_modules()
-            if isinstance(module, AutoTemperature)
-        }
+        The one value every diagnostic reads; with gradients (the action landscape takes them),
+        so callers that need none run it under ``torch.no_grad()``.
+        """
+        td = tensordict.select("observation", "action")
+        return self.algorithm.predict_value(self.loss, td)
+
+    def _policy_state(self) -> dict[str, nn.Module]:
+        return self.algorithm.policy_state(self.exploration_policy)
 
     @property
     def num_updates(self) -> int:
@@ -240,7 +225,7 @@ class Agent:
             "optimizers": {name: optim.state_dict() for name, optim in self.optimizers.items()},
             "num_updates": self._num_updates,
             "policy_temperatures": {
-                name: module.state_dict() for name, module in self._policy_temperatures().items()
+                name: module.state_dict() for name, module in self._policy_state().items()
             },
         }
 
@@ -254,7 +239,7 @@ class Agent:
         _set_capturable(self.optimizers, False)
         self._num_updates = int(state.get("num_updates", 0))
         saved = state.get("policy_temperatures", {})
-        for name, module in self._policy_temperatures().items():
+        for name, module in self._policy_state().items():
             if name in saved:
                 module.load_state_dict(saved[name])
 
@@ -306,6 +291,7 @@ def make_agent(cfg, n_obs: int, action_spec: Bounded, device: torch.device) -> A
         for name, group in groups.items()
     }
     return Agent(
+        algorithm=algorithm,
         loss=loss,
         updater=updater,
         exploration_policy=policy,
@@ -313,9 +299,6 @@ def make_agent(cfg, n_obs: int, action_spec: Bounded, device: torch.device) -> A
         optimizers=optimizers,
         loss_keys={name: group.loss_key for name, group in groups.items()},
         critic_params=algorithm.critic_parameters(loss),
-        critic_terms=algorithm.critic_terms,
-        actor_terms=algorithm.actor_terms,
-        value_predictor=algorithm.predict_value,
         policy_delay=algorithm.policy_delay(algo),
         max_grad_norm=cfg.optim.max_grad_norm,
     )

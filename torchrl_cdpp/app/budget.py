@@ -1,12 +1,14 @@
 """What a run will cost, estimated from its config and its task's sizes, before anything is built.
 
-:func:`estimate` adds up, analytically (no network is built), the memory of the replay buffer,
-of the networks with their gradients, Adam state and target copies, and of the Monte Carlo sets
-of one update at the configured batch, and the floating-point operations (FLOP) of one gradient
-update and of one exploration step. :func:`check_budget` refuses a run whose memory exceeds what
-the machine has available, or whose update or step costs more than :data:`MAX_UPDATE_FLOP` /
-:data:`MAX_STEP_FLOP`, naming the keys that drive the estimate. The figures are estimates of
-the dominant terms (matrix products, float32 storage), not measurements.
+:func:`estimate` adds up the memory of the replay buffer, of the networks with their gradients,
+Adam state and target copies, and of what one update of the algorithm needs beyond them, and
+the floating-point operations (FLOP) of one gradient update and of one exploration step. The
+networks are the run's own, built on PyTorch's ``meta`` device (shapes, no memory) and counted;
+what the algorithm adds is its :meth:`~torchrl_cdpp.app.algorithms.Algorithm.cost`.
+:func:`check_budget` refuses a run whose memory exceeds what the machine has available, or whose
+update or step costs more than :data:`MAX_UPDATE_FLOP` / :data:`MAX_STEP_FLOP`, naming the keys
+that drive the estimate. The figures are estimates of the dominant terms (matrix products,
+float32 storage), not measurements.
 
 Example:
     >>> from torchrl_cdpp.app.algorithms import CDPPConfig
@@ -27,7 +29,11 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from torchrl_cdpp.app.algorithms import get_algorithm, schemas
+import torch
+from torchrl.data import Bounded
+
+from torchrl_cdpp.app.algorithms import get_algorithm
+from torchrl_cdpp.app.algorithms.base import FLOAT_BYTES, FORWARD_FLOP, Algorithm, Cost
 from torchrl_cdpp.app.config import ConfigError, NetworkConfig, OptimConfig
 from torchrl_cdpp.app.envs import task_sizes
 
@@ -39,6 +45,7 @@ __all__ = [
     "check_budget",
     "check_task_and_budget",
     "estimate",
+    "network_parameters",
 ]
 
 #: The most one gradient update may cost: 1e11 FLOP is about a second on one CPU thread, so a
@@ -49,78 +56,71 @@ MAX_UPDATE_FLOP = 1e11
 #: is about 0.1 s on one CPU thread, days for a million frames.
 MAX_STEP_FLOP = 1e10
 
-_FLOAT = 4  # bytes of a float32
 # Per trained parameter: the value, its gradient and Adam's two moments.
-_TRAINED_PARAMETER_BYTES = 4 * _FLOAT
+_TRAINED_PARAMETER_BYTES = 4 * FLOAT_BYTES
 # Per transition, beyond observations and actions: reward, episode return, done flags, step
 # counters and trajectory ids, some of them twice (root and "next"); rounded up.
 _TRANSITION_OVERHEAD_BYTES = 64
-# A forward pass costs 2 FLOP per weight and row; its backward pass about twice that.
-_FORWARD, _FORWARD_BACKWARD = 2, 6
+# A forward pass and its backward pass cost about three forward passes.
+_FORWARD_BACKWARD = 3 * FORWARD_FLOP
 
 
-def _mlp_parameters(n_in: int, hidden: list[int], n_out: int) -> int:
-    widths = [n_in, *hidden, n_out]
-    return sum((a + 1) * b for a, b in zip(widths[:-1], widths[1:], strict=True))
+def network_parameters(algorithm: Algorithm, network: Any, n_obs: int, n_act: int) -> tuple:
+    """``(actor, critic)``: the parameters of the algorithm's networks for these sizes.
+
+    Built by the algorithm's own builders on the ``meta`` device, so that no memory is taken
+    whatever their width.
+    """
+    spec = Bounded(-torch.ones(n_act), torch.ones(n_act), (n_act,))
+    actor = algorithm.make_actor(n_obs, spec, network, device="meta")
+    critic = algorithm.make_critic(n_obs, n_act, network, device="meta")
+    return tuple(sum(p.numel() for p in net.parameters()) for net in (actor, critic))
 
 
 @dataclass(frozen=True)
 class Estimate:
-    """A run's estimated memory (bytes) and cost (FLOP); :func:`estimate` computes it."""
+    """A run's estimated memory (bytes) and cost (FLOP); :func:`estimate` computes it.
+
+    ``update_flop`` is the whole update's: the networks' and ``algorithm``'s own terms.
+    """
 
     buffer_bytes: int
     network_bytes: int
-    mc_bytes: int
     update_flop: float
-    mc_flop: float
-    step_flop: float
+    algorithm: Cost
 
     @property
     def total_bytes(self) -> int:
-        return self.buffer_bytes + self.network_bytes + self.mc_bytes
+        return self.buffer_bytes + self.network_bytes + self.algorithm.update_bytes
 
     def summary(self) -> str:
         """The memory terms in words, in GB."""
-        return (
+        text = (
             f"replay buffer {self.buffer_bytes / 1e9:.2f} GB, networks with Adam state "
-            f"{self.network_bytes / 1e9:.2f} GB, Monte Carlo sets {self.mc_bytes / 1e9:.2f} GB"
+            f"{self.network_bytes / 1e9:.2f} GB"
         )
+        if self.algorithm.memory:
+            text += f", {self.algorithm.memory} {self.algorithm.update_bytes / 1e9:.2f} GB"
+        return text
 
 
 def estimate(cfg: Any, n_obs: int, n_act: int) -> Estimate:
     """The memory and cost of a run of ``cfg`` on a task of these observation and action sizes."""
     algorithm = get_algorithm(cfg.algo.name)
-    hidden = [int(h) for h in cfg.network.hidden_sizes]
     batch = int(cfg.optim.batch_size)
-    actor = _mlp_parameters(n_obs, hidden, algorithm.actor_outputs * n_act)
-    critic = _mlp_parameters(n_obs + n_act, hidden, 1)
+    actor, critic = network_parameters(algorithm, cfg.network, n_obs, n_act)
     critics = algorithm.num_critics * critic
     # Targets: a copy of every critic and of the actor (an upper bound where none is kept).
-    network_bytes = _TRAINED_PARAMETER_BYTES * (actor + critics) + _FLOAT * (actor + critics)
+    network_bytes = _TRAINED_PARAMETER_BYTES * (actor + critics) + FLOAT_BYTES * (actor + critics)
     buffer_bytes = int(cfg.replay_buffer.size) * (
-        _FLOAT * (2 * n_obs + n_act) + _TRANSITION_OVERHEAD_BYTES
+        FLOAT_BYTES * (2 * n_obs + n_act) + _TRANSITION_OVERHEAD_BYTES
     )
     # The critic's update (its target included) and the actor's, through the critic.
     update_flop = float(batch) * (
-        _FORWARD * (actor + critics) + _FORWARD_BACKWARD * (critics + actor + critic)
+        FORWARD_FLOP * (actor + critics) + _FORWARD_BACKWARD * (critics + actor + critic)
     )
-    samples = getattr(cfg.algo, "num_samples", None)
-    mc_bytes, mc_flop, step_flop = 0, 0.0, 0.0
-    if samples is not None:  # CDPP: two Monte Carlo sets (s' and s) of m+1 actions per row
-        rows = 2 * batch * (int(samples) + 1)
-        mc_bytes = rows * _FLOAT * (n_obs + n_act + sum(hidden))
-        mc_flop = float(rows) * _FORWARD * critic
-    candidates = getattr(cfg.algo, "policy_num_samples", None)
-    if candidates is not None:  # the Boltzmann policy scores every candidate with the critic
-        step_flop = float(cfg.collector.env_per_collector) * int(candidates) * _FORWARD * critic
-    return Estimate(
-        buffer_bytes=buffer_bytes,
-        network_bytes=network_bytes,
-        mc_bytes=mc_bytes,
-        update_flop=update_flop + mc_flop,
-        mc_flop=mc_flop,
-        step_flop=step_flop,
-    )
+    own = algorithm.cost(cfg, n_obs, n_act, critic)
+    return Estimate(buffer_bytes, network_bytes, update_flop + own.update_flop, own)
 
 
 def available_memory(device: str = "cpu") -> tuple[int, str] | None:
@@ -152,16 +152,18 @@ def _fail(cfg: Any, key: str, reason: str) -> None:
     raise ConfigError(f"{key}={value!r} is invalid: {reason}")
 
 
-def _largest_driver(cfg: Any, mc_driven: bool) -> str:
-    """Of the keys a cost grows with, the one furthest above its default (its ratio to it)."""
+def _largest_driver(cfg: Any, own: Cost | None) -> str:
+    """Of the keys a cost grows with, the one furthest above its default (its ratio to it).
+
+    ``own``: the algorithm's terms, when they are most of the cost (their key competes).
+    """
     width = max(int(h) for h in cfg.network.hidden_sizes)
     ratios = {
         "network.hidden_sizes": (width / max(NetworkConfig().hidden_sizes)) ** 2,
         "optim.batch_size": cfg.optim.batch_size / OptimConfig().batch_size,
     }
-    if mc_driven:
-        default = schemas()[cfg.algo.name]().num_samples
-        ratios["algo.num_samples"] = cfg.algo.num_samples / default
+    if own is not None:
+        ratios[f"algo.{own.update_key}"] = own.update_ratio
     return max(ratios, key=ratios.get)
 
 
@@ -182,8 +184,9 @@ def check_budget(
     drives the largest term; returns the estimate otherwise.
     """
     cost = estimate(cfg, n_obs, n_act)
+    own = cost.algorithm
     if not training:
-        cost = replace(cost, buffer_bytes=0, mc_bytes=0)
+        cost = replace(cost, buffer_bytes=0, algorithm=replace(own, update_bytes=0))
     if available_bytes is None:
         found = available_memory(str(cfg.device))
         if found is not None:
@@ -192,8 +195,9 @@ def check_budget(
         terms = {
             "replay_buffer.size": cost.buffer_bytes,
             "network.hidden_sizes": cost.network_bytes,
-            "algo.num_samples": cost.mc_bytes,
         }
+        if own.update_key:
+            terms[f"algo.{own.update_key}"] = cost.algorithm.update_bytes
         key = max(terms, key=terms.get)
         where = f" ({where})" if where else ""
         _fail(
@@ -205,24 +209,24 @@ def check_budget(
     if not training:
         return cost
     if cost.update_flop > MAX_UPDATE_FLOP:
-        mc_driven = cost.mc_flop > cost.update_flop / 2
+        own_driven = own.update_flop > cost.update_flop / 2
         drivers = (
-            "algo.num_samples, optim.batch_size and network.hidden_sizes"
-            if mc_driven
+            f"algo.{own.update_key}, optim.batch_size and network.hidden_sizes"
+            if own_driven
             else "network.hidden_sizes and optim.batch_size"
         )
         _fail(
             cfg,
-            _largest_driver(cfg, mc_driven),
+            _largest_driver(cfg, own if own_driven else None),
             f"one update would cost about {cost.update_flop:.1e} FLOP (driven by {drivers}), "
             f"beyond the ceiling of {MAX_UPDATE_FLOP:.0e} FLOP per update",
         )
-    if cost.step_flop > MAX_STEP_FLOP:
+    if own.step_flop > MAX_STEP_FLOP:
         _fail(
             cfg,
-            "algo.policy_num_samples",
-            f"one exploration step would cost about {cost.step_flop:.1e} FLOP (driven by "
-            "algo.policy_num_samples, network.hidden_sizes and collector.env_per_collector), "
+            f"algo.{own.step_key}",
+            f"one exploration step would cost about {own.step_flop:.1e} FLOP (driven by "
+            f"algo.{own.step_key}, network.hidden_sizes and collector.env_per_collector), "
             f"beyond the ceiling of {MAX_STEP_FLOP:.0e} FLOP per step",
         )
     return cost

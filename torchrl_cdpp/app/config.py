@@ -44,7 +44,6 @@ from torchrl_cdpp.app.algorithms import (
     SACConfig,
     TD3Config,
     names,
-    resolve_cdpp_temperatures,
     schemas,
     store_schemas,
 )
@@ -733,7 +732,6 @@ _MOVED_TO_ALGORITHMS = (
     DDPGConfig,
     SACConfig,
     TD3Config,
-    resolve_cdpp_temperatures,
 )
 
 

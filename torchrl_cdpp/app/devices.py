@@ -1,19 +1,16 @@
 """The learner's device and what it can do; the seeds of a run.
 
-:func:`resolve_device` reads ``device`` (``auto``, ``cpu``, ``cuda:N``) and
-:func:`seed_everything` seeds torch, NumPy and Python at the start of a run.
-
-``algo.mc_dtype`` sets the dtype of the hidden-to-hidden matmuls of CDPP's Monte Carlo critic
-target (:class:`~torchrl_cdpp.CDPPLoss`'s ``mc_dtype``). ``auto`` picks bfloat16 where the
-hardware multiplies bfloat16 matrices natively and float32 elsewhere, where bfloat16 would be
-emulated and slower than float32.
+:func:`resolve_device` reads ``device`` (``auto``, ``cpu``, ``cuda:N``),
+:func:`seed_everything` seeds torch, NumPy and Python at the start of a run, and
+:func:`bf16_matmul_units` says whether a device multiplies bfloat16 matrices natively (where
+bfloat16 is not emulated and slower than float32).
 
 Example:
     >>> import torch
-    >>> resolve_mc_dtype("auto", torch.device("cpu"), flags="fpu sse2 avx2 avx512f avx512_bf16")
-    torch.bfloat16
-    >>> resolve_mc_dtype("auto", torch.device("cpu"), flags="fpu sse2 avx2 avx512f")
-    torch.float32
+    >>> bf16_matmul_units(torch.device("cpu"), flags="fpu sse2 avx2 avx512f avx512_bf16")
+    'CPU flags avx512_bf16'
+    >>> bf16_matmul_units(torch.device("cpu"), flags="fpu sse2 avx2 avx512f") is None
+    True
 """
 
 from __future__ import annotations
@@ -29,12 +26,10 @@ from torchrl_cdpp.app.settings import ConfigError
 __all__ = [
     "BF16_CPU_FLAGS",
     "COMPILE_BACKENDS",
-    "MC_DTYPE_NAMES",
     "bf16_matmul_units",
     "compile_with_eager_random",
     "cpu_flags",
     "resolve_device",
-    "resolve_mc_dtype",
     "seed_everything",
 ]
 
@@ -79,9 +74,6 @@ def compile_with_eager_random() -> None:
 #: AVX512-BF16 dot products of Cooper Lake, Sapphire Rapids and AMD Zen 4 and later.
 BF16_CPU_FLAGS = ("amx_bf16", "avx512_bf16")
 
-#: The values of ``algo.mc_dtype`` and the dtypes they name (``auto``: see resolve_mc_dtype).
-MC_DTYPE_NAMES = {"float32": torch.float32, "bfloat16": torch.bfloat16}
-
 
 def cpu_flags(cpuinfo: str | None = None) -> set[str]:
     """The flags of the first CPU in ``/proc/cpuinfo`` (or in the text given); empty if none."""
@@ -117,25 +109,3 @@ def bf16_matmul_units(device: torch.device, flags: str | None = None) -> str | N
         present = cpu_flags(flags)
     found = [flag for flag in BF16_CPU_FLAGS if flag in present]
     return f"CPU flags {', '.join(found)}" if found else None
-
-
-def resolve_mc_dtype(
-    name: str, device: torch.device, *, flags: str | None = None, log: bool = False
-) -> torch.dtype:
-    """The dtype ``algo.mc_dtype=name`` means on ``device``.
-
-    ``float32`` and ``bfloat16`` are taken as they are; ``auto`` is bfloat16 where
-    :func:`bf16_matmul_units` finds bfloat16 matrix units (``flags``: CPU flags to use instead of
-    ``/proc/cpuinfo``'s) and float32 elsewhere. With ``log``,
-    the choice of ``auto`` and its reason are printed (one line).
-    """
-    if name in MC_DTYPE_NAMES:
-        return MC_DTYPE_NAMES[name]
-    if name != "auto":
-        raise ValueError(f"mc_dtype name must be one of {[*MC_DTYPE_NAMES, 'auto']}, got {name!r}.")
-    reason = bf16_matmul_units(device, flags)
-    dtype = torch.bfloat16 if reason else torch.float32
-    if log:
-        why = reason if reason else f"no bfloat16 matrix units found on {torch.device(device)}"
-        print(f"algo.mc_dtype=auto: {str(dtype).removeprefix('torch.')} ({why})", flush=True)
-    return dtype

@@ -16,11 +16,9 @@
   (:func:`action_landscape`): the mean norm of ``dPsi/da`` at ``mu(s)`` (online critic), and
   ``Psi(s, mu(s))`` minus its mean over fixed perturbations ``mu(s) + e``, ``e ~ N(0, 0.1^2 I)``
   (clamped to the action bounds; positive where mu(s) sits on a local peak of Psi).
-* :class:`InertMechanismWarning`: CDPP's two softmaxes (the Mellowmax target and the
-  Boltzmann sampling) do nothing when their normalised entropies are close to 1, which is what
-  the paper's fixed temperatures give at small reward scales; the trainer warns once when the
-  first updates look like that, and says what of CDPP still acts for the run's config
-  (:func:`active_when_inert`; docs/MECHANISMS.md).
+
+What is one algorithm's own (the check that CDPP's mechanisms act) is in its module,
+:mod:`torchrl_cdpp.app.algorithms`, behind :meth:`~torchrl_cdpp.app.algorithms.Algorithm.update_check`.
 """
 
 from __future__ import annotations
@@ -34,9 +32,7 @@ from tensordict import TensorDict, TensorDictBase
 __all__ = [
     "LANDSCAPE_NOISE_STD",
     "LANDSCAPE_NUM_DRAWS",
-    "InertMechanismWarning",
     "action_landscape",
-    "active_when_inert",
     "discounted_returns",
     "landscape_noise",
     "overestimation",
@@ -86,7 +82,8 @@ def overestimation(
             valid = steps - horizon
         else:
             valid = max(steps // 2, 1)
-        predicted = agent.predict_value(rollout[:valid]).double() / value_scale
+        with torch.no_grad():
+            predicted = agent.critic_value(rollout[:valid]).double() / value_scale
         gaps.append(predicted - returns[:valid])
     return float(torch.cat(gaps).mean())
 
@@ -136,8 +133,8 @@ def action_landscape(
     """``(action_grad_norm, local_curvature)`` of a critic on the probe states.
 
     ``value`` maps a TensorDict of ``observation`` and ``action`` to Psi, one value per row: the
-    app passes the agent's online critic (``Agent.value_predictor``; the first Q-network for TD3
-    and SAC). ``action_grad_norm`` is the mean over the states of ``||dPsi/da||`` at
+    app passes the agent's online critic (``Agent.critic_value``; the first of several
+    Q-networks). ``action_grad_norm`` is the mean over the states of ``||dPsi/da||`` at
     ``a = mu(s)`` (``actions``); ``local_curvature`` the mean of
     ``Psi(s, mu(s)) - mean_e Psi(s, clamp(mu(s) + e))`` over the fixed draws ``noise``
     (``[K, N, action_dim]``). Both are divided by ``value_scale`` (``env.reward_scale``), so that
@@ -157,102 +154,3 @@ def action_landscape(
         noisy = value(TensorDict({"observation": states, "action": perturbed}, [draws, *batch]))
         curvature = psi.detach() - noisy.mean(0)
     return float(grad.norm(dim=-1).mean()) / value_scale, float(curvature.mean()) / value_scale
-
-
-def active_when_inert(algo) -> list[str]:
-    """What of CDPP still acts when its two softmaxes are inert, for a run's ``algo`` config.
-
-    Inert temperatures make Mellowmax the mean and the Boltzmann sampling uniform, but three
-    parts of CDPP do not depend on them: the relative-entropy term (unless ``alpha = 0``), the
-    target smoothed over noisy actions (unless ``noise_std = 0``) and exploration around the
-    target networks (``policy_use_target``). Empty when none of them is on.
-
-    Example:
-        >>> from types import SimpleNamespace
-        >>> algo = SimpleNamespace(alpha=0.0, noise_std=0.1, policy_use_target=False)
-        >>> active_when_inert(algo)  # doctest: +ELLIPSIS
-        ['the critic target smoothed over noisy actions (algo.noise_std=0.1...']
-    """
-    active = []
-    if getattr(algo, "alpha", 0.0) > 0:
-        active.append(
-            f"the relative-entropy term (algo.alpha={algo.alpha}, logged before alpha as "
-            "train/kl_term; it is small in the first updates and grows with training)"
-        )
-    if getattr(algo, "noise_std", 0.0) > 0:
-        active.append(
-            f"the critic target smoothed over noisy actions (algo.noise_std={algo.noise_std}: "
-            "the mean of Psi^- over the Monte Carlo set, not Psi^- at the centre)"
-        )
-    if getattr(algo, "policy_use_target", False):
-        active.append(
-            "exploration around the target actor and critic (algo.policy_use_target=true)"
-        )
-    return active
-
-
-class InertMechanismWarning:
-    """Warns once if CDPP's softmaxes were inert over the first ``window`` updates.
-
-    Both normalised entropies (``train/mellowmax_entropy`` and ``train/sampling_entropy``)
-    above ``threshold`` on average mean that Mellowmax is the mean and the sampling is uniform.
-    That does not make the run DDPG: ``active`` names what still differs from DDPG with CDPP's
-    learning rates and tau (:func:`active_when_inert` of the run's config). Fed each logging
-    step's means (tensors: nothing is read on the host before the window closes).
-
-    Example:
-        >>> import torch
-        >>> check = InertMechanismWarning(window=2, active=["the relative-entropy term"])
-        >>> check.observe(1, torch.tensor(0.999), torch.tensor(0.998))
-        >>> print(check.observe(1, torch.tensor(0.999), torch.tensor(0.997)))  # doctest: +ELLIPSIS
-        warning: CDPP's softmaxes are inert at this reward scale...Still active: the relative-entropy term...
-    """
-
-    def __init__(
-        self, window: int = 1000, threshold: float = 0.99, active: list[str] | None = None
-    ) -> None:
-        self.window, self.threshold = window, threshold
-        self.active = list(active or ())
-        self.updates = 0
-        self.sums = None
-        self.done = False
-
-    def observe(self, updates: int, mellowmax_entropy, sampling_entropy) -> str | None:
-        """Adds ``updates`` updates whose mean entropies are given; the warning once it is due."""
-        if self.done or updates <= 0 or mellowmax_entropy is None or sampling_entropy is None:
-            return None
-        mellowmax_entropy = torch.as_tensor(mellowmax_entropy)
-        sampling_entropy = torch.as_tensor(sampling_entropy, device=mellowmax_entropy.device)
-        values = torch.stack([mellowmax_entropy, sampling_entropy]).detach().double() * updates
-        self.sums = values if self.sums is None else self.sums + values
-        self.updates += updates
-        return self.finish() if self.updates >= self.window else None
-
-    def finish(self) -> str | None:
-        """Closes the window early (a run shorter than it); returns the warning if it is due."""
-        if self.done or self.sums is None:
-            return None
-        self.done = True
-        mellowmax, sampling = (self.sums / self.updates).cpu().tolist()  # the one host read
-        if min(mellowmax, sampling) <= self.threshold:
-            return None
-        if self.active:
-            rest = (
-                "; ".join(self.active)
-                + ". So the run still differs from DDPG with CDPP's learning rates and tau"
-            )
-        else:
-            rest = (
-                "nothing else of CDPP (alpha = 0, noise_std = 0, online exploration): the run "
-                "is DDPG with CDPP's learning rates and tau, exploring with Gaussian-like noise"
-            )
-        return (
-            f"warning: CDPP's softmaxes are inert at this reward scale: over the first "
-            f"{self.updates} updates the normalised Mellowmax entropy was {mellowmax:.4f} and the "
-            f"sampling entropy {sampling:.4f} (1 means no effect; both are above "
-            f"{self.threshold}), so Mellowmax is the mean and the Boltzmann sampling uniform. "
-            f"Still active: {rest}. To make the softmaxes act: algo.eta=auto algo.beta=auto "
-            "(temperatures that adapt to the reward scale), env.reward_scale=C (rescales the "
-            "rewards the loss sees, for every algorithm), or larger algo.eta and algo.beta. "
-            "See docs/MECHANISMS.md#two-remedies."
-        )

@@ -22,7 +22,6 @@ from torchrl_cdpp.app.config import (
     config_with_current_defaults,
     validate_config,
 )
-from torchrl_cdpp.app.devices import resolve_device, resolve_mc_dtype
 from torchrl_cdpp.app.faults import EnvironmentFailed, NonFiniteError
 from torchrl_cdpp.app.lock import lock_run_dir
 from torchrl_cdpp.app.metrics import MetricsError
@@ -95,18 +94,19 @@ def _checked(cfg: DictConfig, run_dir: Path, overrides: list[str]) -> DictConfig
     """``prepare_run``'s checks once the directory is locked; the config the run uses."""
     if cfg.resume:
         saved = load_run_config(run_dir / "config.yaml", "resume")
-        _resolve_auto_mc_dtype(cfg)  # the saved config records what ``auto`` picked
+        merged = OmegaConf.merge(saved, {})
+        OmegaConf.set_struct(merged, False)
         for key in _override_keys(overrides):
-            given, had = OmegaConf.select(cfg, key), OmegaConf.select(saved, key)
+            OmegaConf.update(merged, key, OmegaConf.select(cfg, key), force_add=True)
+        # A value left to the algorithm (auto, null) resolves as the run's first part's did.
+        resolve_defaults(merged)
+        for key in _override_keys(overrides):
+            given, had = OmegaConf.select(merged, key), OmegaConf.select(saved, key)
             if not is_resumable(key) and given != had:
                 raise ConfigError(
                     f"{key}={_shown(given)} is invalid when resuming: the run has "
                     f"{key}={_shown(had)}; only {', '.join(RESUMABLE_KEYS)} may change"
                 )
-        merged = OmegaConf.merge(saved, {})
-        OmegaConf.set_struct(merged, False)
-        for key in _override_keys(overrides):
-            OmegaConf.update(merged, key, OmegaConf.select(cfg, key), force_add=True)
         merged.resume = str(run_dir)
         cfg = merged
     else:
@@ -120,8 +120,7 @@ def _checked(cfg: DictConfig, run_dir: Path, overrides: list[str]) -> DictConfig
         raise ConfigError(f"resume: {str(run_dir / 'config.yaml')!r}: {err}") from err
     check_task_and_budget(cfg)  # builds nothing of the run: before its directory is written
     # config.yaml records the values the run uses (a resume on another machine keeps them).
-    resolve_defaults(cfg)  # the algorithm's (CDPP: eta and beta left at null)
-    _resolve_auto_mc_dtype(cfg)
+    resolve_defaults(cfg)  # the algorithm's defaults that depend on the task or the machine
     if cfg.checkpoint.save_buffer:
         check_writable(buffer_dir(cfg, run_dir), "checkpoint.buffer_dir")
     check_logger_dir(cfg, run_dir)
@@ -138,18 +137,6 @@ def _shown(value) -> str:
 def _one_line(err: BaseException) -> str:
     """An error's message on one line (the core's and the libraries' may span several)."""
     return " ".join(str(err).split()) or type(err).__name__
-
-
-def _resolve_auto_mc_dtype(cfg: DictConfig) -> None:
-    """Replaces ``algo.mc_dtype=auto`` by the dtype it picks on the run's device, in place.
-
-    ``auto`` depends on the machine (bfloat16 where it has bfloat16 matrix units): a run
-    resumed or evaluated elsewhere must keep the precision its first part trained with.
-    """
-    if OmegaConf.select(cfg, "algo.mc_dtype") != "auto":
-        return
-    dtype = resolve_mc_dtype("auto", resolve_device(cfg.device), log=True)
-    cfg.algo.mc_dtype = str(dtype).removeprefix("torch.")
 
 
 def _quiet_simulators(video: bool) -> None:

@@ -35,7 +35,7 @@ from torchrl_cdpp.app.config import (
     config_dir,
 )
 from torchrl_cdpp.app.settings import MISSING, doc_of, rule_of, type_of
-from torchrl_cdpp.temperature import AUTO, PAPER_BETA, PAPER_ETA
+from torchrl_cdpp.temperature import AUTO
 
 __all__ = ["BEGIN", "END", "PAGE", "generate", "key_rows", "main", "replace_block"]
 
@@ -193,14 +193,10 @@ def generate() -> str:
         "",
     ]
     lines += _algo_table()
+    notes = dict.fromkeys(algorithm.reference_note() for algorithm in ALGORITHMS.values())
+    for note in filter(None, notes):
+        lines += ["", note]
     lines += [
-        "",
-        "**The null temperatures.** CDPP's `algo.eta` and `algo.beta` default to null, which the "
-        f"algorithm resolves when the run starts and records in its `config.yaml`: `{AUTO}` "
-        "(adapted to the entropy targets `algo.eta_target_entropy` and "
-        "`algo.beta_target_entropy`) on DM Control tasks, and the paper's literal "
-        f"`eta={PAPER_ETA}`, `beta={PAPER_BETA}` on Gymnasium ones. A number or `auto` set on "
-        "the command line or by a preset is kept as it is.",
         "",
         "### The `algo=` presets",
         "",

@@ -22,7 +22,7 @@ import torch
 
 from torchrl_cdpp.app.atomic import describe_os_error, probe_writable, write_text
 from torchrl_cdpp.app.checkpoint import CheckpointError
-from torchrl_cdpp.app.config import MAX_FRAMES, ConfigError
+from torchrl_cdpp.app.config import MAX_FRAMES, ConfigError, config_with_current_defaults
 from torchrl_cdpp.app.metrics import HEADER, MetricsWriter
 from torchrl_cdpp.app.settings import first_line
 
@@ -82,7 +82,7 @@ _ENTRIES = {"version": int, "frames": int, "agent": dict, "rng": dict, "config":
 #: Entries added after version 1's first checkpoints: absent means their default.
 _OPTIONAL = {
     "buffer_saved": bool,
-    "inert_check_done": bool,
+    "update_check_done": bool,
     "wandb_id": (str, type(None)),
     "pending_updates": (int, float),
     "metrics_bytes": int,
@@ -493,8 +493,6 @@ def load_run_config(path: Path, key: str) -> Any:
     from omegaconf import DictConfig, OmegaConf
     from omegaconf.errors import OmegaConfBaseException
     from yaml import YAMLError
-
-    from torchrl_cdpp.app.config import config_with_current_defaults
 
     try:
         loaded = OmegaConf.load(path)

@@ -10,7 +10,6 @@ The order of the work, and so of the random numbers drawn, is the one a run has 
 
 from __future__ import annotations
 
-import functools
 import math
 import sys
 import time
@@ -29,6 +28,7 @@ from torchrl.envs import EnvBase, RewardScaling
 
 from torchrl_cdpp.app import evaluation
 from torchrl_cdpp.app.agents import Agent, make_agent
+from torchrl_cdpp.app.algorithms import UpdateCheck
 from torchrl_cdpp.app.atomic import crash_point, describe_os_error
 from torchrl_cdpp.app.bufferdump import (
     STORED_EXTRAS,
@@ -51,9 +51,7 @@ from torchrl_cdpp.app.checkpoint import (
 from torchrl_cdpp.app.collectors import make_collector
 from torchrl_cdpp.app.devices import resolve_device, seed_everything
 from torchrl_cdpp.app.diagnostics import (
-    InertMechanismWarning,
     action_landscape,
-    active_when_inert,
     landscape_noise,
     overestimation,
     policy_shift,
@@ -87,7 +85,7 @@ __all__ = [
     "collect",
     "evaluate",
     "evaluation_due",
-    "finish_inert_check",
+    "finish_update_check",
     "log",
     "make_replay_buffer",
     "mean_over_updates",
@@ -118,7 +116,7 @@ class Run:
     learning_starts: int  # updates begin after this frame (later on a resume without a buffer)
     frames: int = 0
     wandb_id: str | None = None
-    inert_check: InertMechanismWarning = field(default_factory=InertMechanismWarning)
+    update_check: UpdateCheck = field(default_factory=UpdateCheck)
     collector: Any = None
     logger: Any = None
     metrics: MetricsWriter | None = None
@@ -154,10 +152,10 @@ class Run:
 
 @dataclass
 class Batch:
-    """A collected batch, flattened, as stored; its sampling entropy is a diagnostic apart."""
+    """A collected batch, flattened, as stored; the policy's diagnostics of it apart."""
 
     data: TensorDictBase
-    sampling_entropy: torch.Tensor | None
+    policy_diagnostics: dict[str, torch.Tensor]
 
 
 def make_replay_buffer(cfg, device: torch.device) -> TensorDictReplayBuffer:
@@ -197,7 +195,7 @@ def restore(cfg, run_dir: Path, config_dict: dict) -> Run:
     buffer = make_replay_buffer(cfg, device)
     learning_starts = cfg.collector.init_random_frames
     run = Run(cfg, run_dir, config_dict, device, eval_env, agent, buffer, learning_starts)
-    run.inert_check = InertMechanismWarning(active=active_when_inert(cfg.algo))
+    run.update_check = agent.algorithm.update_check(cfg.algo)
     if checkpoint is not None:
         hint = (
             f"algo.name={cfg.algo.name}, env.name={cfg.env.name}, "
@@ -300,9 +298,7 @@ def stored_layout(env: EnvBase, agent: Agent, device: torch.device) -> Layout:
     devices = [device] if device.type == "cuda" else []
     with torch.random.fork_rng(devices=devices), torch.no_grad():
         data = agent.exploration_policy(env.fake_tensordict().to(device))
-    key = agent.sampling_entropy_key  # taken out of the data before it is stored (collect)
-    if key is not None and key in data.keys():
-        data = data.exclude(key)
+    data, _ = agent.without_policy_diagnostics(data)  # as collect stores it
     layout = {
         (k,) if isinstance(k, str) else tuple(k): (v.dtype, tuple(v.shape))
         for k, v in data.items(include_nested=True, leaves_only=True)
@@ -346,7 +342,7 @@ def _load(run: Run, checkpoint: dict, missing: str | None) -> None:
     run.frames = int(checkpoint["frames"])
     set_rng_state(checkpoint["rng"])
     run.wandb_id = checkpoint.get("wandb_id")
-    run.inert_check.done = bool(checkpoint.get("inert_check_done"))  # once per run
+    run.update_check.done = bool(checkpoint.get("update_check_done"))  # once per run
     run.pending_updates = float(checkpoint.get("pending_updates", 0.0))
     run.eval_pending = bool(checkpoint.get("eval_pending", False))
     if missing is None:
@@ -402,18 +398,16 @@ def collect(run: Run, batches: Iterator[TensorDictBase]) -> Batch | None:
     from_policy = run.frames >= run.cfg.collector.init_random_frames
     run.frames += data.numel()
     _check_env_values(run, data)
-    sampling_entropy = None
-    key = run.agent.sampling_entropy_key
-    if key is not None and key in data.keys():
-        if from_policy:
-            # On the learner's device, beside the loss's diagnostics.
-            sampling_entropy = data.get(key).mean().to(run.device)
-        data = data.exclude(key)
+    data, found = run.agent.without_policy_diagnostics(data)
+    # Random warm-up frames carry none; on the learner's device, beside the loss's diagnostics.
+    diagnostics = (
+        {name: v.mean().to(run.device) for name, v in found.items()} if from_policy else {}
+    )
     run.buffer.extend(data.to(run.device))
     step_schedule = getattr(run.agent.exploration_policy[-1], "step", None)
     if step_schedule is not None:  # the annealing hook of exploration modules
         step_schedule(data.numel())
-    return Batch(data, sampling_entropy)
+    return Batch(data, diagnostics)
 
 
 #: What the environment gives, checked in every batch before it is stored.
@@ -469,8 +463,8 @@ def update(run: Run, batch: Batch) -> dict:
     returns = batch.data["next", "episode_reward"].squeeze(-1)[done]
     if returns.numel():
         train_log["train/return"] = returns.mean()
-    if batch.sampling_entropy is not None:
-        train_log["train/sampling_entropy"] = batch.sampling_entropy
+    for name, value in batch.policy_diagnostics.items():
+        train_log[f"train/{name}"] = value
     n_updates, run.pending_updates = updates_for_batch(
         run.pending_updates,
         frames=run.frames,
@@ -492,11 +486,7 @@ def update(run: Run, batch: Batch) -> dict:
         mean = mean_over_updates(losses)
         train_log.update(_update_log(run, mean))
         _check_finite(run, train_log)
-        if "mellowmax_entropy" in mean.keys():
-            warning = run.inert_check.observe(
-                len(losses), mean["mellowmax_entropy"], batch.sampling_entropy
-            )
-            say(warning)
+        say(run.update_check.observe(len(losses), train_log))
     now = time.perf_counter()
     train_log["time/fps"] = (run.frames - run.tic_frames) / max(now - run.tic, 1e-9)
     run.tic, run.tic_frames = now, run.frames
@@ -509,17 +499,13 @@ def _update_log(run: Run, mean: TensorDictBase) -> dict:
     out = {"train/loss_value": agent.critic_loss(mean)}
     if "loss_actor" in mean.keys():
         out["train/loss_actor"] = mean["loss_actor"]
-    # Values compare with returns in the task's units; the mechanism diagnostics stay in the
-    # critic's, where eta and beta act on them.
+    # Values compare with returns in the task's units; the algorithm's own metrics stay in the
+    # critic's, where its temperatures act on them.
     for key in ("pred_value", "target_value"):
         if key in mean.keys():
             out[f"train/{key}"] = mean[key] / reward_scale
-    for key in ("alpha", "kl_term", "mellowmax_entropy", "psi_spread", "eta"):
-        if key in mean.keys():
-            out[f"train/{key}"] = mean[key]
-    beta = agent.current_beta()
-    if beta is not None:
-        out["train/beta"] = beta
+    metrics = agent.algorithm.update_metrics(mean, agent.exploration_policy)
+    out.update({f"train/{name}": value for name, value in metrics.items()})
     return out
 
 
@@ -603,7 +589,7 @@ def _evaluation_log(run: Run) -> dict:
             run.probe_noise = landscape_noise(num_states, action_dim, cfg.seed, run.device)
         low, high = action_bounds(run.eval_env.action_spec)
         grad_norm, curvature = action_landscape(
-            functools.partial(run.agent.value_predictor, run.agent.loss),
+            run.agent.critic_value,
             run.probe,
             run.probe_actions,
             run.probe_noise,
@@ -671,7 +657,7 @@ def save(run: Run, path: Path | None = None) -> None:
             "config": run.config_dict,
             "buffer_saved": buffer_saved,
             "wandb_id": getattr(getattr(run.logger, "experiment", None), "id", None),
-            "inert_check_done": run.inert_check.done,
+            "update_check_done": run.update_check.done,
             "pending_updates": run.pending_updates,
             "eval_pending": run.eval_pending,
             "metrics_bytes": run.metrics.position(),
@@ -683,9 +669,9 @@ def save(run: Run, path: Path | None = None) -> None:
         prune_dumps(run.buffer_dir, keep=run.frames)
 
 
-def finish_inert_check(run: Run) -> None:
-    """Closes the inert-mechanism check of a run shorter than its window (the warning if due)."""
-    say(run.inert_check.finish())
+def finish_update_check(run: Run) -> None:
+    """Closes the algorithm's check of a run shorter than its window (its line if due)."""
+    say(run.update_check.finish())
 
 
 def close(run: Run) -> None:

@@ -79,7 +79,7 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
                     break
             steps.save(run)
             steps.write_run_status(run, run.status, reason=stop.requested)
-            steps.finish_inert_check(run)
+            steps.finish_update_check(run)
     finally:
         steps.close(run)
     if run.status == "finished" and cfg.logger.video:

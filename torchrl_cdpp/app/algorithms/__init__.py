@@ -24,8 +24,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from torchrl_cdpp.app.algorithms.base import AlgoConfig, Algorithm, ParamGroup
-from torchrl_cdpp.app.algorithms.cdpp import CDPP, CDPPConfig, resolve_cdpp_temperatures
+from torchrl_cdpp.app.algorithms.base import AlgoConfig, Algorithm, Cost, ParamGroup, UpdateCheck
+from torchrl_cdpp.app.algorithms.cdpp import CDPP, CDPPConfig
 from torchrl_cdpp.app.algorithms.ddpg import DDPG, DDPGConfig
 from torchrl_cdpp.app.algorithms.sac import SAC, SACConfig
 from torchrl_cdpp.app.algorithms.td3 import TD3, TD3Config
@@ -39,15 +39,16 @@ __all__ = [
     "AlgoConfig",
     "Algorithm",
     "CDPPConfig",
+    "Cost",
     "DDPGConfig",
     "ParamGroup",
     "SACConfig",
     "TD3Config",
+    "UpdateCheck",
     "get_algorithm",
     "names",
     "register",
     "resolve_defaults",
-    "resolve_cdpp_temperatures",
     "schemas",
     "store_schemas",
 ]

@@ -3,9 +3,15 @@
 An :class:`Algorithm` owns everything that differs between algorithms: its config schema, its
 loss, its exploration policy, its parameter groups (one Adam optimiser each), its policy delay,
 the value its diagnostics read, the two halves of its loss for the split update, and the
-defaults it resolves from the rest of the config. The networks, the update and the trainer are
-shared (:mod:`torchrl_cdpp.app.agents`). The registry, :mod:`torchrl_cdpp.app.algorithms`, maps
-``algo.name`` to an :class:`Algorithm`.
+defaults it resolves from the rest of the config. Shared code asks it through its hooks, never
+by the algorithm's own names: the metrics it logs from an update's outputs
+(:meth:`~Algorithm.update_metrics`), what its exploration policy writes that is a diagnostic
+rather than replay data (:meth:`~Algorithm.policy_diagnostics`), the policy's own state that a
+checkpoint keeps (:meth:`~Algorithm.policy_state`), what runs after the actor step
+(:meth:`~Algorithm.after_actor_step`), its terms of the run's cost estimate
+(:meth:`~Algorithm.cost`) and a check of its first updates (:meth:`~Algorithm.update_check`).
+The networks, the update and the trainer are shared (:mod:`torchrl_cdpp.app.agents`). The
+registry, :mod:`torchrl_cdpp.app.algorithms`, maps ``algo.name`` to an :class:`Algorithm`.
 
 This module imports no specific algorithm and not the registry (which imports it): the names
 ``algo.name`` allows are the registry's, and :mod:`torchrl_cdpp.app.config`, which imports the
@@ -15,20 +21,35 @@ schema of an ``algo`` node by that name.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+from torch import nn
 from torchrl.data import Bounded
 from torchrl.objectives import LossModule
 
 from torchrl_cdpp.app.networks import make_actor, make_critic
 from torchrl_cdpp.app.settings import MISSING, setting
 
-__all__ = ["AlgoConfig", "Algorithm", "ParamGroup"]
+__all__ = [
+    "FLOAT_BYTES",
+    "FORWARD_FLOP",
+    "AlgoConfig",
+    "Algorithm",
+    "Cost",
+    "ParamGroup",
+    "UpdateCheck",
+]
+
+#: Bytes of a float32, and the FLOP of a forward pass per weight and row: what every cost
+#: estimate counts with (:mod:`torchrl_cdpp.app.budget` and :meth:`Algorithm.cost`).
+FLOAT_BYTES = 4
+FORWARD_FLOP = 2
 
 
 @dataclass
@@ -71,6 +92,48 @@ class ParamGroup:
     fused: bool | None = True
 
 
+@dataclass(frozen=True)
+class Cost:
+    """An algorithm's own terms of a run's cost estimate, beyond its networks and the buffer.
+
+    Attributes:
+        update_bytes: the memory one update needs beyond the networks (e.g. sets of sampled
+            actions), in bytes; ``memory`` says what it holds, for the messages.
+        update_flop: the FLOP one update costs beyond the networks' forward and backward passes.
+        step_flop: the FLOP of one exploration step (every environment of a collector).
+        update_key: the ``algo`` key the update terms grow with, named when they are too large.
+        update_ratio: that key's value over its default (how far the config pushed it).
+        step_key: the ``algo`` key the step cost grows with.
+    """
+
+    update_bytes: int = 0
+    update_flop: float = 0.0
+    step_flop: float = 0.0
+    memory: str = ""
+    update_key: str = ""
+    update_ratio: float = 1.0
+    step_key: str = ""
+
+
+class UpdateCheck:
+    """A check of a run's first updates that may say one line (:meth:`Algorithm.update_check`).
+
+    The loop calls :meth:`observe` after each batch's updates with the batch's ``train/`` log,
+    :meth:`finish` at the end of the run; ``done`` is saved with the checkpoint, so that a
+    resumed run does not say it again.
+    """
+
+    done: bool = False
+
+    def observe(self, updates: int, train_log: Mapping[str, Any]) -> str | None:
+        """Adds a batch of ``updates`` updates; returns the line to say, if one is due."""
+        return None
+
+    def finish(self) -> str | None:
+        """The line due at the end of a run shorter than the check, if any."""
+        return None
+
+
 class Algorithm:
     """One algorithm of the app: its schema and how it builds its loss, policy and optimisers.
 
@@ -87,7 +150,6 @@ class Algorithm:
         critic_loss_key: the critic's loss term, as :meth:`critic_terms` returns it.
         critic_params_key: the loss's attribute holding the critic's parameters.
         num_critics: the critics (Q-networks) the loss trains, each with a target copy.
-        actor_outputs: the actor's outputs per action dimension (2: a mean and a scale).
     """
 
     name: ClassVar[str] = ""
@@ -96,7 +158,6 @@ class Algorithm:
     critic_loss_key: ClassVar[str] = "loss_value"
     critic_params_key: ClassVar[str] = "value_network_params"
     num_critics: ClassVar[int] = 1
-    actor_outputs: ClassVar[int] = 1
 
     def __init__(self, name: str | None = None, config: type[AlgoConfig] | None = None):
         if name is not None:
@@ -113,13 +174,20 @@ class Algorithm:
 
     # -- building the agent ---------------------------------------------------------------
 
-    def make_actor(self, n_obs: int, action_spec: Bounded, network: Any) -> TensorDictModuleBase:
-        """The actor (``network``: the config's ``network`` node); deterministic by default."""
-        return make_actor(n_obs, action_spec, network.hidden_sizes, network.activation)
+    def make_actor(
+        self, n_obs: int, action_spec: Bounded, network: Any, device=None
+    ) -> TensorDictModuleBase:
+        """The actor (``network``: the config's ``network`` node); deterministic by default.
 
-    def make_critic(self, n_obs: int, n_act: int, network: Any) -> TensorDictModuleBase:
+        ``device``: where its parameters are made (``"meta"``: the budget counts them).
+        """
+        return make_actor(n_obs, action_spec, network.hidden_sizes, network.activation, device)
+
+    def make_critic(
+        self, n_obs: int, n_act: int, network: Any, device=None
+    ) -> TensorDictModuleBase:
         """The critic Psi(s, a) / Q(s, a) the loss copies (as many times as it needs)."""
-        return make_critic(n_obs, n_act, network.hidden_sizes, network.activation)
+        return make_critic(n_obs, n_act, network.hidden_sizes, network.activation, device)
 
     def make_loss(self, algo: Any, actor, critic, action_spec: Bounded) -> LossModule:
         """The loss, with its value estimator made (``algo``: the config's ``algo`` node)."""
@@ -182,3 +250,47 @@ class Algorithm:
     def predict_value(self, loss: LossModule, td: TensorDictBase) -> torch.Tensor:
         """The online critic's value of ``td``'s state-actions (no gradient is needed)."""
         return loss.value_network(td)["state_action_value"].squeeze(-1)
+
+    # -- the loop's hooks: what shared code asks of the algorithm ---------------------------
+
+    def policy_diagnostics(self, policy: TensorDictModuleBase) -> dict[str, NestedKey]:
+        """Entries the exploration policy writes that are diagnostics, not replay data.
+
+        By the name they are logged under (``train/<name>``, their mean over a batch's policy
+        steps); they are taken out of each batch before it is stored. None by default.
+        """
+        return {}
+
+    def policy_state(self, policy: TensorDictModuleBase) -> dict[str, nn.Module]:
+        """The exploration policy's own modules whose state a checkpoint keeps, by name.
+
+        Its networks are the loss's (saved with it); this is any state of its own, such as an
+        adapted temperature. None by default.
+        """
+        return {}
+
+    def after_actor_step(self, policy: TensorDictModuleBase, batch: TensorDictBase) -> None:
+        """Runs at the end of each actor step, after the targets moved (nothing by default)."""
+
+    def update_metrics(
+        self, means: TensorDictBase, policy: TensorDictModuleBase
+    ) -> dict[str, torch.Tensor]:
+        """What it logs of a batch's updates beyond the losses and values every algorithm logs.
+
+        ``means``: each output's mean over the batch's updates that returned it. By the name
+        logged (``train/<name>``), in the critic's units. None by default.
+        """
+        return {}
+
+    def cost(self, cfg: Any, n_obs: int, n_act: int, critic_parameters: int) -> Cost:
+        """Its own terms of the run's cost estimate (``critic_parameters``: one critic's)."""
+        return Cost()
+
+    def update_check(self, algo: Any) -> UpdateCheck:
+        """The check of the run's first updates (one that never says anything by default)."""
+        return UpdateCheck()
+
+    def reference_note(self) -> str:
+        """A paragraph of the config reference (docs/APP.md) after the table of ``algo`` keys:
+        what their one-line docs cannot say (none by default)."""
+        return ""

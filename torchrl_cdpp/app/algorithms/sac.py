@@ -54,10 +54,11 @@ class SAC(Algorithm):
     critic_loss_key = "loss_qvalue"
     critic_params_key = "qvalue_network_params"
     num_critics = 2
-    actor_outputs = 2  # the Gaussian's mean and scale
 
-    def make_actor(self, n_obs, action_spec, network):
-        return make_stochastic_actor(n_obs, action_spec, network.hidden_sizes, network.activation)
+    def make_actor(self, n_obs, action_spec, network, device=None):
+        return make_stochastic_actor(
+            n_obs, action_spec, network.hidden_sizes, network.activation, device
+        )
 
     def make_loss(self, algo, actor, critic, action_spec) -> LossModule:
         loss = SACLoss(
@@ -106,3 +107,7 @@ class SAC(Algorithm):
     def predict_value(self, loss, td):
         """The first Q-network's value."""
         return predict_first_q(loss, td)
+
+    def update_metrics(self, means, policy):
+        """The entropy temperature."""
+        return {"alpha": means["alpha"]} if "alpha" in means.keys() else {}
