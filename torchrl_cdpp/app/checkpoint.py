@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from torchrl_cdpp.app.atomic import describe_os_error, replace_file
+from torchrl_cdpp.app.settings import one_line
 
 __all__ = [
     "CHECKPOINT_VERSION",
@@ -73,12 +74,6 @@ def _unsafe_part(err: BaseException) -> str:
     return ""
 
 
-def _reason(err: BaseException) -> str:
-    """The first line of an error (torch's zip writer wraps the OS error in a long message)."""
-    text = str(err).strip().splitlines()
-    return f"{type(err).__name__}: {text[0] if text else ''}"
-
-
 def load_tensors(
     path: Path,
     what: str,
@@ -109,7 +104,7 @@ def load_tensors(
     # torch.load of a file that is not a checkpoint raises many kinds (IndexError, ...).
     except Exception as err:  # noqa: BLE001
         raise CheckpointError(
-            f"{what} {str(path)!r} is unreadable (not written by this app?): {_reason(err)}{suffix}"
+            f"{what} {str(path)!r} is unreadable (not written by this app?): {one_line(err, named=True)}{suffix}"
         ) from err
 
 

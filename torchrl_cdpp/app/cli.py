@@ -23,6 +23,7 @@ from typing import NoReturn
 
 from torchrl_cdpp.app.checkpoint import CheckpointError
 from torchrl_cdpp.app.rundir import check_run_path
+from torchrl_cdpp.app.settings import one_line
 
 __all__ = ["JobFailed", "one_line_hydra_error", "refuse", "run_hydra"]
 
@@ -57,12 +58,9 @@ def refuse(message: str, code: int, hydra_cfg) -> NoReturn:
     raise failed
 
 
-# Lines of OmegaConf's messages that repeat what the first line says, for developers.
-_DETAIL_PREFIXES = ("full_key:", "reference_type", "object_type", "To append to your config")
-
-
 def one_line_hydra_error(err: BaseException) -> str:
-    """The message of a Hydra or OmegaConf error, and of its cause, on one line.
+    """A Hydra or OmegaConf error and its cause (:func:`~torchrl_cdpp.app.settings.one_line`
+    each), on one line that names the key.
 
     Example:
         >>> from omegaconf import OmegaConf
@@ -75,17 +73,9 @@ def one_line_hydra_error(err: BaseException) -> str:
         ...     print(one_line_hydra_error(err))
         size: Value 'abc' of type 'str' could not be converted to Integer
     """
-    lines = []
-    key = getattr(err, "full_key", None)
-    for part in (err, err.__cause__):
-        if part is None:
-            continue
-        key = key or getattr(part, "full_key", None)
-        for line in str(part).splitlines():
-            line = line.strip()
-            if line and not line.startswith(_DETAIL_PREFIXES) and line not in lines:
-                lines.append(line)
-    message = "; ".join(lines) or type(err).__name__
+    parts = [part for part in (err, err.__cause__) if part is not None and str(part).strip()]
+    message = "; ".join(dict.fromkeys(one_line(part) for part in parts)) or type(err).__name__
+    key = next((part.full_key for part in parts if getattr(part, "full_key", None)), None)
     return f"{key}: {message}" if key and key not in message else message
 
 

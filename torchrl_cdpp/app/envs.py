@@ -20,7 +20,7 @@ import re
 from typing import TYPE_CHECKING
 
 from torchrl_cdpp.app.render import configure_gl_backend
-from torchrl_cdpp.app.settings import first_line
+from torchrl_cdpp.app.settings import one_line
 
 if TYPE_CHECKING:
     import torch
@@ -221,8 +221,7 @@ def task_sizes(name: str, backend: str = "auto") -> tuple[int, int]:
         raise
     except Exception as err:  # a missing extra (Box2D), a broken plugin: named, on one line
         raise ValueError(
-            f"env.name={name!r} is invalid: it cannot be built here "
-            f"({type(err).__name__}: {first_line(err)})"
+            f"env.name={name!r} is invalid: it cannot be built here ({one_line(err, named=True)})"
         ) from None
     try:
         return check_gym_spaces(name, env.observation_space, env.action_space)
@@ -403,5 +402,5 @@ def env_from_config(cfg, seed: int, *, from_pixels: bool = False) -> EnvBase:
     except Exception as err:  # noqa: BLE001 - a simulator raises what it likes
         raise ValueError(
             f"env.name={cfg.env.name!r}: the environment failed to start "
-            f"({type(err).__name__}: {first_line(err)})"
+            f"({one_line(err, named=True)})"
         ) from err

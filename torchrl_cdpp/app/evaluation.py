@@ -27,15 +27,14 @@ from torchrl_cdpp.app.config import (
 )
 from torchrl_cdpp.app.devices import resolve_device
 from torchrl_cdpp.app.envs import env_from_config
-from torchrl_cdpp.app.render import configure_gl_backend
+from torchrl_cdpp.app.render import quiet_simulators
 from torchrl_cdpp.app.rundir import (
-    agent_layout,
-    check_agent_state,
     check_checkpoint,
     check_saved_config,
     load_run_config,
+    restore_agent,
 )
-from torchrl_cdpp.app.settings import first_line
+from torchrl_cdpp.app.settings import one_line
 from torchrl_cdpp.app.video import record_episode
 
 __all__ = ["EvaluationStopped", "checkpoint_config", "evaluate", "evaluate_checkpoint", "main"]
@@ -97,7 +96,7 @@ def checkpoint_config(state: dict, path: Path, device: str) -> DictConfig:
         check_task_and_budget(cfg, training=False)  # no buffer, no update: the networks
     except (ConfigError, OmegaConfBaseException) as err:
         raise CheckpointError(
-            f"checkpoint {str(path)!r}: its 'config' is invalid: {first_line(err)}"
+            f"checkpoint {str(path)!r}: its 'config' is invalid: {one_line(err)}"
         ) from err
     return cfg
 
@@ -138,9 +137,7 @@ def evaluate_checkpoint(
     env = env_from_config(cfg, seed)
     n_obs = env.observation_spec["observation"].shape[-1]
     agent = make_agent(cfg, n_obs, env.action_spec, resolve_device(device))
-    hint = f"algo.name={cfg.algo.name}, network.hidden_sizes={list(cfg.network.hidden_sizes)}"
-    check_agent_state(agent_layout(agent), state["agent"], path, hint, "its own config")
-    agent.load_state_dict(state["agent"])
+    restore_agent(agent, state["agent"], path, cfg, "its own config")
     returns = evaluate(env, agent.eval_policy, episodes, cfg.logger.eval_max_steps)
     video = None
     if video_path is not None:
@@ -156,17 +153,8 @@ def evaluate_checkpoint(
 
 def main(cfg) -> dict:
     """Body of ``examples/evaluate.py``; bad input exits with code 2 and a one-line message."""
-    import logging
-    import os
-
-    if cfg.video:
-        if configure_gl_backend() is None:
-            print(
-                "no video: no headless OpenGL backend (EGL or OSMesa) renders here", file=sys.stderr
-            )
-    else:
-        os.environ.setdefault("MUJOCO_GL", "disable")
-    logging.getLogger("absl").setLevel(logging.ERROR)
+    if quiet_simulators(video=bool(cfg.video)) is None and cfg.video:
+        print("no video: no headless OpenGL backend (EGL or OSMesa) renders here", file=sys.stderr)
     from hydra.core.hydra_config import HydraConfig
 
     try:

@@ -8,8 +8,9 @@ carries the batch's remaining updates, flushes its logs and exits with status 0,
 
 from __future__ import annotations
 
+import math
 import signal
-from collections.abc import Iterable
+from typing import Any
 
 import torch
 
@@ -62,9 +63,31 @@ class GracefulStop:
         self._previous.clear()
 
 
-def first_non_finite(named: Iterable[tuple[str, torch.Tensor]]) -> str | None:
-    """Name of the first tensor with a NaN or infinite entry, or ``None``."""
-    for name, value in named:
-        if not bool(torch.isfinite(value).all()):
-            return name
+def first_non_finite(value: Any, name: str = "") -> str | None:
+    """The name of the first NaN or infinity in ``value``, or ``None`` when there is none.
+
+    ``value``: a tensor, a number, or dicts, lists and tuples of them, whose entries are named
+    ``name.key`` (``key`` alone at the top). Integer tensors and other values are finite.
+
+    Example:
+        >>> first_non_finite({"loss": torch.tensor(1.0), "net": {"w": torch.tensor([0, float("nan")])}})
+        'net.w'
+        >>> first_non_finite([1.0, 2], "rows") is None
+        True
+    """
+    if isinstance(value, torch.Tensor):
+        finite = not value.is_floating_point() or bool(torch.isfinite(value).all())
+        return None if finite else name
+    if isinstance(value, float):
+        return None if math.isfinite(value) else name
+    if isinstance(value, dict):
+        items = value.items()
+    elif isinstance(value, list | tuple):
+        items = enumerate(value)
+    else:
+        return None
+    for key, item in items:
+        bad = first_non_finite(item, f"{name}.{key}" if name else str(key))
+        if bad is not None:
+            return bad
     return None

@@ -25,7 +25,7 @@ from torchrl_cdpp.app.config import (
 from torchrl_cdpp.app.faults import EnvironmentFailed, NonFiniteError
 from torchrl_cdpp.app.lock import lock_run_dir
 from torchrl_cdpp.app.metrics import MetricsError
-from torchrl_cdpp.app.render import configure_gl_backend
+from torchrl_cdpp.app.render import quiet_simulators
 from torchrl_cdpp.app.rundir import (
     RESUMABLE_KEYS,
     check_fresh_run_dir,
@@ -34,6 +34,7 @@ from torchrl_cdpp.app.rundir import (
     is_resumable,
     load_run_config,
 )
+from torchrl_cdpp.app.settings import one_line
 from torchrl_cdpp.app.trainer import train
 
 __all__ = [
@@ -134,29 +135,11 @@ def _shown(value) -> str:
     return repr(OmegaConf.to_container(value) if OmegaConf.is_config(value) else value)
 
 
-def _one_line(err: BaseException) -> str:
-    """An error's message on one line (the core's and the libraries' may span several)."""
-    return " ".join(str(err).split()) or type(err).__name__
-
-
-def _quiet_simulators(video: bool) -> None:
-    """Choose MuJoCo's GL backend before dm_control is imported, and mute its info logs."""
-    import logging
-    import os
-
-    if video:
-        configure_gl_backend()
-    else:
-        # No pixels needed: without this, dm_control tries GLFW and warns that no display exists.
-        os.environ.setdefault("MUJOCO_GL", "disable")
-    logging.getLogger("absl").setLevel(logging.ERROR)
-
-
 def main(cfg: DictConfig) -> dict:
     """Body of ``examples/cdpp.py``: prepare the run, then train. Bad input exits with code 2."""
     from hydra.core.hydra_config import HydraConfig
 
-    _quiet_simulators(video=bool(cfg.logger.video))
+    quiet_simulators(video=bool(cfg.logger.video))
     hydra_cfg = HydraConfig.get()
     overrides = list(hydra_cfg.overrides.task)
     try:
@@ -165,7 +148,7 @@ def main(cfg: DictConfig) -> dict:
             check_algo_choice(cfg, hydra_cfg.runtime.choices.get("algo"))
         cfg, run_dir, lock = prepare_run(cfg, hydra_cfg.runtime.output_dir, overrides)
     except (ValueError, CheckpointError) as err:  # ConfigError included; nothing was built
-        refuse(_one_line(err), 2, hydra_cfg)
+        refuse(one_line(err), 2, hydra_cfg)
     print(f"run directory: {run_dir}", flush=True)
     try:
         # train() turns the core's and the environments' ValueErrors of its build phase into
@@ -179,7 +162,7 @@ def main(cfg: DictConfig) -> dict:
             hydra_cfg,
         )
     except (ConfigError, CheckpointError, MetricsError, EnvironmentFailed) as err:
-        refuse(_one_line(err), 2, hydra_cfg)
+        refuse(one_line(err), 2, hydra_cfg)
     except NonFiniteError as err:
         refuse(str(err), 3, hydra_cfg)
     finally:

@@ -20,7 +20,13 @@ import sys
 import tempfile
 import warnings
 
-__all__ = ["GL_BACKENDS", "available_gl_backend", "configure_gl_backend", "probe_gl_backend"]
+__all__ = [
+    "GL_BACKENDS",
+    "available_gl_backend",
+    "configure_gl_backend",
+    "probe_gl_backend",
+    "quiet_simulators",
+]
 
 #: Headless backends, in order of preference: EGL is GPU-capable and also has a Mesa
 #: software fallback; OSMesa is CPU-only and slower, but needs no EGL display.
@@ -128,4 +134,23 @@ def configure_gl_backend() -> str | None:
         os.environ["MUJOCO_GL"] = backend
         # PyOpenGL must agree with MuJoCo, or EGL/OSMesa contexts cannot be created.
         os.environ.setdefault("PYOPENGL_PLATFORM", backend)
+    return backend
+
+
+def quiet_simulators(video: bool) -> str | None:
+    """Prepares the simulators of an entry point: OpenGL for videos, or none; no info logs.
+
+    With ``video``, :func:`configure_gl_backend` (its answer is returned: ``None`` when nothing
+    renders here). Without, ``MUJOCO_GL=disable`` unless set: DM Control would otherwise try
+    GLFW and warn that no display exists. Either way absl's info logs (DM Control's) are muted.
+    Call it before anything imports ``dm_control``.
+    """
+    import logging
+
+    backend = None
+    if video:
+        backend = configure_gl_backend()
+    else:
+        os.environ.setdefault("MUJOCO_GL", "disable")
+    logging.getLogger("absl").setLevel(logging.ERROR)
     return backend

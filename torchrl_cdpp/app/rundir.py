@@ -23,8 +23,9 @@ import torch
 from torchrl_cdpp.app.atomic import describe_os_error, probe_writable, write_text
 from torchrl_cdpp.app.checkpoint import CheckpointError
 from torchrl_cdpp.app.config import MAX_FRAMES, ConfigError, config_with_current_defaults
+from torchrl_cdpp.app.faults import first_non_finite
 from torchrl_cdpp.app.metrics import HEADER, MetricsWriter
-from torchrl_cdpp.app.settings import first_line
+from torchrl_cdpp.app.settings import one_line
 
 __all__ = [
     "RESUMABLE_KEYS",
@@ -41,6 +42,7 @@ __all__ = [
     "is_resumable",
     "load_run_config",
     "metrics_size",
+    "restore_agent",
     "write_status",
 ]
 
@@ -136,7 +138,7 @@ def check_checkpoint(state: Any, path: Path, version: int) -> dict:
     if not (math.isfinite(pending) and pending >= 0):
         raise refuse(f"pending_updates={pending!r} must be a finite number >= 0")
     _check_rng(state["rng"], refuse)
-    bad = _first_non_finite(state["agent"], "agent")
+    bad = first_non_finite(state["agent"], "agent")
     if bad is not None:
         raise refuse(f"{bad} is not finite (NaN or inf)")
     return state
@@ -170,25 +172,6 @@ def _check_rng(rng: dict, refuse) -> None:
         and (python[2] is None or _is(python[2], (int, float)))
     ):
         raise refuse("rng.python must be Python's random.getstate() as lists")
-
-
-def _first_non_finite(value: Any, name: str) -> str | None:
-    if isinstance(value, torch.Tensor):
-        finite = not value.is_floating_point() or bool(torch.isfinite(value).all())
-        return None if finite else name
-    if isinstance(value, float):
-        return None if math.isfinite(value) else name
-    if isinstance(value, dict):
-        items = value.items()
-    elif isinstance(value, list | tuple):
-        items = enumerate(value)
-    else:
-        return None
-    for key, item in items:
-        bad = _first_non_finite(item, f"{name}.{key}")
-        if bad is not None:
-            return bad
-    return None
 
 
 def check_agent_state(
@@ -303,6 +286,24 @@ def _same_optimizer(fresh: dict, saved: Any, name: str, refuse) -> None:
                 raise refuse(
                     f"{name}.state.{pid}.{key} has shape {tuple(value.shape)}, expected {tuple(want)}"
                 )
+
+
+def restore_agent(
+    agent, saved: dict, path: Path, cfg: Any, built_from: str = "the run's config.yaml"
+) -> None:
+    """Loads a checkpoint's ``agent`` entry into ``agent`` once :func:`check_agent_state` passed.
+
+    ``cfg``: what ``agent`` was built from, whose keys that decide the shapes the refusal names.
+
+    Raises:
+        CheckpointError: naming ``path`` and the first entry that differs; ``agent`` is unchanged.
+    """
+    hint = (
+        f"algo.name={cfg.algo.name}, env.name={cfg.env.name}, "
+        f"network.hidden_sizes={list(cfg.network.hidden_sizes)}"
+    )
+    check_agent_state(agent_layout(agent), saved, path, hint, built_from)
+    agent.load_state_dict(saved)
 
 
 def agent_layout(agent) -> dict:
@@ -497,8 +498,7 @@ def load_run_config(path: Path, key: str) -> Any:
     try:
         loaded = OmegaConf.load(path)
     except (YAMLError, UnicodeDecodeError, OmegaConfBaseException, ValueError) as err:
-        first = first_line(err) or type(err).__name__
-        raise ConfigError(f"{key}: {str(path)!r} is not valid YAML: {first}") from err
+        raise ConfigError(f"{key}: {str(path)!r} is not valid YAML: {one_line(err)}") from err
     if not isinstance(loaded, DictConfig):
         raise ConfigError(
             f"{key}: {str(path)!r} is invalid: it holds a {type(loaded).__name__}, not the "
@@ -509,7 +509,7 @@ def load_run_config(path: Path, key: str) -> Any:
     except ConfigError as err:
         raise ConfigError(f"{key}: {str(path)!r}: {err}") from err
     except OmegaConfBaseException as err:
-        raise ConfigError(f"{key}: {str(path)!r} is invalid: {first_line(err)}") from err
+        raise ConfigError(f"{key}: {str(path)!r} is invalid: {one_line(err)}") from err
     return saved
 
 

@@ -3,7 +3,8 @@
 :func:`setting` declares a schema field with its :class:`Rule` (the values it allows beyond its
 type) and its one-line doc; :func:`doc_of`, :func:`rule_of` and :func:`type_of` read them back;
 :class:`ConfigError` is the error of a value out of its range, with the one-line ``key=value is
-invalid: what is allowed`` message of :func:`fail`. The algorithms' schemas
+invalid: what is allowed`` message of :func:`fail`; :func:`one_line` is how any error becomes
+the one line the app prints. The algorithms' schemas
 (:mod:`torchrl_cdpp.app.algorithms`), the device checks (:mod:`torchrl_cdpp.app.devices`) and
 the run's config (:mod:`torchrl_cdpp.app.config`) all build on it, so it imports none of them:
 of this package, only the core's temperature names.
@@ -37,10 +38,10 @@ __all__ = [
     "Rule",
     "doc_of",
     "fail",
-    "first_line",
     "is_int",
     "is_list",
     "is_number",
+    "one_line",
     "rule_of",
     "setting",
     "type_of",
@@ -59,16 +60,24 @@ def fail(key: str, value: Any, allowed: str) -> NoReturn:
     raise ConfigError(f"{key}={value!r} is invalid: {allowed}")
 
 
-def first_line(err: BaseException) -> str:
-    """The first non-empty line of an error's message, stripped ("" when it has none).
+def one_line(err: BaseException, *, named: bool = False) -> str:
+    """An error's message on one line: its first line that says something, white space folded.
 
-    A library's message may span several lines; the app's errors are one line each.
+    A library's message may span several lines, the first saying what went wrong and the rest
+    details for developers; the app's own errors are one line each. The error's type names it
+    when it says nothing; with ``named``, the type's name comes first.
 
     Example:
-        >>> first_line(ValueError("  bad value" + chr(10) + "  detail for developers"))
+        >>> one_line(ValueError("  bad   value" + chr(10) + "  detail for developers"))
         'bad value'
+        >>> one_line(KeyError(), named=True), one_line(OSError("disk full"), named=True)
+        ('KeyError', 'OSError: disk full')
     """
-    return next((line.strip() for line in str(err).splitlines() if line.strip()), "")
+    lines = (" ".join(line.split()) for line in str(err).splitlines())
+    text = next((line for line in lines if line), "")
+    if named and text:
+        return f"{type(err).__name__}: {text}"
+    return text or type(err).__name__
 
 
 def is_int(value: Any) -> bool:

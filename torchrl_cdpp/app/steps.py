@@ -60,18 +60,17 @@ from torchrl_cdpp.app.envs import env_from_config
 from torchrl_cdpp.app.faults import EnvironmentFailed, NonFiniteError, first_non_finite
 from torchrl_cdpp.app.metrics import MetricsWriter, make_torchrl_logger
 from torchrl_cdpp.app.rundir import (
-    agent_layout,
-    check_agent_state,
     check_checkpoint,
     check_counters,
     check_metrics,
     check_saved_config,
     commit_start,
     metrics_size,
+    restore_agent,
     write_status,
 )
 from torchrl_cdpp.app.schedule import Schedule, count_updates, refill_until, updates_for_batch
-from torchrl_cdpp.app.settings import ConfigError, first_line
+from torchrl_cdpp.app.settings import ConfigError, one_line
 from torchrl_cdpp.sampling import action_bounds
 
 __all__ = [
@@ -197,11 +196,7 @@ def restore(cfg, run_dir: Path, config_dict: dict) -> Run:
     run = Run(cfg, run_dir, config_dict, device, eval_env, agent, buffer, learning_starts)
     run.update_check = agent.algorithm.update_check(cfg.algo)
     if checkpoint is not None:
-        hint = (
-            f"algo.name={cfg.algo.name}, env.name={cfg.env.name}, "
-            f"network.hidden_sizes={list(cfg.network.hidden_sizes)}"
-        )
-        check_agent_state(agent_layout(agent), checkpoint["agent"], run.ckpt_path, hint)
+        restore_agent(agent, checkpoint["agent"], run.ckpt_path, cfg)
         if missing is None:
             dump = dump_folder(run.buffer_dir, checkpoint["frames"])
             load_buffer(run.buffer, dump, stored_layout(eval_env, agent, device))
@@ -332,13 +327,12 @@ def _check_resume(cfg, run_dir: Path) -> tuple[dict, str | None]:
 
 
 def _load(run: Run, checkpoint: dict, missing: str | None) -> None:
-    """The checkpoint's agent, frames, RNG states and pending updates (the buffer is restored).
+    """The checkpoint's frames, RNG states and pending updates (the agent and buffer are restored).
 
     ``missing``: why the replay buffer was not restored (``None``: it was); learning then waits
     until the current policy has refilled part of it.
     """
     cfg = run.cfg
-    run.agent.load_state_dict(checkpoint["agent"])
     run.frames = int(checkpoint["frames"])
     set_rng_state(checkpoint["rng"])
     run.wandb_id = checkpoint.get("wandb_id")
@@ -387,7 +381,7 @@ def collect(run: Run, batches: Iterator[TensorDictBase]) -> Batch | None:
         save(run)  # everything up to the last stored batch, for a resume
         error = EnvironmentFailed(
             f"the environment failed while collecting after frame {run.frames} "
-            f"(env.name={run.cfg.env.name}: {type(err).__name__}: {first_line(err)}); the run "
+            f"(env.name={run.cfg.env.name}: {one_line(err, named=True)}); the run "
             f"has a checkpoint at frame {run.frames}: resume={run.run_dir}"
         )
         write_run_status(run, "stopped", reason=str(error))
@@ -422,8 +416,9 @@ def _check_env_values(run: Run, data: TensorDictBase) -> None:
     Raises:
         NonFiniteError: naming the entry, the frame and ``env.name``.
     """
-    named = [(key[-1], data.get(key)) for key in _ENV_ENTRIES if key in data.keys(True, True)]
-    bad = first_non_finite(named)
+    bad = first_non_finite(
+        {key[-1]: data.get(key) for key in _ENV_ENTRIES if key in data.keys(True)}
+    )
     if bad is None:
         return
     error = NonFiniteError(
@@ -511,8 +506,8 @@ def _update_log(run: Run, mean: TensorDictBase) -> dict:
 
 def _check_finite(run: Run, train_log: dict) -> None:
     """Saves ``nonfinite.pt`` and raises :class:`NonFiniteError` if a loss or weight is not finite."""
-    named = [(k, torch.as_tensor(v)) for k, v in train_log.items() if k.startswith("train/")]
-    named += [(f"parameter {k}", v) for k, v in run.agent.loss.named_parameters()]
+    named = {k: v for k, v in train_log.items() if k.startswith("train/")}
+    named |= {f"parameter {k}": v for k, v in run.agent.loss.named_parameters()}
     bad = first_non_finite(named)
     if bad is not None:
         path = run.ckpt_path.parent / "nonfinite.pt"

@@ -15,7 +15,7 @@ from torchrl import timeit
 from torchrl_cdpp.app import steps
 from torchrl_cdpp.app.faults import GracefulStop
 from torchrl_cdpp.app.plots import plot_learning_curve
-from torchrl_cdpp.app.settings import ConfigError
+from torchrl_cdpp.app.settings import ConfigError, one_line
 from torchrl_cdpp.app.video import record_episode
 
 __all__ = ["train"]
@@ -48,7 +48,7 @@ def train(cfg, run_dir: str | Path, config_dict: dict | None = None) -> dict:
         except ValueError as err:
             # What the config could not say up front: the core's and the environments' checks
             # while the run is built, before anything of it is written.
-            raise ConfigError(" ".join(str(err).split()) or type(err).__name__) from err
+            raise ConfigError(one_line(err)) from err
     try:
         with GracefulStop() as stop:
             run.stop = stop  # steps.update polls it between updates, the evaluation every step
