@@ -9,7 +9,7 @@ left and writes the file once:
 - "finished" when its ``metrics.csv`` has an ``eval/return`` at its config's
   ``collector.total_frames`` (the run's ``config.yaml``, else ``.hydra/config.yaml``);
 - "diverged" when its ``stdout.log`` has the app's non-finite stop message (``<key> is not finite
-  at frame <n> ...``, from ``steps._check_finite``) or it has a ``checkpoints/nonfinite.pt``;
+  at frame <n> ...``, from ``trainer.Trainer.check_finite``) or it has a ``checkpoints/nonfinite.pt``;
   the message (as the app's own status.json gives it) or that file is the reason;
 - "stopped" otherwise.
 
@@ -30,7 +30,7 @@ from pathlib import Path
 import yaml
 
 STATUS_FILE = "status.json"
-# steps._check_finite's message, to the end of its line: the reason the app's own status.json
+# trainer.Trainer.check_finite's message, to the end of its line: the reason the app's own status.json
 # gives (tests/app/test_backfill_status.py checks that the message is still the app's).
 NONFINITE_MESSAGE = re.compile(r"\S+ is not finite at frame \d+.*")
 NONFINITE_CHECKPOINT = Path("checkpoints") / "nonfinite.pt"

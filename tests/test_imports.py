@@ -25,7 +25,7 @@ def _edges_of(module: str) -> set[str]:
 def test_the_graph_is_read_from_the_whole_package() -> None:
     # The walk sees the app's layers, so that an empty graph cannot pass the tests below.
     assert {"torchrl_cdpp.app.settings", "torchrl_cdpp.app.algorithms"} <= _edges_of("app.config")
-    assert "torchrl_cdpp.app.steps" in _edges_of("app.trainer")  # `from app import steps`
+    assert "torchrl_cdpp.app.resume" in _edges_of("app.trainer")  # `from app import resume`
     assert "torchrl_cdpp.app.algorithms.base" in _edges_of("app.algorithms")
     assert len(GRAPH) > 30
 

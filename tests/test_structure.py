@@ -58,7 +58,7 @@ def test_the_evaluation_and_the_setup_modules_do_not_import_the_trainer():
         back = {
             m
             for m in imported
-            if m.startswith(("torchrl_cdpp.app.trainer", "torchrl_cdpp.app.steps"))
+            if m.startswith(("torchrl_cdpp.app.trainer", "torchrl_cdpp.app.resume"))
         }
         assert not back, f"{name}.py imports {back}"
 

@@ -64,10 +64,10 @@ def test_each_outcome_is_read_from_what_the_run_left(tmp_path, backfill):
 
 
 def test_the_nonfinite_message_is_the_apps(backfill):
-    from torchrl_cdpp.app import steps
+    from torchrl_cdpp.app.trainer import Trainer
 
-    source = inspect.getsource(steps._check_finite)
-    assert "{bad} is not finite at frame {run.frames}" in source
+    source = inspect.getsource(Trainer.check_finite)
+    assert "{bad} is not finite at frame {self.run.frames}" in source
     assert backfill.NONFINITE_MESSAGE.search("train/loss_value is not finite at frame 21300")
     assert backfill.NONFINITE_CHECKPOINT.name in source
 

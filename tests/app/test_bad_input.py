@@ -405,7 +405,7 @@ def test_a_value_error_while_the_run_is_built_becomes_the_apps_named_line(tmp_pa
         OmegaConf.create({"algo": {"name": "ddpg"}, "env": {"name": "CartPole-v1"}})
     )
     with pytest.raises(ConfigError, match="CartPole-v1"):
-        train(cfg, tmp_path, {})
+        train(cfg, tmp_path)
     assert not (tmp_path / "metrics.csv").exists()
 
 

@@ -125,7 +125,7 @@ def test_the_saved_config_records_what_auto_picked_on_this_machine(tmp_path, cap
         cfg = compose("config", overrides=["env=Pendulum-v1", "algo.mc_dtype=auto"])
     cfg, run_dir, lock = prepare_run(cfg, tmp_path / "run", [])
     os.close(lock)
-    # What the run saves once it is built (steps.restore writes this very text).
+    # What the run saves once it is built (trainer.start writes this very text).
     (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
     picked = str(resolve_mc_dtype("auto", CPU)).removeprefix("torch.")
     assert OmegaConf.load(run_dir / "config.yaml").algo.mc_dtype == picked == cfg.algo.mc_dtype

@@ -145,9 +145,9 @@ def test_non_finite_loss_stops_with_a_diagnostic_checkpoint(tmp_path):
     # and the loop's own check must stop it at the next update, with its diagnostic checkpoint.
     from omegaconf import OmegaConf
 
-    from torchrl_cdpp.app import steps
     from torchrl_cdpp.app.config import config_with_current_defaults
     from torchrl_cdpp.app.faults import NonFiniteError
+    from torchrl_cdpp.app.trainer import start
 
     cfg = config_with_current_defaults(
         OmegaConf.create(
@@ -164,16 +164,16 @@ def test_non_finite_loss_stops_with_a_diagnostic_checkpoint(tmp_path):
             }
         )
     )
-    run = steps.restore(cfg, tmp_path, {})
+    trainer = start(cfg, tmp_path)
     try:
         with torch.no_grad():
-            next(iter(run.agent.critic_params.values(True, True))).fill_(float("nan"))
-        batches = iter(run.collector)
+            next(iter(trainer.agent.critic_params.values(True, True))).fill_(float("nan"))
+        batches = iter(trainer.collector)
         with pytest.raises(NonFiniteError, match="is not finite at frame"):
-            while (batch := steps.collect(run, batches)) is not None:
-                steps.update(run, batch)
+            while (batch := trainer.collect(batches)) is not None:
+                trainer.learn(batch)
     finally:
-        steps.close(run)
+        trainer.close()
     assert (tmp_path / "checkpoints" / "nonfinite.pt").is_file()
 
 

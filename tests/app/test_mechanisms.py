@@ -9,7 +9,7 @@ from tensordict import TensorDict
 from torchrl_cdpp.app.algorithms import CDPPConfig
 from torchrl_cdpp.app.algorithms.cdpp import InertMechanismWarning, active_when_inert
 from torchrl_cdpp.app.config import Config, EnvConfig
-from torchrl_cdpp.app.steps import make_replay_buffer
+from torchrl_cdpp.app.trainer import make_replay_buffer
 
 from .test_train_app import metrics, train
 

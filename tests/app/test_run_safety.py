@@ -616,7 +616,7 @@ def test_sigterm_during_an_evaluation_stops_within_seconds_and_the_resume_owes_i
     )
     metrics = run_dir / "metrics.csv"
     deadline = time.monotonic() + 180
-    while not (metrics.exists() and "\r\n100," in metrics.read_text()):
+    while not (metrics.exists() and "\n100," in metrics.read_text()):
         assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[1][-3000:]
         time.sleep(0.2)
     time.sleep(3)  # the batch of frame 200, its updates, then into the evaluation

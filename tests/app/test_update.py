@@ -16,10 +16,9 @@ from omegaconf import OmegaConf
 from tensordict import TensorDict
 from torchrl.data import Bounded
 
-from torchrl_cdpp.app.agents import Agent, make_agent
+from torchrl_cdpp.app.agents import Agent, make_agent, mean_over_updates
 from torchrl_cdpp.app.algorithms import names
 from torchrl_cdpp.app.launch import config_with_current_defaults
-from torchrl_cdpp.app.steps import mean_over_updates
 
 SPEC = Bounded(-torch.ones(2), torch.ones(2), (2,))
 N_OBS, BATCH = 3, 8
@@ -287,7 +286,7 @@ def test_a_compiled_cdpp_agent_updates_as_the_eager_one(backend):
 
 def test_compile_backend_reaches_the_update_and_the_collecting_policy(tmp_path, monkeypatch):
     # The app's run set-up passes compile_backend to Agent.compile and to TorchRL's collector.
-    from torchrl_cdpp.app import steps
+    from torchrl_cdpp.app.trainer import start
 
     backends = []
     real_compile = Agent.compile
@@ -306,12 +305,12 @@ def test_compile_backend_reaches_the_update_and_the_collecting_policy(tmp_path, 
             }
         )
     )
-    run = steps.restore(cfg, tmp_path, {})  # Dynamo traces on the first call: none here
+    trainer = start(cfg, tmp_path)  # Dynamo traces on the first call: none here
     try:
         assert backends == [{"cudagraphs": False, "backend": "eager"}]
-        assert run.collector.compiled_policy_kwargs == {"backend": "eager"}
+        assert trainer.collector.compiled_policy_kwargs == {"backend": "eager"}
     finally:
-        steps.close(run)
+        trainer.close()
 
 
 def _inductor_graphs() -> int:

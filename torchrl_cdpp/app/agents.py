@@ -33,6 +33,7 @@ __all__ = [
     "make_agent",
     "make_critic",
     "make_stochastic_actor",
+    "mean_over_updates",
 ]
 
 
@@ -98,7 +99,7 @@ class Agent:
         noise; eager's ``torch.randn``: 0.09 ms, docs/PERFORMANCE.md), and the compiled update
         then draws the same noise as the eager one.
         """
-        device = next(self.loss.parameters()).device
+        device = self.device
         if device.type == "cpu" and backend == "inductor":
             compile_with_eager_random()
         # Methods, not functools.partial: torch.compile runs a callable without source code
@@ -188,6 +189,36 @@ class Agent:
             torch.compiler.cudagraph_mark_step_begin()
         return step(batch)
 
+    def metrics(self, means: TensorDictBase, value_scale: float) -> dict[str, torch.Tensor]:
+        """What a batch's updates log (``train/<name>``), from their outputs' ``means``.
+
+        The critic's loss as ``loss_value`` whatever the algorithm names it, the actor's (absent
+        when no update of the batch stepped it), the critic's predictions and targets divided
+        by ``value_scale`` (``env.reward_scale``: they compare with returns in the task's
+        units), then the algorithm's own (:meth:`Algorithm.update_metrics`), in the critic's
+        units, where its temperatures act on them.
+        """
+        out = {"loss_value": self.critic_loss(means)}
+        if "loss_actor" in means.keys():
+            out["loss_actor"] = means["loss_actor"]
+        for key in ("pred_value", "target_value"):
+            if key in means.keys():
+                out[key] = means[key] / value_scale
+        out.update(self.algorithm.update_metrics(means, self.exploration_policy))
+        return out
+
+    def explored(self, frames: int) -> None:
+        """Advances the exploration module's annealing by ``frames``, if it anneals (TorchRL's
+        exploration modules' ``step``)."""
+        step = getattr(self.exploration_policy[-1], "step", None)
+        if step is not None:
+            step(frames)
+
+    @property
+    def device(self) -> torch.device:
+        """Where the networks learn."""
+        return next(self.loss.parameters()).device
+
     def without_policy_diagnostics(
         self, data: TensorDictBase
     ) -> tuple[TensorDictBase, dict[str, torch.Tensor]]:
@@ -242,6 +273,21 @@ class Agent:
         for name, module in self._policy_state().items():
             if name in saved:
                 module.load_state_dict(saved[name])
+
+
+def mean_over_updates(outputs: list[TensorDictBase]) -> TensorDict:
+    """Each entry's mean over the updates that returned it (all its elements, stacked).
+
+    With a policy delay (TD3) the critic-only updates return no actor terms: ``torch.stack`` of
+    the outputs would fail on their different keys, and zeros in their place would bias the
+    actor's means. An entry that every update returned gets the mean of stacking them all.
+    """
+    keys = dict.fromkeys(key for out in outputs for key in out.keys(True, True))
+    means = {}
+    for key in keys:
+        values = [out.get(key) for out in outputs if key in out.keys(True, True)]
+        means[key] = torch.stack(values).mean()
+    return TensorDict(means, [])
 
 
 def _set_capturable(optimizers: dict[str, torch.optim.Optimizer], capturable: bool) -> None:

@@ -31,7 +31,7 @@ __all__ = [
 ]
 
 
-#: The version of the checkpoints written now (``steps.save``); version 1 is read as written.
+#: The version of the checkpoints written now (``resume.save``); version 1 is read as written.
 CHECKPOINT_VERSION = 1
 
 

@@ -17,7 +17,8 @@
   ``Psi(s, mu(s))`` minus its mean over fixed perturbations ``mu(s) + e``, ``e ~ N(0, 0.1^2 I)``
   (clamped to the action bounds; positive where mu(s) sits on a local peak of Psi).
 
-What is one algorithm's own (the check that CDPP's mechanisms act) is in its module,
+:class:`Probe` logs them (the ``diag/`` rows of an evaluation) and keeps the fixed states. What is
+one algorithm's own (the check that CDPP's mechanisms act) is in its module,
 :mod:`torchrl_cdpp.app.algorithms`, behind :meth:`~torchrl_cdpp.app.algorithms.Algorithm.update_check`.
 """
 
@@ -32,6 +33,8 @@ from tensordict import TensorDict, TensorDictBase
 __all__ = [
     "LANDSCAPE_NOISE_STD",
     "LANDSCAPE_NUM_DRAWS",
+    "PROBE_STATES",
+    "Probe",
     "action_landscape",
     "discounted_returns",
     "landscape_noise",
@@ -44,6 +47,8 @@ __all__ = [
 #: how many fixed draws per probe state.
 LANDSCAPE_NOISE_STD = 0.1
 LANDSCAPE_NUM_DRAWS = 16
+#: The fixed replay states the policy's shift and the landscape are measured on.
+PROBE_STATES = 256
 
 
 def discounted_returns(rewards: torch.Tensor, gamma: float) -> torch.Tensor:
@@ -154,3 +159,52 @@ def action_landscape(
         noisy = value(TensorDict({"observation": states, "action": perturbed}, [draws, *batch]))
         curvature = psi.detach() - noisy.mean(0)
     return float(grad.norm(dim=-1).mean()) / value_scale, float(curvature.mean()) / value_scale
+
+
+class Probe:
+    """The ``diag/`` log of a run's evaluations once learning has started.
+
+    Overestimation on each evaluation's episodes; on :data:`PROBE_STATES` fixed replay states,
+    drawn at the first call, the policy's shift since the previous call and the action landscape
+    of the online critic (every algorithm logs them). Its state is the fixed states, the actions
+    of the previous call and the landscape's fixed perturbations.
+
+    Args:
+        gamma: the discount of the returns the critic's values compare with.
+        value_scale: ``env.reward_scale``: the critic learnt scaled rewards.
+        seed: the run's seed, which seeds the perturbations (a generator of their own).
+        low, high: the action bounds, on the learner's device.
+    """
+
+    def __init__(self, gamma: float, value_scale: float, seed: int, low, high) -> None:
+        self.gamma, self.value_scale, self.seed = gamma, value_scale, seed
+        self.low, self.high = low, high
+        self.states: TensorDictBase | None = None
+        self.actions: torch.Tensor | None = None
+        self.noise: torch.Tensor | None = None
+
+    def __call__(self, agent, rollouts: list[TensorDictBase], buffer) -> dict[str, float]:
+        """The ``diag/`` log of one evaluation, whose episodes are ``rollouts``."""
+        log = {"diag/overestimation": overestimation(agent, rollouts, self.gamma, self.value_scale)}
+        if self.states is None:
+            # Indexing, not sample(): the buffer's own batch size is the training one.
+            index = torch.randint(len(buffer), (PROBE_STATES,))
+            self.states = buffer[index].select("observation").clone()
+        shift, self.actions = policy_shift(agent.eval_policy, self.states, self.actions)
+        if not math.isnan(shift):
+            log["diag/policy_shift"] = shift
+        if self.noise is None:
+            num_states, action_dim = self.actions.shape
+            self.noise = landscape_noise(num_states, action_dim, self.seed, agent.device)
+        grad_norm, curvature = action_landscape(
+            agent.critic_value,
+            self.states,
+            self.actions,
+            self.noise,
+            self.low,
+            self.high,
+            value_scale=self.value_scale,
+        )
+        log["diag/action_grad_norm"] = grad_norm
+        log["diag/local_curvature"] = curvature
+        return log

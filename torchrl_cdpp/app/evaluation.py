@@ -1,7 +1,8 @@
 """Scoring a policy: deterministic episodes, during training or from a saved checkpoint.
 
-:func:`evaluate` runs the episodes (the trainer's evaluation step calls it);
-:func:`evaluate_checkpoint` rebuilds an agent from its checkpoint first (``examples/evaluate.py``).
+:func:`evaluate` runs the episodes; :class:`Evaluator` is a run's evaluation (the trainer's
+evaluate step), with the diagnostics; :func:`evaluate_checkpoint` rebuilds an agent from its
+checkpoint first (``examples/evaluate.py``).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from torchrl_cdpp.app.config import (
     validate_evaluate_config,
 )
 from torchrl_cdpp.app.devices import resolve_device
+from torchrl_cdpp.app.diagnostics import Probe
 from torchrl_cdpp.app.envs import env_from_config
 from torchrl_cdpp.app.render import quiet_simulators
 from torchrl_cdpp.app.rundir import (
@@ -36,8 +38,16 @@ from torchrl_cdpp.app.rundir import (
 )
 from torchrl_cdpp.app.settings import one_line
 from torchrl_cdpp.app.video import record_episode
+from torchrl_cdpp.sampling import action_bounds
 
-__all__ = ["EvaluationStopped", "checkpoint_config", "evaluate", "evaluate_checkpoint", "main"]
+__all__ = [
+    "EvaluationStopped",
+    "Evaluator",
+    "checkpoint_config",
+    "evaluate",
+    "evaluate_checkpoint",
+    "main",
+]
 
 
 class EvaluationStopped(Exception):
@@ -76,6 +86,43 @@ def evaluate(
             returns.append(rollout["next", "reward"].sum().item())
             rollouts.append(rollout)
     return (returns, rollouts) if return_rollouts else returns
+
+
+class Evaluator:
+    """A run's evaluations: ``logger.eval_episodes`` deterministic episodes on an env of their
+    own, and the diagnostics of :class:`~torchrl_cdpp.app.diagnostics.Probe` when asked.
+
+    Args:
+        cfg: the run's config.
+        env: the evaluation's environment (seeded apart from the training's).
+        device: the learner's device, where the diagnostics compute.
+    """
+
+    def __init__(self, cfg, env, device: torch.device) -> None:
+        self.env = env
+        self.episodes, self.max_steps = cfg.logger.eval_episodes, cfg.logger.eval_max_steps
+        low, high = action_bounds(env.action_spec)
+        value_scale = float(cfg.env.reward_scale)
+        self.probe = Probe(cfg.algo.gamma, value_scale, cfg.seed, low.to(device), high.to(device))
+
+    def __call__(self, agent, buffer, *, diagnose: bool, stop=None) -> dict[str, float]:
+        """The ``eval/`` log of one evaluation, and its ``diag/`` log with ``diagnose``.
+
+        Raises:
+            EvaluationStopped: ``stop`` became truthy during the episodes.
+        """
+        returns, rollouts = evaluate(
+            self.env,
+            agent.eval_policy,
+            self.episodes,
+            max_steps=self.max_steps,
+            return_rollouts=True,
+            stop=stop,
+        )
+        log = {"eval/return": float(np.mean(returns)), "eval/return_std": float(np.std(returns))}
+        if diagnose:
+            log.update(self.probe(agent, rollouts, buffer))
+        return log
 
 
 def checkpoint_config(state: dict, path: Path, device: str) -> DictConfig:

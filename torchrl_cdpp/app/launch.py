@@ -60,7 +60,7 @@ def prepare_run(
     the experiment, e.g. a different task or network shape), and those overrides are applied.
     The run directory's lock (:func:`~torchrl_cdpp.app.lock.lock_run_dir`) is taken before
     anything is written there, and a fresh run is refused in a folder that holds a run. Nothing
-    is written: the run's files are written once it is built (``steps.restore``).
+    is written: the run's files are written once it is built (``trainer.start``).
 
     Returns:
         the config, the run directory and the lock's file descriptor (held until it is closed).
@@ -153,7 +153,7 @@ def main(cfg: DictConfig) -> dict:
     try:
         # train() turns the core's and the environments' ValueErrors of its build phase into
         # ConfigError; a ValueError from the training itself keeps its traceback.
-        summary = train(cfg, run_dir, OmegaConf.to_container(cfg, resolve=True))
+        summary = train(cfg, run_dir)
     except KeyboardInterrupt:  # while starting, or a second Ctrl-C: the loop stops on the first
         refuse(
             f"interrupted (SIGINT); {run_dir} keeps its last checkpoint, if it has one "

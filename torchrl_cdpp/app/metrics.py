@@ -1,8 +1,10 @@
-"""The run's metrics: ``metrics.csv`` in long format, and an optional TorchRL logger beside it.
+"""The run's metrics: ``metrics.csv`` in long format, an optional TorchRL logger beside it, and
+its progress on the terminal.
 
 ``metrics.csv`` (header ``step,key,value``, one row per scalar) is the run's own record, always
 written: plots, the analysis and ``resume`` read it. ``logger.backend`` adds a sink through
 TorchRL's loggers: ``wandb`` or ``tensorboard`` (``csv`` adds nothing, ``none`` neither).
+:class:`Progress` is the progress bar and the run's throughput; :func:`say` a line beside it.
 """
 
 from __future__ import annotations
@@ -12,13 +14,15 @@ import csv
 import io
 import math
 import os
+import sys
+import time
 import warnings
 from collections.abc import Mapping
 from pathlib import Path
 
 from torchrl_cdpp.app.atomic import describe_os_error, write_bytes
 
-__all__ = ["MetricsError", "MetricsWriter", "make_torchrl_logger"]
+__all__ = ["MetricsError", "MetricsWriter", "Progress", "make_torchrl_logger", "say"]
 
 HEADER = ("step", "key", "value")
 
@@ -84,12 +88,22 @@ class MetricsWriter:
         """The file's length in bytes, every row so far written (a checkpoint records it)."""
         return os.fstat(self._fd).st_size
 
+    @property
+    def run_id(self) -> str | None:
+        """The logger's id of the run (W&B's, which a resume continues), if it has one."""
+        return getattr(getattr(self.logger, "experiment", None), "id", None)
+
     def close(self) -> None:
+        """Closes the file, then ends the logger's run (W&B's), if it has one."""
         if self._fd is not None:
             with contextlib.suppress(OSError):
                 os.fsync(self._fd)
             os.close(self._fd)
             self._fd = None
+        experiment = getattr(self.logger, "experiment", None)
+        if hasattr(experiment, "finish"):
+            experiment.finish()
+            self.logger = None
 
     def __enter__(self) -> MetricsWriter:
         return self
@@ -112,6 +126,52 @@ class MetricsWriter:
 
 class MetricsError(OSError):
     """``metrics.csv`` could not be written; the message names the file and the cause."""
+
+
+class Progress:
+    """A run's progress: a tqdm bar of its frames (on terminals only; the logs of background
+    runs get the lines of :func:`say`), its throughput and its wall time."""
+
+    def __init__(self, total: int, frames: int) -> None:
+        from tqdm.auto import tqdm
+
+        self.bar = tqdm(
+            total=total,
+            initial=frames,
+            unit="frames",
+            dynamic_ncols=True,
+            mininterval=2.0,
+            disable=not sys.stderr.isatty(),
+        )
+        self.start = self._tic = time.perf_counter()
+        self._tic_frames = frames
+
+    def fps(self, frames: int) -> float:
+        """Frames per second since the last call (since the start at the first)."""
+        now = time.perf_counter()
+        fps = (frames - self._tic_frames) / max(now - self._tic, 1e-9)
+        self._tic, self._tic_frames = now, frames
+        return fps
+
+    def advance(self, frames: int, fps: float, last_eval: float) -> None:
+        """Moves the bar by ``frames``, showing the throughput and the last evaluation."""
+        self.bar.update(frames)
+        self.bar.set_postfix(fps=f"{fps:.0f}", eval_return=f"{last_eval:.1f}")
+
+    def wall_time(self) -> float:
+        """Seconds since the run started."""
+        return time.perf_counter() - self.start
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def say(line: str | None) -> None:
+    """A line on stdout that leaves the progress bar intact (nothing for ``None``)."""
+    if line:
+        from tqdm.auto import tqdm
+
+        tqdm.write(line, file=sys.stdout)
 
 
 def make_torchrl_logger(cfg, run_dir: Path, config: dict, run_id: str | None = None):

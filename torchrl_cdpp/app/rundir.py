@@ -79,7 +79,7 @@ def is_resumable(key: str) -> bool:
     )
 
 
-#: Entries of a checkpoint (``steps.save``) and the types each must have.
+#: Entries of a checkpoint (``trainer.Trainer.save``, ``resume.save``) and the types each must have.
 _ENTRIES = {"version": int, "frames": int, "agent": dict, "rng": dict, "config": dict}
 #: Entries added after version 1's first checkpoints: absent means their default.
 _OPTIONAL = {

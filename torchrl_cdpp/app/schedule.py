@@ -1,7 +1,7 @@
 """The update schedule: which collected batches are learned from, and how many updates each owes.
 
 One rule, :func:`updates_for_batch`, decides it for the training loop
-(:func:`torchrl_cdpp.app.steps.update`) and for every count made without running the loop: the
+(:meth:`torchrl_cdpp.app.trainer.Trainer.learn`) and for every count made without running the loop: the
 validation's "does this run learn at all" (:func:`updates_in_run`), a resume's "does the rest
 of the run learn" and the count an uninterrupted run makes, which each run's ``status.json``
 records beside its own (:func:`count_updates`), and where learning restarts after a resume that
