@@ -51,12 +51,12 @@ def _agent(algo: str, layout: str):
     from torchrl.data import Bounded
 
     from torchrl_cdpp.app.agents import make_agent
+    from torchrl_cdpp.app.config import structured_config
     from torchrl_cdpp.app.devices import compile_with_eager_random
-    from torchrl_cdpp.app.launch import config_with_current_defaults
 
     torch.manual_seed(0)
     spec = Bounded(-torch.ones(N_ACT), torch.ones(N_ACT), (N_ACT,))
-    cfg = config_with_current_defaults(OmegaConf.create({"algo": {"name": algo}}))
+    cfg = structured_config(OmegaConf.create({"algo": {"name": algo}}))
     agent = make_agent(cfg, N_OBS, spec, torch.device("cpu"))
     if layout == "terms":
         agent.compile()

@@ -30,15 +30,15 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl_cdpp.analysis.report import markdown_table
 from torchrl_cdpp.app.agents import make_agent
 from torchrl_cdpp.app.checkpoint import load_checkpoint
+from torchrl_cdpp.app.config import structured_config
 from torchrl_cdpp.app.envs import env_from_config
-from torchrl_cdpp.app.launch import config_with_current_defaults
 from torchrl_cdpp.sampling import critic_on_candidates, monte_carlo_actions
 
 
 @torch.no_grad()
 def probe(path: Path, steps: int, seed: int) -> dict:
     state = load_checkpoint(path)
-    cfg = config_with_current_defaults(state["config"])
+    cfg = structured_config(state["config"])
     torch.manual_seed(seed)
     env = env_from_config(cfg, seed=seed)
     n_obs = env.observation_spec["observation"].shape[-1]

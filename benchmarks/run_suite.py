@@ -135,7 +135,8 @@ def compose_arm(args, arm: Arm) -> None:
     from hydra import compose, initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
 
-    from torchrl_cdpp.app.config import register_configs, validate_config
+    from torchrl_cdpp.app.hydra_store import register_configs
+    from torchrl_cdpp.app.validation import validate_config
 
     register_configs()
     GlobalHydra.instance().clear()

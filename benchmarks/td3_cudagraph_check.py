@@ -44,7 +44,7 @@ def compose_td3(device: str, overrides: list[str] = ()):
     """The app's config for ``algo=td3`` on HalfCheetah-v5, composed from ``conf/``."""
     from hydra import compose, initialize_config_dir
 
-    from torchrl_cdpp.app.config import register_configs
+    from torchrl_cdpp.app.hydra_store import register_configs
 
     register_configs()
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):

@@ -11,7 +11,7 @@ Every key is documented in conf/, torchrl_cdpp/app/config.py and torchrl_cdpp/ap
 import hydra
 
 from torchrl_cdpp.app.cli import run_hydra
-from torchrl_cdpp.app.config import register_configs
+from torchrl_cdpp.app.hydra_store import register_configs
 from torchrl_cdpp.app.launch import main as launch
 
 register_configs()

@@ -7,8 +7,8 @@ python examples/evaluate.py checkpoint=... episodes=10 video=true
 import hydra
 
 from torchrl_cdpp.app.cli import run_hydra
-from torchrl_cdpp.app.config import register_configs
 from torchrl_cdpp.app.evaluation import main as evaluate_main
+from torchrl_cdpp.app.hydra_store import register_configs
 
 register_configs()
 

@@ -17,16 +17,14 @@ from torchrl_cdpp.app.cli import run_hydra
 from torchrl_cdpp.app.config import (
     CollectorConfig,
     Config,
-    ConfigError,
     NetworkConfig,
     OptimConfig,
     ReplayBufferConfig,
-    check_algo_choice,
-    check_override_values,
-    validate_config,
 )
 from torchrl_cdpp.app.envs import check_gym_spaces
 from torchrl_cdpp.app.schedule import updates_in_run
+from torchrl_cdpp.app.settings import ConfigError
+from torchrl_cdpp.app.validation import check_algo_choice, check_override_values, validate_config
 
 from .command_line import EVALUATE, TRAIN, assert_one_error_line, run_command_line
 
@@ -397,11 +395,11 @@ def test_a_value_error_while_the_run_is_built_becomes_the_apps_named_line(tmp_pa
     # raised later, by the training itself, is not converted and keeps its traceback.
     from omegaconf import OmegaConf
 
-    from torchrl_cdpp.app.config import config_with_current_defaults
+    from torchrl_cdpp.app.config import structured_config
     from torchrl_cdpp.app.settings import ConfigError
     from torchrl_cdpp.app.trainer import train
 
-    cfg = config_with_current_defaults(
+    cfg = structured_config(
         OmegaConf.create({"algo": {"name": "ddpg"}, "env": {"name": "CartPole-v1"}})
     )
     with pytest.raises(ConfigError, match="CartPole-v1"):

@@ -24,13 +24,10 @@ from torchrl_cdpp.app.algorithms import (
     schemas,
 )
 from torchrl_cdpp.app.algorithms.cdpp import resolve_cdpp_temperatures
-from torchrl_cdpp.app.config import (
-    Config,
-    ConfigError,
-    config_dir,
-    register_configs,
-    validate_config,
-)
+from torchrl_cdpp.app.config import Config
+from torchrl_cdpp.app.hydra_store import config_dir, register_configs
+from torchrl_cdpp.app.settings import ConfigError
+from torchrl_cdpp.app.validation import validate_config
 from torchrl_cdpp.temperature import PAPER_ETA
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -400,7 +397,8 @@ def test_the_docs_multirun_is_the_same_study_as_the_sweep(page) -> None:
     ],
 )
 def test_validate_evaluate_config_rejects(tmp_path, kwargs, message) -> None:
-    from torchrl_cdpp.app.config import EvaluateConfig, validate_evaluate_config
+    from torchrl_cdpp.app.config import EvaluateConfig
+    from torchrl_cdpp.app.validation import validate_evaluate_config
 
     checkpoint = tmp_path / "last.pt"
     checkpoint.write_bytes(b"")

@@ -18,14 +18,9 @@ from omegaconf.errors import OmegaConfBaseException
 
 from torchrl_cdpp.app.algorithms import schemas
 from torchrl_cdpp.app.cli import one_line_hydra_error
-from torchrl_cdpp.app.config import (
-    Config,
-    ConfigError,
-    check_override_values,
-    doc_of,
-    validate_config,
-)
-from torchrl_cdpp.app.settings import rule_of, type_of
+from torchrl_cdpp.app.config import Config
+from torchrl_cdpp.app.settings import ConfigError, doc_of, rule_of, type_of
+from torchrl_cdpp.app.validation import check_override_values, validate_config
 
 #: The bad values, as typed on the command line, by the kind of field.
 CASES = {

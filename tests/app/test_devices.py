@@ -9,7 +9,7 @@ import torch
 from omegaconf import OmegaConf
 from torchrl.data import Bounded
 
-from torchrl_cdpp.app import config
+from torchrl_cdpp.app import hydra_store
 from torchrl_cdpp.app.agents import make_agent
 from torchrl_cdpp.app.algorithms import CDPPConfig, cdpp
 from torchrl_cdpp.app.algorithms.cdpp import MC_DTYPE_NAMES, resolve_mc_dtype
@@ -120,8 +120,8 @@ def test_the_saved_config_records_what_auto_picked_on_this_machine(tmp_path, cap
 
     from torchrl_cdpp.app.launch import prepare_run
 
-    config.register_configs()
-    with initialize_config_dir(version_base="1.3", config_dir=str(config.config_dir())):
+    hydra_store.register_configs()
+    with initialize_config_dir(version_base="1.3", config_dir=str(hydra_store.config_dir())):
         cfg = compose("config", overrides=["env=Pendulum-v1", "algo.mc_dtype=auto"])
     cfg, run_dir, lock = prepare_run(cfg, tmp_path / "run", [])
     os.close(lock)
@@ -134,7 +134,7 @@ def test_the_saved_config_records_what_auto_picked_on_this_machine(tmp_path, cap
     (run_dir / "checkpoints").mkdir()
     (run_dir / "checkpoints" / "last.pt").touch()  # prepare_run only checks that it exists
     overrides = ["env=Pendulum-v1", "algo.mc_dtype=auto", f"resume={run_dir}"]
-    with initialize_config_dir(version_base="1.3", config_dir=str(config.config_dir())):
+    with initialize_config_dir(version_base="1.3", config_dir=str(hydra_store.config_dir())):
         again = compose("config", overrides=overrides)
     resumed, _, lock = prepare_run(again, tmp_path / "elsewhere", overrides)
     os.close(lock)

@@ -95,13 +95,13 @@ def test_every_algorithm_gives_the_landscape_probe_its_online_critic():
 
     from torchrl_cdpp.app.agents import make_agent
     from torchrl_cdpp.app.algorithms import names
-    from torchrl_cdpp.app.config import config_with_current_defaults
+    from torchrl_cdpp.app.config import structured_config
     from torchrl_cdpp.app.diagnostics import action_landscape, landscape_noise
 
     spec = Bounded(-torch.ones(2), torch.ones(2), (2,))
     probe = TensorDict({"observation": torch.randn(32, 3)}, [32])
     for name in names():
-        cfg = config_with_current_defaults(OmegaConf.create({"algo": {"name": name}}))
+        cfg = structured_config(OmegaConf.create({"algo": {"name": name}}))
         cfg.network.hidden_sizes = [16]
         agent = make_agent(cfg, 3, spec, torch.device("cpu"))
         _, actions = policy_shift(agent.eval_policy, probe, None)

@@ -145,11 +145,11 @@ def test_non_finite_loss_stops_with_a_diagnostic_checkpoint(tmp_path):
     # and the loop's own check must stop it at the next update, with its diagnostic checkpoint.
     from omegaconf import OmegaConf
 
-    from torchrl_cdpp.app.config import config_with_current_defaults
+    from torchrl_cdpp.app.config import structured_config
     from torchrl_cdpp.app.faults import NonFiniteError
     from torchrl_cdpp.app.trainer import start
 
-    cfg = config_with_current_defaults(
+    cfg = structured_config(
         OmegaConf.create(
             {
                 "algo": {"name": "cdpp", "num_samples": 4, "policy_num_samples": 8},

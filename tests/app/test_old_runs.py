@@ -14,9 +14,9 @@ import torch
 
 from torchrl_cdpp.app.agents import make_agent
 from torchrl_cdpp.app.checkpoint import load_checkpoint
+from torchrl_cdpp.app.config import structured_config
 from torchrl_cdpp.app.envs import env_from_config
 from torchrl_cdpp.app.evaluation import evaluate_checkpoint
-from torchrl_cdpp.app.launch import config_with_current_defaults
 
 from .test_train_app import TRAIN, metrics, run
 
@@ -28,7 +28,7 @@ OLD_RUNS = {"cdpp": DATA / "run_6d2230f_cdpp", "td3": DATA / "run_6d2230f_td3"}
 def test_an_older_checkpoint_loads_with_new_entries_at_their_defaults(algo):
     state = load_checkpoint(OLD_RUNS[algo] / "checkpoints" / "last.pt")
     assert "policy_temperatures" not in state["agent"]  # written before they existed
-    cfg = config_with_current_defaults(state["config"])
+    cfg = structured_config(state["config"])
     assert cfg.env.reward_scale == 1.0 and cfg.checkpoint.buffer_dir is None
     env = env_from_config(cfg, seed=0)
     agent = make_agent(

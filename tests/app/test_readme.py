@@ -15,7 +15,8 @@ from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 from torchrl_cdpp.app.algorithms import resolve_defaults
-from torchrl_cdpp.app.config import register_configs, validate_config, validate_evaluate_config
+from torchrl_cdpp.app.hydra_store import register_configs
+from torchrl_cdpp.app.validation import validate_config, validate_evaluate_config
 
 from .test_registry import _run_suite_module
 

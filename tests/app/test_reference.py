@@ -19,7 +19,7 @@ def _keys(schema: type, prefix: str = "") -> list[str]:
     keys = []
     for declared in dataclasses.fields(schema):
         key = f"{prefix}.{declared.name}" if prefix else declared.name
-        if "schema" in declared.metadata:  # algo: each algorithm's schema
+        if "schemas" in declared.metadata:  # algo: each algorithm's schema
             keys += sorted({k for s in schemas().values() for k in _keys(s, key)})
         elif dataclasses.is_dataclass(hints[declared.name]):
             keys += _keys(hints[declared.name], key)

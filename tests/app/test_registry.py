@@ -25,15 +25,10 @@ from torchrl_cdpp.app import algorithms
 from torchrl_cdpp.app.agents import make_agent
 from torchrl_cdpp.app.algorithms import DDPG, DDPGConfig, get_algorithm, names, register
 from torchrl_cdpp.app.algorithms.cdpp import resolve_cdpp_temperatures
-from torchrl_cdpp.app.config import (
-    Config,
-    ConfigError,
-    config_dir,
-    config_with_current_defaults,
-    register_configs,
-    setting,
-    validate_config,
-)
+from torchrl_cdpp.app.config import Config, structured_config
+from torchrl_cdpp.app.hydra_store import config_dir, register_configs
+from torchrl_cdpp.app.settings import ConfigError, setting
+from torchrl_cdpp.app.validation import validate_config
 
 from .command_line import TRAIN, run_command_line
 
@@ -283,24 +278,13 @@ def test_a_new_algorithm_needs_one_module_and_one_yaml_file(delayed_ddpg) -> Non
     assert agent.critic_value(_batch()).shape == (BATCH,)
     # A run of it resumes: its saved config is read on its schema.
     saved = OmegaConf.to_container(cfg)
-    assert OmegaConf.get_type(config_with_current_defaults(saved).algo) is DelayedDDPGConfig
+    assert OmegaConf.get_type(structured_config(saved).algo) is DelayedDDPGConfig
 
 
 def test_a_name_is_registered_once(delayed_ddpg) -> None:
     with pytest.raises(ValueError, match="'ddpg_delayed' is registered already"):
         register(DelayedDDPG())
     assert "ddpg_delayed" in names()
-
-
-def test_the_names_that_moved_stay_importable_from_config() -> None:
-    # User code may import the schemas from config.py, where they lived before the registry.
-    from torchrl_cdpp.app import agents, config
-
-    assert config.CDPPConfig is algorithms.CDPPConfig and config.AlgoConfig is algorithms.AlgoConfig
-    assert config.ALGO_SCHEMAS == algorithms.schemas()
-    assert agents.ALGORITHMS is algorithms.ALGORITHMS
-    with pytest.raises(AttributeError):
-        config.NoSuchName  # noqa: B018
 
 
 def test_a_resume_through_the_runner_keeps_the_runs_first_hydra_record(tmp_path, monkeypatch):

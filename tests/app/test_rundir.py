@@ -649,7 +649,7 @@ def _main_in_process(overrides: list[str], output_dir: Path, capsys) -> _Refusal
     from hydra.core.hydra_config import HydraConfig
     from omegaconf import open_dict
 
-    from torchrl_cdpp.app.config import config_dir, register_configs
+    from torchrl_cdpp.app.hydra_store import config_dir, register_configs
     from torchrl_cdpp.app.launch import main
 
     register_configs()

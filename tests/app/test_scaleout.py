@@ -15,7 +15,9 @@ from hydra import compose, initialize_config_dir
 from tensordict.nn import TensorDictModule
 
 from torchrl_cdpp.app.collectors import make_collector
-from torchrl_cdpp.app.config import ConfigError, config_dir, register_configs, validate_config
+from torchrl_cdpp.app.hydra_store import config_dir, register_configs
+from torchrl_cdpp.app.settings import ConfigError
+from torchrl_cdpp.app.validation import validate_config
 
 ROOT = Path(__file__).resolve().parents[2]
 TRAIN = ROOT / "examples" / "cdpp.py"

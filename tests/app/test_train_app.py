@@ -260,12 +260,12 @@ def test_compile_true_trains_with_both_steps_loss_terms_compiled(tmp_path, algo)
 def test_a_config_saved_by_an_older_version_resumes_with_new_defaults():
     from omegaconf import OmegaConf
 
-    from torchrl_cdpp.app.launch import config_with_current_defaults
+    from torchrl_cdpp.app.config import structured_config
 
     saved = OmegaConf.create(
         {"algo": {"name": "ddpg", "tau": 0.002}, "collector": {"total_frames": 5000}}
     )
-    merged = config_with_current_defaults(saved)
+    merged = structured_config(saved)
     assert merged.collector.num_workers == 2  # a key the old run did not have
     assert merged.algo.tau == 0.002 and merged.collector.total_frames == 5000
     assert "eta" not in merged.algo

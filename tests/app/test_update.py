@@ -18,7 +18,7 @@ from torchrl.data import Bounded
 
 from torchrl_cdpp.app.agents import Agent, make_agent, mean_over_updates
 from torchrl_cdpp.app.algorithms import names
-from torchrl_cdpp.app.launch import config_with_current_defaults
+from torchrl_cdpp.app.config import structured_config
 
 SPEC = Bounded(-torch.ones(2), torch.ones(2), (2,))
 N_OBS, BATCH = 3, 8
@@ -26,7 +26,7 @@ N_OBS, BATCH = 3, 8
 
 def make(name: str, **optim) -> Agent:
     """A small agent for ``algo.name=name`` with the app's defaults (eta / beta auto for CDPP)."""
-    cfg = config_with_current_defaults(OmegaConf.create({"algo": {"name": name}}))
+    cfg = structured_config(OmegaConf.create({"algo": {"name": name}}))
     cfg.network.hidden_sizes = [16]
     for key, value in optim.items():
         cfg.optim[key] = value
@@ -240,7 +240,7 @@ def test_cdpp_without_noise_updates_as_the_control_does():
     # is DDPG's and the alpha term is 0; CDPP's update through the app is then the control's
     # (DDPG with CDPP's learning rates and tau) on the same networks and batches.
     def build(name: str, **algo) -> Agent:
-        cfg = config_with_current_defaults(OmegaConf.create({"algo": {"name": name, **algo}}))
+        cfg = structured_config(OmegaConf.create({"algo": {"name": name, **algo}}))
         cfg.network.hidden_sizes = [16]
         torch.manual_seed(7)
         return make_agent(cfg, N_OBS, SPEC, torch.device("cpu"))
@@ -293,7 +293,7 @@ def test_compile_backend_reaches_the_update_and_the_collecting_policy(tmp_path, 
     monkeypatch.setattr(
         Agent, "compile", lambda self, **kw: backends.append(kw) or real_compile(self, **kw)
     )
-    cfg = config_with_current_defaults(
+    cfg = structured_config(
         OmegaConf.create(
             {
                 "algo": {"name": "ddpg"},

@@ -34,8 +34,9 @@ from torchrl.data import Bounded
 
 from torchrl_cdpp.app.algorithms import get_algorithm
 from torchrl_cdpp.app.algorithms.base import FLOAT_BYTES, FORWARD_FLOP, Algorithm, Cost
-from torchrl_cdpp.app.config import ConfigError, NetworkConfig, OptimConfig
+from torchrl_cdpp.app.config import NetworkConfig, OptimConfig
 from torchrl_cdpp.app.envs import task_sizes
+from torchrl_cdpp.app.settings import ConfigError
 
 __all__ = [
     "MAX_STEP_FLOP",

@@ -19,13 +19,7 @@ from torchrl_cdpp.app.agents import make_agent
 from torchrl_cdpp.app.atomic import describe_os_error
 from torchrl_cdpp.app.budget import check_task_and_budget
 from torchrl_cdpp.app.checkpoint import CHECKPOINT_VERSION, CheckpointError, load_checkpoint
-from torchrl_cdpp.app.config import (
-    ConfigError,
-    check_override_values,
-    config_with_current_defaults,
-    validate_config,
-    validate_evaluate_config,
-)
+from torchrl_cdpp.app.config import structured_config
 from torchrl_cdpp.app.devices import resolve_device
 from torchrl_cdpp.app.diagnostics import Probe
 from torchrl_cdpp.app.envs import env_from_config
@@ -36,7 +30,12 @@ from torchrl_cdpp.app.rundir import (
     load_run_config,
     restore_agent,
 )
-from torchrl_cdpp.app.settings import one_line
+from torchrl_cdpp.app.settings import ConfigError, one_line
+from torchrl_cdpp.app.validation import (
+    check_override_values,
+    validate_config,
+    validate_evaluate_config,
+)
 from torchrl_cdpp.app.video import record_episode
 from torchrl_cdpp.sampling import action_bounds
 
@@ -137,7 +136,7 @@ def checkpoint_config(state: dict, path: Path, device: str) -> DictConfig:
         CheckpointError: naming the checkpoint and the invalid key.
     """
     try:
-        cfg = config_with_current_defaults(state["config"])
+        cfg = structured_config(state["config"])
         cfg.device, cfg.compile, cfg.cudagraphs = device, False, False
         validate_config(cfg)
         check_task_and_budget(cfg, training=False)  # no buffer, no update: the networks

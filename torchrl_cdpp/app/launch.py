@@ -15,52 +15,43 @@ from torchrl_cdpp.app.budget import check_task_and_budget
 from torchrl_cdpp.app.bufferdump import buffer_dir, check_writable
 from torchrl_cdpp.app.checkpoint import CheckpointError
 from torchrl_cdpp.app.cli import refuse
-from torchrl_cdpp.app.config import (
-    ConfigError,
-    check_algo_choice,
-    check_override_values,
-    config_with_current_defaults,
-    validate_config,
-)
 from torchrl_cdpp.app.faults import EnvironmentFailed, NonFiniteError
 from torchrl_cdpp.app.lock import lock_run_dir
 from torchrl_cdpp.app.metrics import MetricsError
 from torchrl_cdpp.app.render import quiet_simulators
 from torchrl_cdpp.app.rundir import (
-    RESUMABLE_KEYS,
     check_fresh_run_dir,
     check_logger_dir,
     check_run_path,
-    is_resumable,
     load_run_config,
 )
-from torchrl_cdpp.app.settings import one_line
+from torchrl_cdpp.app.settings import ConfigError, one_line
 from torchrl_cdpp.app.trainer import train
+from torchrl_cdpp.app.validation import (
+    check_algo_choice,
+    check_override_values,
+    check_resume_overrides,
+    validate_config,
+)
 
-__all__ = [
-    "RESUMABLE_KEYS",
-    "check_task_and_budget",
-    "config_with_current_defaults",
-    "main",
-    "prepare_run",
-]
-
-
-def _override_keys(overrides: list[str]) -> list[str]:
-    return [o.split("=", 1)[0].lstrip("+~") for o in overrides]
+__all__ = ["main", "prepare_run"]
 
 
 def prepare_run(
-    cfg: DictConfig, output_dir: str | Path, overrides: list[str]
+    cfg: DictConfig, output_dir: str | Path, overrides: list[str], algo_choice: str | None = None
 ) -> tuple[DictConfig, Path, int]:
-    """Validates ``cfg``, picks the run directory and locks it; for ``resume``, merges onto its config.
+    """The boundary: every check of the command line, the config and the run directory, once.
 
-    Resuming takes the run's saved ``config.yaml``; only :data:`RESUMABLE_KEYS` may be
-    overridden on the command line with a different value (anything else would silently change
-    the experiment, e.g. a different task or network shape), and those overrides are applied.
-    The run directory's lock (:func:`~torchrl_cdpp.app.lock.lock_run_dir`) is taken before
-    anything is written there, and a fresh run is refused in a folder that holds a run. Nothing
-    is written: the run's files are written once it is built (``trainer.start``).
+    Picks the run directory and locks it (:func:`~torchrl_cdpp.app.lock.lock_run_dir`) before
+    anything is written there; then, in order: the overrides' text, the ``algo=`` preset
+    (``algo_choice``) against ``algo.name``, a fresh run's folder (it must hold no run), every
+    value (:func:`~torchrl_cdpp.app.validation.validate_config`), the task and the run's memory
+    and cost (:func:`~torchrl_cdpp.app.budget.check_task_and_budget`), the buffer dump's folder
+    and the logger's. Resuming takes the run's saved ``config.yaml`` with the command line's
+    overrides applied, of which only :data:`~torchrl_cdpp.app.rundir.RESUMABLE_KEYS` may change
+    a value (:func:`~torchrl_cdpp.app.validation.check_resume_overrides`). The algorithm's
+    defaults are resolved into the config, which ``config.yaml`` then records. Nothing is
+    written: the run's files are written once it is built (``trainer.start``).
 
     Returns:
         the config, the run directory and the lock's file descriptor (held until it is closed).
@@ -85,32 +76,21 @@ def prepare_run(
         run_dir.mkdir(parents=True, exist_ok=True)
         lock = lock_run_dir(run_dir, "hydra.run.dir")
     try:
-        return _checked(cfg, run_dir, overrides), run_dir, lock
+        return _checked(cfg, run_dir, overrides, algo_choice), run_dir, lock
     except BaseException:
         os.close(lock)  # a refused run leaves its directory to the next process at once
         raise
 
 
-def _checked(cfg: DictConfig, run_dir: Path, overrides: list[str]) -> DictConfig:
+def _checked(
+    cfg: DictConfig, run_dir: Path, overrides: list[str], algo_choice: str | None
+) -> DictConfig:
     """``prepare_run``'s checks once the directory is locked; the config the run uses."""
+    check_override_values(cfg, overrides)
     if cfg.resume:
-        saved = load_run_config(run_dir / "config.yaml", "resume")
-        merged = OmegaConf.merge(saved, {})
-        OmegaConf.set_struct(merged, False)
-        for key in _override_keys(overrides):
-            OmegaConf.update(merged, key, OmegaConf.select(cfg, key), force_add=True)
-        # A value left to the algorithm (auto, null) resolves as the run's first part's did.
-        resolve_defaults(merged)
-        for key in _override_keys(overrides):
-            given, had = OmegaConf.select(merged, key), OmegaConf.select(saved, key)
-            if not is_resumable(key) and given != had:
-                raise ConfigError(
-                    f"{key}={_shown(given)} is invalid when resuming: the run has "
-                    f"{key}={_shown(had)}; only {', '.join(RESUMABLE_KEYS)} may change"
-                )
-        merged.resume = str(run_dir)
-        cfg = merged
+        cfg = _resumed_config(cfg, run_dir, overrides)
     else:
+        check_algo_choice(cfg, algo_choice)  # a resumed run's algorithm is the saved config's
         check_fresh_run_dir(run_dir)
     try:
         validate_config(cfg)
@@ -128,11 +108,19 @@ def _checked(cfg: DictConfig, run_dir: Path, overrides: list[str]) -> DictConfig
     return cfg
 
 
-def _shown(value) -> str:
-    """A value for a message: a config group by its name, not the whole mapping."""
-    if OmegaConf.is_dict(value):
-        return repr(value.get("name", "<a group>"))
-    return repr(OmegaConf.to_container(value) if OmegaConf.is_config(value) else value)
+def _resumed_config(cfg: DictConfig, run_dir: Path, overrides: list[str]) -> DictConfig:
+    """The run's saved ``config.yaml`` with the command line's overrides applied, checked."""
+    saved = load_run_config(run_dir / "config.yaml", "resume")
+    keys = [override.split("=", 1)[0].lstrip("+~") for override in overrides]
+    resumed = OmegaConf.merge(saved, {})
+    OmegaConf.set_struct(resumed, False)
+    for key in keys:
+        OmegaConf.update(resumed, key, OmegaConf.select(cfg, key), force_add=True)
+    # A value left to the algorithm (auto, null) resolves as the run's first part's did.
+    resolve_defaults(resumed)
+    check_resume_overrides(saved, resumed, keys)
+    resumed.resume = str(run_dir)
+    return resumed
 
 
 def main(cfg: DictConfig) -> dict:
@@ -142,11 +130,9 @@ def main(cfg: DictConfig) -> dict:
     quiet_simulators(video=bool(cfg.logger.video))
     hydra_cfg = HydraConfig.get()
     overrides = list(hydra_cfg.overrides.task)
+    algo_choice = hydra_cfg.runtime.choices.get("algo")
     try:
-        check_override_values(cfg, overrides)
-        if not cfg.resume:  # a resumed run's algorithm is the saved config's
-            check_algo_choice(cfg, hydra_cfg.runtime.choices.get("algo"))
-        cfg, run_dir, lock = prepare_run(cfg, hydra_cfg.runtime.output_dir, overrides)
+        cfg, run_dir, lock = prepare_run(cfg, hydra_cfg.runtime.output_dir, overrides, algo_choice)
     except (ValueError, CheckpointError) as err:  # ConfigError included; nothing was built
         refuse(one_line(err), 2, hydra_cfg)
     print(f"run directory: {run_dir}", flush=True)

@@ -28,12 +28,8 @@ from typing import Any
 from omegaconf import OmegaConf
 
 from torchrl_cdpp.app.algorithms import ALGORITHMS, schemas
-from torchrl_cdpp.app.config import (
-    ALGO_NAME_RULE,
-    Config,
-    EvaluateConfig,
-    config_dir,
-)
+from torchrl_cdpp.app.config import ALGO_NAME_RULE, Config, EvaluateConfig
+from torchrl_cdpp.app.hydra_store import config_dir
 from torchrl_cdpp.app.settings import MISSING, doc_of, rule_of, type_of
 from torchrl_cdpp.temperature import AUTO
 
@@ -105,7 +101,7 @@ def key_rows(schema: type, prefix: str = "") -> list[tuple]:
     rows = []
     for declared in dataclasses.fields(schema):
         key = f"{prefix}.{declared.name}" if prefix else declared.name
-        if "schema" in declared.metadata:  # algo: a table of its own
+        if "schemas" in declared.metadata:  # algo: a table of its own
             continue
         if dataclasses.is_dataclass(hints[declared.name]):
             rows += key_rows(hints[declared.name], key)

@@ -22,10 +22,10 @@ import torch
 
 from torchrl_cdpp.app.atomic import describe_os_error, probe_writable, write_text
 from torchrl_cdpp.app.checkpoint import CheckpointError
-from torchrl_cdpp.app.config import MAX_FRAMES, ConfigError, config_with_current_defaults
+from torchrl_cdpp.app.config import MAX_FRAMES, structured_config
 from torchrl_cdpp.app.faults import first_non_finite
 from torchrl_cdpp.app.metrics import HEADER, MetricsWriter
-from torchrl_cdpp.app.settings import one_line
+from torchrl_cdpp.app.settings import ConfigError, one_line
 
 __all__ = [
     "RESUMABLE_KEYS",
@@ -505,7 +505,7 @@ def load_run_config(path: Path, key: str) -> Any:
             "mapping of a run's config"
         )
     try:
-        saved = config_with_current_defaults(loaded)
+        saved = structured_config(loaded)
     except ConfigError as err:
         raise ConfigError(f"{key}: {str(path)!r}: {err}") from err
     except OmegaConfBaseException as err:

@@ -2,7 +2,7 @@
 
 Everything that needs to know the algorithms reads this registry: the config's validation (the
 allowed ``algo.name`` values and each one's schema), resuming a run
-(:func:`~torchrl_cdpp.app.config.config_with_current_defaults`), the agent
+(:func:`~torchrl_cdpp.app.config.structured_config`), the agent
 (:func:`~torchrl_cdpp.app.agents.make_agent`), the suite runner (``benchmarks/run_suite.py``)
 and the README's table of algorithms (a test compares them).
 
