@@ -24,8 +24,8 @@ from torchrl.objectives import SoftUpdate
 from update_speed import HIDDEN, N_ACT, N_OBS, header, make_batch
 
 from torchrl_cdpp import CDPPLoss
-from torchrl_cdpp.app.agents import make_actor, make_critic
 from torchrl_cdpp.app.devices import compile_with_eager_random
+from torchrl_cdpp.app.networks import make_actor, make_critic
 
 DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
 

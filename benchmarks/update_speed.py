@@ -49,8 +49,8 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import DDPGLoss, SoftUpdate, TD3Loss
 
 from torchrl_cdpp import BoltzmannSamplingActor, CDPPLoss
-from torchrl_cdpp.app.agents import make_actor, make_critic
 from torchrl_cdpp.app.devices import bf16_matmul_units, compile_with_eager_random, cpu_flags
+from torchrl_cdpp.app.networks import make_actor, make_critic
 
 ROOT = Path(__file__).resolve().parents[1]
 N_OBS, N_ACT, HIDDEN = 17, 6, [256, 256]

@@ -205,7 +205,7 @@ def test_the_schedule_lives_in_buffers_updated_in_place():
     assert {"current_noise_std", "annealed_frames"} <= set(module.state_dict())
 
 
-def test_the_schedule_round_trips_and_older_state_dicts_load():
+def test_the_schedule_round_trips_in_the_state_dict():
     stepped = annealed_module()
     stepped.step(350)
     fresh = annealed_module()
@@ -213,24 +213,15 @@ def test_the_schedule_round_trips_and_older_state_dicts_load():
     assert fresh.noise_std == stepped.noise_std == pytest.approx(0.25)
     fresh.step(350)
     assert fresh.noise_std == pytest.approx(0.1)
-    # Written before the schedule was in buffers: neither entry. It loads (strict), and the
-    # schedule keeps its state, as it did then; the other entries are loaded.
-    old = {
-        k: v
-        for k, v in stepped.state_dict().items()
-        if k not in {"current_noise_std", "annealed_frames"}
-    }
-    old["sampling_entropy"] = torch.tensor(0.5)
-    module = annealed_module()
-    module.step(70)
-    module.load_state_dict(old)
-    assert module.noise_std == pytest.approx(0.4 - 0.03) and module.sampling_entropy == 0.5
-    # Also nested in the policy, as checkpoints hold it.
+    # Nested in the policy, as checkpoints hold it: every entry is required, none is unknown.
     policy = BoltzmannSamplingActor(make_actor(), make_critic(), action_spec=make_spec())
-    state = {k: v for k, v in policy.state_dict().items() if not k.startswith("1.current_noise")}
-    policy.load_state_dict({k: v for k, v in state.items() if k != "1.annealed_frames"})
+    state = policy.state_dict()
+    with pytest.raises(RuntimeError, match="Missing key"):
+        policy.load_state_dict(
+            {k: v for k, v in state.items() if not k.endswith("1.annealed_frames")}
+        )
     with pytest.raises(RuntimeError, match="Unexpected key"):
-        policy.load_state_dict({**policy.state_dict(), "1.no_such_buffer": torch.zeros(())})
+        policy.load_state_dict({**state, "module.1.no_such_buffer": torch.zeros(())})
 
 
 def test_a_compiled_policy_sees_the_annealing():

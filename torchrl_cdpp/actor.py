@@ -226,17 +226,6 @@ class BoltzmannSamplingModule(TensorDictModuleBase):
         span = self.noise_std_end - self.noise_std_init
         self.current_noise_std.copy_(self.noise_std_init + progress * span)
 
-    def _load_from_state_dict(
-        self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, errors
-    ) -> None:
-        # A state_dict written before the schedule lived in buffers has neither entry: the
-        # schedule keeps its current state, as it did then.
-        for name in ("current_noise_std", "annealed_frames"):
-            state_dict.setdefault(prefix + name, getattr(self, name))
-        super()._load_from_state_dict(
-            state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, errors
-        )
-
     def current_beta(self, psi: torch.Tensor | None = None) -> torch.Tensor | float:
         """The inverse temperature in use (a 0-dim tensor with ``beta="auto"``)."""
         return self.beta if self.beta_tuner is None else self.beta_tuner.temperature(psi)

@@ -219,35 +219,6 @@ def test_the_dump_holds_the_filled_rows_only(tmp_path):
     assert (a == restored.sample().select(*a.keys(True, True))).all()
 
 
-def _as_version_1(directory: Path, capacity: int = 50) -> None:
-    """Rewrites a dump as version 1 wrote it: every tensor the storage's whole capacity."""
-    tensors = torch.load(directory / "tensors.pt", weights_only=True)
-    padded = {}
-    for name, t in tensors.items():
-        padded[name] = torch.zeros((capacity, *t.shape[1:]), dtype=t.dtype)
-        padded[name][: t.shape[0]] = t
-    torch.save(padded, directory / "tensors.pt")
-    meta = json.loads((directory / "buffer.json").read_text())
-    (directory / "buffer.json").write_text(json.dumps({**meta, "version": 1}))
-
-
-def test_a_version_1_dump_still_loads_and_ignores_its_unfilled_rows(tmp_path):
-    buffer = _filled(30)
-    folder = save_buffer(buffer, tmp_path / "buffer", frames=30)
-    _as_version_1(folder)
-    _rewrite_tensor(  # NaN beyond the filled rows is no reason to refuse
-        folder,
-        ["next", "reward"],
-        lambda t: t.index_fill(0, torch.tensor([40]), float("nan")),
-    )
-    restored = _buffer()
-    load_buffer(restored, folder, LAYOUT)
-    assert len(restored) == 30
-    assert torch.equal(
-        restored.storage._storage["observation"][:30], buffer.storage._storage["observation"][:30]
-    )
-
-
 def test_a_dump_whose_rows_are_not_its_len_is_refused(tmp_path):
     folder = save_buffer(_filled(30), tmp_path / "buffer", frames=30)
     _rewrite_tensor(folder, ["observation"], lambda t: t[:20])
@@ -342,6 +313,10 @@ def _checkpoint(agent) -> dict:
         "config": {"algo": {"name": "cdpp"}, "env": {"name": "Pendulum-v1"}},
         "buffer_saved": False,
         "pending_updates": 0.0,
+        "update_check_done": False,
+        "wandb_id": None,
+        "metrics_bytes": 0,
+        "eval_pending": False,
     }
 
 

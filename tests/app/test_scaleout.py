@@ -155,7 +155,7 @@ def test_the_adapted_beta_reaches_the_workers_with_the_weights(kind):
     from torchrl.envs import GymEnv
 
     from torchrl_cdpp import BoltzmannSamplingActor
-    from torchrl_cdpp.app.agents import make_actor, make_critic
+    from torchrl_cdpp.app.networks import make_actor, make_critic
 
     spec = GymEnv("Pendulum-v1").action_spec
     policy = BoltzmannSamplingActor(

@@ -257,7 +257,7 @@ def test_compile_true_trains_with_both_steps_loss_terms_compiled(tmp_path, algo)
     assert set(terms.values()) == {1}, terms
 
 
-def test_a_config_saved_by_an_older_version_resumes_with_new_defaults():
+def test_a_partial_config_takes_the_schemas_defaults():
     from omegaconf import OmegaConf
 
     from torchrl_cdpp.app.config import structured_config
@@ -266,6 +266,6 @@ def test_a_config_saved_by_an_older_version_resumes_with_new_defaults():
         {"algo": {"name": "ddpg", "tau": 0.002}, "collector": {"total_frames": 5000}}
     )
     merged = structured_config(saved)
-    assert merged.collector.num_workers == 2  # a key the old run did not have
+    assert merged.collector.num_workers == 2  # a key the mapping does not have
     assert merged.algo.tau == 0.002 and merged.collector.total_frames == 5000
     assert "eta" not in merged.algo

@@ -22,19 +22,10 @@ from torch import nn
 from torchrl.data import Bounded
 from torchrl.objectives import LossModule, SoftUpdate
 
-from torchrl_cdpp.app.algorithms import ALGORITHMS, Algorithm, get_algorithm
+from torchrl_cdpp.app.algorithms import Algorithm, get_algorithm
 from torchrl_cdpp.app.devices import COMPILE_BACKENDS, compile_with_eager_random
-from torchrl_cdpp.app.networks import make_actor, make_critic, make_stochastic_actor
 
-__all__ = [
-    "ALGORITHMS",
-    "Agent",
-    "make_actor",
-    "make_agent",
-    "make_critic",
-    "make_stochastic_actor",
-    "mean_over_updates",
-]
+__all__ = ["Agent", "make_agent", "mean_over_updates"]
 
 
 @dataclass
@@ -261,18 +252,16 @@ class Agent:
         }
 
     def load_state_dict(self, state: dict) -> None:
-        """Loads :meth:`state_dict`; entries an older version did not save keep their defaults."""
+        """Loads :meth:`state_dict`."""
         self.loss.load_state_dict(state["loss"])
         for name, optim in self.optimizers.items():
             optim.load_state_dict(state["optimizers"][name])
         # A checkpoint of a CUDA-graph run saved its groups capturable; whether this run's are
         # is for compile() to say, not the checkpoint (a capturable Adam cannot step on a CPU).
         _set_capturable(self.optimizers, False)
-        self._num_updates = int(state.get("num_updates", 0))
-        saved = state.get("policy_temperatures", {})
+        self._num_updates = int(state["num_updates"])
         for name, module in self._policy_state().items():
-            if name in saved:
-                module.load_state_dict(saved[name])
+            module.load_state_dict(state["policy_temperatures"][name])
 
 
 def mean_over_updates(outputs: list[TensorDictBase]) -> TensorDict:

@@ -56,9 +56,9 @@ __all__ = [
     "save_buffer",
 ]
 
-#: Version 2 holds the storage's ``len`` filled rows; version 1 (still read) held its capacity.
+#: The format: the storage's ``len`` filled rows (version 1, which held its whole capacity, was
+#: never released).
 DUMP_VERSION = 2
-_VERSIONS = (1, 2)
 _META = "buffer.json"
 _TENSORS = "tensors.pt"
 _GENERATION = "frames-"
@@ -227,10 +227,10 @@ def _read_meta(directory: Path) -> dict:
                 f"buffer dump {str(path)!r}: {key}={value!r} is invalid: must be an int >= 0; "
                 f"{_REFILL}"
             )
-    if meta["version"] not in _VERSIONS:
+    if meta["version"] != DUMP_VERSION:
         raise CheckpointError(
             f"buffer dump {str(path)!r}: version={meta['version']} is invalid: this version "
-            f"reads {' or '.join(map(str, _VERSIONS))}; {_REFILL}"
+            f"reads {DUMP_VERSION}; {_REFILL}"
         )
     keys = meta.get("keys")
     if not isinstance(keys, list) or not all(
@@ -281,7 +281,7 @@ def load_buffer(buffer: TensorDictReplayBuffer, directory: Path, layout: Layout)
     names = [str(i) for i in range(len(meta["keys"]))]
     if not isinstance(tensors, dict) or sorted(tensors) != sorted(names):
         raise refuse(f"it must hold the tensors {names} named in {_META}")
-    rows = meta["max_size"] if meta["version"] == 1 else meta["len"]
+    rows = meta["len"]
     for name in names:
         value = tensors[name]
         if not isinstance(value, torch.Tensor) or value.shape[:1] != (rows,):

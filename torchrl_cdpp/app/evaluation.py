@@ -127,9 +127,9 @@ class Evaluator:
 def checkpoint_config(state: dict, path: Path, device: str) -> DictConfig:
     """The config a checkpoint trained with, checked as a run's is before it starts.
 
-    On today's schema (an older checkpoint lacks the keys added since: they take their
-    defaults), with the evaluation's ``device`` and no compilation (what the evaluation runs
-    with), then :func:`~torchrl_cdpp.app.config.validate_config` and
+    On its schemas (:func:`~torchrl_cdpp.app.config.structured_config`), with the evaluation's
+    ``device`` and no compilation (what the evaluation runs with), then
+    :func:`~torchrl_cdpp.app.validation.validate_config` and
     :func:`~torchrl_cdpp.app.budget.check_task_and_budget`, as ``prepare_run`` does.
 
     Raises:

@@ -105,7 +105,7 @@ def check(cfg: Any, run_dir: Path) -> Resumed:
     # The rows the resume keeps: those the checkpoint had (what came after is cut).
     checkpoint["metrics_bytes"] = metrics_size(run_dir / "metrics.csv", checkpoint)
     check_metrics(run_dir / "metrics.csv", checkpoint["metrics_bytes"])
-    if not checkpoint.get("buffer_saved"):
+    if not checkpoint["buffer_saved"]:
         missing = "the replay buffer was not saved (checkpoint.save_buffer=false)"
     elif not cfg.checkpoint.save_buffer:  # the way around a dump that cannot be restored
         missing = "the buffer dump is not restored (checkpoint.save_buffer=false)"

@@ -80,9 +80,12 @@ def is_resumable(key: str) -> bool:
 
 
 #: Entries of a checkpoint (``trainer.Trainer.save``, ``resume.save``) and the types each must have.
-_ENTRIES = {"version": int, "frames": int, "agent": dict, "rng": dict, "config": dict}
-#: Entries added after version 1's first checkpoints: absent means their default.
-_OPTIONAL = {
+_ENTRIES = {
+    "version": int,
+    "frames": int,
+    "agent": dict,
+    "rng": dict,
+    "config": dict,
     "buffer_saved": bool,
     "update_check_done": bool,
     "wandb_id": (str, type(None)),
@@ -90,8 +93,6 @@ _OPTIONAL = {
     "metrics_bytes": int,
     "eval_pending": bool,
 }
-#: Entries of the agent's state that older checkpoints lack (``Agent.load_state_dict``).
-_AGENT_OPTIONAL = ("num_updates", "policy_temperatures")
 
 
 def _is(value: Any, kind: Any) -> bool:
@@ -124,17 +125,14 @@ def check_checkpoint(state: Any, path: Path, version: int) -> dict:
         if key not in state:
             raise refuse(f"it has no {key!r} entry")
         if not _is(state[key], kind):
-            raise refuse(f"{key!r} is a {type(state[key]).__name__}, not a {kind.__name__}")
-    for key, kind in _OPTIONAL.items():
-        if key in state and not _is(state[key], kind):
             raise refuse(f"{key!r} is a {type(state[key]).__name__}: {state[key]!r}")
     if not 1 <= state["version"] <= version:
         raise refuse(f"version={state['version']} is not one this code reads (1 to {version})")
     if state["frames"] < 0:
         raise refuse(f"frames={state['frames']} is negative")
-    if state.get("metrics_bytes", 0) < 0:
+    if state["metrics_bytes"] < 0:
         raise refuse(f"metrics_bytes={state['metrics_bytes']} is negative")
-    pending = state.get("pending_updates", 0)
+    pending = state["pending_updates"]
     if not (math.isfinite(pending) and pending >= 0):
         raise refuse(f"pending_updates={pending!r} must be a finite number >= 0")
     _check_rng(state["rng"], refuse)
@@ -197,7 +195,7 @@ def check_agent_state(
         )
 
     for key in expected:
-        if key not in saved and key not in _AGENT_OPTIONAL:
+        if key not in saved:
             raise refuse(f"agent.{key} is missing")
     extra = sorted(set(saved) - set(expected))
     if extra:
@@ -208,22 +206,10 @@ def check_agent_state(
         raise refuse(f"agent.optimizers must be {sorted(expected['optimizers'])}")
     for name, fresh in expected["optimizers"].items():
         _same_optimizer(fresh, optimizers[name], f"agent.optimizers.{name}", refuse)
-    if "num_updates" in saved and not (
-        _is(saved["num_updates"], int) and saved["num_updates"] >= 0
-    ):
+    if not (_is(saved["num_updates"], int) and saved["num_updates"] >= 0):
         raise refuse("agent.num_updates must be an int >= 0")
-    temps = saved.get("policy_temperatures", {})
-    if not isinstance(temps, dict):
-        raise refuse("agent.policy_temperatures must be a dict")
-    for name, value in temps.items():
-        if name not in expected["policy_temperatures"]:
-            raise refuse(f"agent.policy_temperatures.{name} is not a module of this policy")
-        _same_tree(
-            expected["policy_temperatures"][name],
-            value,
-            f"agent.policy_temperatures.{name}",
-            refuse,
-        )
+    temps = saved["policy_temperatures"]
+    _same_tree(expected["policy_temperatures"], temps, "agent.policy_temperatures", refuse)
 
 
 def _same_tree(expected: Any, saved: Any, name: str, refuse) -> None:
@@ -331,7 +317,7 @@ def check_counters(state: dict, cfg: Any, path: Path) -> None:
             f"reaches ({most_frames}: at most 1e10 frames, plus a batch)"
         )
     most_owed = cfg.optim.utd_ratio * per_batch + 1
-    pending = state.get("pending_updates", 0)
+    pending = state["pending_updates"]
     if pending > most_owed:
         raise CheckpointError(
             f"checkpoint {str(path)!r} is invalid: pending_updates={pending!r} is more than one "
@@ -423,24 +409,14 @@ def check_metrics(path: Path, size: int | None = None) -> list[list[str]]:
 def metrics_size(path: Path, checkpoint: dict) -> int:
     """The length of ``metrics.csv`` when the checkpoint was written: what a resume keeps.
 
-    The checkpoint records it (``metrics_bytes``). One that predates the entry keeps the
-    header and the rows up to the first logged after its frame.
+    The checkpoint records it (``metrics_bytes``).
 
     Raises:
         CheckpointError: the file is shorter than the checkpoint says, or its rows up to there
             do not end where a row ends (it was edited since).
     """
     data = path.read_bytes() if path.exists() else b""
-    size = checkpoint.get("metrics_bytes")
-    if size is None:
-        rows = data.splitlines(keepends=True)
-        size = len(rows[0]) if rows else 0
-        for row in rows[1:]:
-            step = row.split(b",", 1)[0]
-            if not step.lstrip(b"-").isdigit() or int(step) > checkpoint["frames"]:
-                break
-            size += len(row)
-        return size
+    size = checkpoint["metrics_bytes"]
     if len(data) < size or (size and data[size - 1 : size] != b"\n"):
         raise CheckpointError(
             f"metrics file {str(path)!r} is invalid: the checkpoint was written when it held "

@@ -452,10 +452,10 @@ def _start(cfg, run_dir: Path) -> Trainer:
         resume.restore(resumed, cfg, run_dir, agent, buffer, env)
         saved = resumed.checkpoint
         run.frames = int(saved["frames"])
-        run.pending_updates = float(saved.get("pending_updates", 0.0))
-        run.eval_pending = bool(saved.get("eval_pending", False))
+        run.pending_updates = float(saved["pending_updates"])
+        run.eval_pending = saved["eval_pending"]
         run.learning_starts = resume.learning_starts(resumed, cfg)
-        update_check.done = bool(saved.get("update_check_done"))  # once per run
+        update_check.done = saved["update_check_done"]  # once per run
         resume.check_learns(cfg, run.frames, run.learning_starts, len(buffer), run.pending_updates)
     if cfg.compile:
         agent.compile(cudagraphs=cfg.cudagraphs, backend=cfg.compile_backend)
@@ -470,7 +470,7 @@ def _start(cfg, run_dir: Path) -> Trainer:
     )
     config = OmegaConf.to_container(cfg, resolve=True)
     logger = make_torchrl_logger(
-        cfg, run_dir, config, run_id=None if resumed is None else resumed.checkpoint.get("wandb_id")
+        cfg, run_dir, config, run_id=None if resumed is None else resumed.checkpoint["wandb_id"]
     )
     # Every check passed and every logger is open: only now is the run directory written.
     metrics_bytes = None if resumed is None else resumed.checkpoint["metrics_bytes"]

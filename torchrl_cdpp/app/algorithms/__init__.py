@@ -60,7 +60,7 @@ ALGORITHMS: dict[str, Algorithm] = {}
 def register(algorithm: Algorithm, *, replace: bool = False) -> Algorithm:
     """Adds ``algorithm`` under its name (``replace``: over one of the same name); returns it.
 
-    Call :func:`~torchrl_cdpp.app.config.register_configs` afterwards (again) for Hydra to
+    Call :func:`~torchrl_cdpp.app.hydra_store.register_configs` afterwards (again) for Hydra to
     know its schema.
     """
     if not isinstance(algorithm, Algorithm):
