@@ -61,12 +61,23 @@ def _docstrings(tree: ast.AST) -> set[int]:
     return found
 
 
+def _string_words(tree: ast.AST) -> set[str]:
+    """The words of the strings in ``tree``, its docstrings aside."""
+    docstrings = _docstrings(tree)
+    return {
+        word
+        for node in ast.walk(tree)
+        if isinstance(node, ast.Constant) and isinstance(node.value, str)
+        if id(node) not in docstrings
+        for word in _WORD.findall(node.value)
+    }
+
+
 def used_names(source: str) -> set[str]:
     """Every name a module's code uses: identifiers, attributes, keywords, imports, the words of
     its strings (docstrings and comments aside)."""
     tree = ast.parse(source)
-    docstrings = _docstrings(tree)
-    names = set()
+    names = _string_words(tree)
     for node in ast.walk(tree):
         if isinstance(node, ast.Name):
             names.add(node.id)
@@ -80,26 +91,18 @@ def used_names(source: str) -> set[str]:
             names.add(node.arg)
         elif isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef):
             names.add(node.name)
-        elif isinstance(node, ast.Constant) and isinstance(node.value, str):
-            if id(node) not in docstrings:
-                names.update(_WORD.findall(node.value))
     return names
 
 
 def _logged_names(tree: ast.Module) -> set[str]:
     """The strings of the module's ``update_metrics`` and ``policy_diagnostics`` methods."""
-    found = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.FunctionDef) and node.name in (
-            "update_metrics",
-            "policy_diagnostics",
-        ):
-            docstrings = _docstrings(node)
-            for inner in ast.walk(node):
-                if isinstance(inner, ast.Constant) and isinstance(inner.value, str):
-                    if id(inner) not in docstrings:
-                        found.update(_WORD.findall(inner.value))
-    return found
+    hooks = ("update_metrics", "policy_diagnostics")
+    return {
+        word
+        for node in ast.walk(tree)
+        if isinstance(node, ast.FunctionDef) and node.name in hooks
+        for word in _string_words(node)
+    }
 
 
 def _top_level_names(tree: ast.Module) -> set[str]:

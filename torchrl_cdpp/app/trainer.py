@@ -247,9 +247,9 @@ class Trainer:
             if self.stop:
                 run.pending_updates += n_updates - len(outputs)
                 break
-            # Sample, the critic's step, then every policy_delay-th update the actor's and the
-            # targets' (Agent.update).
-            outputs.append(self.agent.update(self.buffer.sample()))
+            sample = self.buffer.sample()
+            # The critic's step, then every policy_delay-th update the actor's and the targets'.
+            outputs.append(self.agent.update(sample))
         if outputs:
             self.collector.update_policy_weights_()  # a no-op in-process
             # Averaged over the batch's updates: one host read per batch, not per update.
