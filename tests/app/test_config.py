@@ -20,17 +20,14 @@ from torchrl_cdpp.app.algorithms import (
     DDPG,
     CDPPConfig,
     DDPGConfig,
-    resolve_cdpp_temperatures,
     resolve_defaults,
     schemas,
 )
-from torchrl_cdpp.app.config import (
-    Config,
-    ConfigError,
-    config_dir,
-    register_configs,
-    validate_config,
-)
+from torchrl_cdpp.app.algorithms.cdpp import resolve_cdpp_temperatures
+from torchrl_cdpp.app.config import Config
+from torchrl_cdpp.app.hydra_store import config_dir, register_configs
+from torchrl_cdpp.app.settings import ConfigError
+from torchrl_cdpp.app.validation import validate_config
 from torchrl_cdpp.temperature import PAPER_ETA
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -131,7 +128,7 @@ def test_explicit_temperatures_are_kept_and_baselines_untouched() -> None:
 def test_the_saved_config_records_the_resolved_temperatures(tmp_path) -> None:
     from torchrl_cdpp.app.launch import prepare_run
 
-    # The config prepare_run returns is the one the run saves as config.yaml (steps.restore).
+    # The config prepare_run returns is the one the run saves as config.yaml (trainer.start).
     cfg, run_dir, lock = prepare_run(compose_cfg("env=cheetah-run"), tmp_path / "run", [])
     os.close(lock)
     assert not (run_dir / "config.yaml").exists()  # written once the run is built
@@ -419,7 +416,8 @@ def test_the_docs_multirun_is_the_same_study_as_the_sweep(page) -> None:
     ],
 )
 def test_validate_evaluate_config_rejects(tmp_path, kwargs, message) -> None:
-    from torchrl_cdpp.app.config import EvaluateConfig, validate_evaluate_config
+    from torchrl_cdpp.app.config import EvaluateConfig
+    from torchrl_cdpp.app.validation import validate_evaluate_config
 
     checkpoint = tmp_path / "last.pt"
     checkpoint.write_bytes(b"")

@@ -16,7 +16,8 @@ from torchrl.data import Bounded
 from torchrl_cdpp.app.agents import make_agent
 from torchrl_cdpp.app.algorithms import names, resolve_defaults
 from torchrl_cdpp.app.collectors import make_collector, make_n_step_postproc
-from torchrl_cdpp.app.config import config_dir, register_configs, validate_config
+from torchrl_cdpp.app.hydra_store import config_dir, register_configs
+from torchrl_cdpp.app.validation import validate_config
 
 from .command_line import TRAIN, run_command_line
 

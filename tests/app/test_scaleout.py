@@ -18,7 +18,9 @@ from tensordict.nn import TensorDictModule
 
 from torchrl_cdpp._compat import ATOMIC_WEIGHT_SYNC
 from torchrl_cdpp.app.collectors import make_collector, make_train_env
-from torchrl_cdpp.app.config import ConfigError, config_dir, register_configs, validate_config
+from torchrl_cdpp.app.hydra_store import config_dir, register_configs
+from torchrl_cdpp.app.settings import ConfigError
+from torchrl_cdpp.app.validation import validate_config
 
 ROOT = Path(__file__).resolve().parents[2]
 TRAIN = ROOT / "examples" / "cdpp.py"
@@ -171,7 +173,7 @@ def test_the_adapted_beta_reaches_the_workers_with_the_weights(kind):
     from torchrl.envs import GymEnv
 
     from torchrl_cdpp import BoltzmannSamplingActor
-    from torchrl_cdpp.app.agents import make_actor, make_critic
+    from torchrl_cdpp.app.networks import make_actor, make_critic
 
     spec = GymEnv("Pendulum-v1").action_spec
     policy = BoltzmannSamplingActor(

@@ -16,10 +16,9 @@ from omegaconf import OmegaConf
 from tensordict import TensorDict
 from torchrl.data import Bounded
 
-from torchrl_cdpp.app.agents import Agent, make_agent
+from torchrl_cdpp.app.agents import Agent, make_agent, mean_over_updates
 from torchrl_cdpp.app.algorithms import names
-from torchrl_cdpp.app.launch import config_with_current_defaults
-from torchrl_cdpp.app.steps import mean_over_updates
+from torchrl_cdpp.app.config import structured_config
 
 SPEC = Bounded(-torch.ones(2), torch.ones(2), (2,))
 N_OBS, BATCH = 3, 8
@@ -27,7 +26,7 @@ N_OBS, BATCH = 3, 8
 
 def make(name: str, **optim) -> Agent:
     """A small agent for ``algo.name=name`` with the app's defaults (eta / beta auto for CDPP)."""
-    cfg = config_with_current_defaults(OmegaConf.create({"algo": {"name": name}}))
+    cfg = structured_config(OmegaConf.create({"algo": {"name": name}}))
     cfg.network.hidden_sizes = [16]
     for key, value in optim.items():
         cfg.optim[key] = value
@@ -241,7 +240,7 @@ def test_cdpp_without_noise_updates_as_the_control_does():
     # is DDPG's and the alpha term is 0; CDPP's update through the app is then the control's
     # (DDPG with CDPP's learning rates and tau) on the same networks and batches.
     def build(name: str, **algo) -> Agent:
-        cfg = config_with_current_defaults(OmegaConf.create({"algo": {"name": name, **algo}}))
+        cfg = structured_config(OmegaConf.create({"algo": {"name": name, **algo}}))
         cfg.network.hidden_sizes = [16]
         torch.manual_seed(7)
         return make_agent(cfg, N_OBS, SPEC, torch.device("cpu"))
@@ -287,14 +286,14 @@ def test_a_compiled_cdpp_agent_updates_as_the_eager_one(backend):
 
 def test_compile_backend_reaches_the_update_and_the_collecting_policy(tmp_path, monkeypatch):
     # The app's run set-up passes compile_backend to Agent.compile and to TorchRL's collector.
-    from torchrl_cdpp.app import steps
+    from torchrl_cdpp.app.trainer import start
 
     backends = []
     real_compile = Agent.compile
     monkeypatch.setattr(
         Agent, "compile", lambda self, **kw: backends.append(kw) or real_compile(self, **kw)
     )
-    cfg = config_with_current_defaults(
+    cfg = structured_config(
         OmegaConf.create(
             {
                 "algo": {"name": "ddpg"},
@@ -306,12 +305,12 @@ def test_compile_backend_reaches_the_update_and_the_collecting_policy(tmp_path, 
             }
         )
     )
-    run = steps.restore(cfg, tmp_path, {})  # Dynamo traces on the first call: none here
+    trainer = start(cfg, tmp_path)  # Dynamo traces on the first call: none here
     try:
         assert backends == [{"cudagraphs": False, "backend": "eager"}]
-        assert run.collector.compiled_policy_kwargs == {"backend": "eager"}
+        assert trainer.collector.compiled_policy_kwargs == {"backend": "eager"}
     finally:
-        steps.close(run)
+        trainer.close()
 
 
 def _inductor_graphs() -> int:
@@ -348,7 +347,8 @@ def _compare_compiled_and_eager_cdpp_agents(backend: str):
     torch.testing.assert_close(
         eager.loss.state_dict(), comp.loss.state_dict(), rtol=1e-5, atol=1e-6
     )
-    assert eager.current_beta() == pytest.approx(float(comp.current_beta()), rel=1e-5)
+    beta = [agent.exploration_policy[-1].current_beta() for agent in (eager, comp)]
+    assert beta[0] == pytest.approx(float(beta[1]), rel=1e-5)
 
 
 def _capturable(agent: Agent) -> list[bool]:

@@ -54,8 +54,9 @@ from torchrl.envs import EnvBase, ParallelEnv, SerialEnv
 from torchrl.weight_update import SharedMemWeightSyncScheme
 
 from torchrl_cdpp._compat import ATOMIC_WEIGHT_SYNC
-from torchrl_cdpp.app.config import COLLECTOR_KINDS, ConfigError
+from torchrl_cdpp.app.config import COLLECTOR_KINDS
 from torchrl_cdpp.app.envs import env_from_config
+from torchrl_cdpp.app.settings import ConfigError
 from torchrl_cdpp.nstep import NStepReturns
 
 # COLLECTOR_KINDS (the values of collector.kind) is config.py's, which validates them.

@@ -1,7 +1,8 @@
 """Scoring a policy: deterministic episodes, during training or from a saved checkpoint.
 
-:func:`evaluate` runs the episodes (the trainer's evaluation step calls it);
-:func:`evaluate_checkpoint` rebuilds an agent from its checkpoint first (``examples/evaluate.py``).
+:func:`evaluate` runs the episodes; :class:`Evaluator` is a run's evaluation (the trainer's
+evaluate step), with the diagnostics; :func:`evaluate_checkpoint` rebuilds an agent from its
+checkpoint first (``examples/evaluate.py``).
 """
 
 from __future__ import annotations
@@ -18,27 +19,34 @@ from torchrl_cdpp.app.agents import make_agent
 from torchrl_cdpp.app.atomic import describe_os_error
 from torchrl_cdpp.app.budget import check_task_and_budget
 from torchrl_cdpp.app.checkpoint import CHECKPOINT_VERSION, CheckpointError, load_checkpoint
-from torchrl_cdpp.app.config import (
-    ConfigError,
-    check_override_values,
-    config_with_current_defaults,
-    validate_config,
-    validate_evaluate_config,
-)
+from torchrl_cdpp.app.config import structured_config
 from torchrl_cdpp.app.devices import resolve_device
+from torchrl_cdpp.app.diagnostics import Probe
 from torchrl_cdpp.app.envs import env_from_config
-from torchrl_cdpp.app.render import configure_gl_backend
+from torchrl_cdpp.app.render import quiet_simulators
 from torchrl_cdpp.app.rundir import (
-    agent_layout,
-    check_agent_state,
     check_checkpoint,
     check_saved_config,
     load_run_config,
+    restore_agent,
 )
-from torchrl_cdpp.app.settings import first_line
+from torchrl_cdpp.app.settings import ConfigError, one_line
+from torchrl_cdpp.app.validation import (
+    check_override_values,
+    validate_config,
+    validate_evaluate_config,
+)
 from torchrl_cdpp.app.video import record_episode
+from torchrl_cdpp.sampling import action_bounds
 
-__all__ = ["EvaluationStopped", "checkpoint_config", "evaluate", "evaluate_checkpoint", "main"]
+__all__ = [
+    "EvaluationStopped",
+    "Evaluator",
+    "checkpoint_config",
+    "evaluate",
+    "evaluate_checkpoint",
+    "main",
+]
 
 
 class EvaluationStopped(Exception):
@@ -79,25 +87,62 @@ def evaluate(
     return (returns, rollouts) if return_rollouts else returns
 
 
+class Evaluator:
+    """A run's evaluations: ``logger.eval_episodes`` deterministic episodes on an env of their
+    own, and the diagnostics of :class:`~torchrl_cdpp.app.diagnostics.Probe` when asked.
+
+    Args:
+        cfg: the run's config.
+        env: the evaluation's environment (seeded apart from the training's).
+        device: the learner's device, where the diagnostics compute.
+    """
+
+    def __init__(self, cfg, env, device: torch.device) -> None:
+        self.env = env
+        self.episodes, self.max_steps = cfg.logger.eval_episodes, cfg.logger.eval_max_steps
+        low, high = action_bounds(env.action_spec)
+        value_scale = float(cfg.env.reward_scale)
+        self.probe = Probe(cfg.algo.gamma, value_scale, cfg.seed, low.to(device), high.to(device))
+
+    def __call__(self, agent, buffer, *, diagnose: bool, stop=None) -> dict[str, float]:
+        """The ``eval/`` log of one evaluation, and its ``diag/`` log with ``diagnose``.
+
+        Raises:
+            EvaluationStopped: ``stop`` became truthy during the episodes.
+        """
+        returns, rollouts = evaluate(
+            self.env,
+            agent.eval_policy,
+            self.episodes,
+            max_steps=self.max_steps,
+            return_rollouts=True,
+            stop=stop,
+        )
+        log = {"eval/return": float(np.mean(returns)), "eval/return_std": float(np.std(returns))}
+        if diagnose:
+            log.update(self.probe(agent, rollouts, buffer))
+        return log
+
+
 def checkpoint_config(state: dict, path: Path, device: str) -> DictConfig:
     """The config a checkpoint trained with, checked as a run's is before it starts.
 
-    On today's schema (an older checkpoint lacks the keys added since: they take their
-    defaults), with the evaluation's ``device`` and no compilation (what the evaluation runs
-    with), then :func:`~torchrl_cdpp.app.config.validate_config` and
+    On its schemas (:func:`~torchrl_cdpp.app.config.structured_config`), with the evaluation's
+    ``device`` and no compilation (what the evaluation runs with), then
+    :func:`~torchrl_cdpp.app.validation.validate_config` and
     :func:`~torchrl_cdpp.app.budget.check_task_and_budget`, as ``prepare_run`` does.
 
     Raises:
         CheckpointError: naming the checkpoint and the invalid key.
     """
     try:
-        cfg = config_with_current_defaults(state["config"])
+        cfg = structured_config(state["config"])
         cfg.device, cfg.compile, cfg.cudagraphs = device, False, False
         validate_config(cfg)
         check_task_and_budget(cfg, training=False)  # no buffer, no update: the networks
     except (ConfigError, OmegaConfBaseException) as err:
         raise CheckpointError(
-            f"checkpoint {str(path)!r}: its 'config' is invalid: {first_line(err)}"
+            f"checkpoint {str(path)!r}: its 'config' is invalid: {one_line(err)}"
         ) from err
     return cfg
 
@@ -138,9 +183,7 @@ def evaluate_checkpoint(
     env = env_from_config(cfg, seed)
     n_obs = env.observation_spec["observation"].shape[-1]
     agent = make_agent(cfg, n_obs, env.action_spec, resolve_device(device))
-    hint = f"algo.name={cfg.algo.name}, network.hidden_sizes={list(cfg.network.hidden_sizes)}"
-    check_agent_state(agent_layout(agent), state["agent"], path, hint, "its own config")
-    agent.load_state_dict(state["agent"])
+    restore_agent(agent, state["agent"], path, cfg, "its own config")
     returns = evaluate(env, agent.eval_policy, episodes, cfg.logger.eval_max_steps)
     video = None
     if video_path is not None:
@@ -156,17 +199,8 @@ def evaluate_checkpoint(
 
 def main(cfg) -> dict:
     """Body of ``examples/evaluate.py``; bad input exits with code 2 and a one-line message."""
-    import logging
-    import os
-
-    if cfg.video:
-        if configure_gl_backend() is None:
-            print(
-                "no video: no headless OpenGL backend (EGL or OSMesa) renders here", file=sys.stderr
-            )
-    else:
-        os.environ.setdefault("MUJOCO_GL", "disable")
-    logging.getLogger("absl").setLevel(logging.ERROR)
+    if quiet_simulators(video=bool(cfg.video)) is None and cfg.video:
+        print("no video: no headless OpenGL backend (EGL or OSMesa) renders here", file=sys.stderr)
     from hydra.core.hydra_config import HydraConfig
 
     try:

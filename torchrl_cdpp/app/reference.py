@@ -28,14 +28,10 @@ from typing import Any
 from omegaconf import OmegaConf
 
 from torchrl_cdpp.app.algorithms import ALGORITHMS, schemas
-from torchrl_cdpp.app.config import (
-    ALGO_NAME_RULE,
-    Config,
-    EvaluateConfig,
-    config_dir,
-)
+from torchrl_cdpp.app.config import ALGO_NAME_RULE, Config, EvaluateConfig
+from torchrl_cdpp.app.hydra_store import config_dir
 from torchrl_cdpp.app.settings import MISSING, doc_of, rule_of, type_of
-from torchrl_cdpp.temperature import AUTO, PAPER_BETA, PAPER_ETA
+from torchrl_cdpp.temperature import AUTO
 
 __all__ = ["BEGIN", "END", "PAGE", "generate", "key_rows", "main", "replace_block"]
 
@@ -105,7 +101,7 @@ def key_rows(schema: type, prefix: str = "") -> list[tuple]:
     rows = []
     for declared in dataclasses.fields(schema):
         key = f"{prefix}.{declared.name}" if prefix else declared.name
-        if "schema" in declared.metadata:  # algo: a table of its own
+        if "schemas" in declared.metadata:  # algo: a table of its own
             continue
         if dataclasses.is_dataclass(hints[declared.name]):
             rows += key_rows(hints[declared.name], key)
@@ -193,14 +189,10 @@ def generate() -> str:
         "",
     ]
     lines += _algo_table()
+    notes = dict.fromkeys(algorithm.reference_note() for algorithm in ALGORITHMS.values())
+    for note in filter(None, notes):
+        lines += ["", note]
     lines += [
-        "",
-        "**The null temperatures.** CDPP's `algo.eta` and `algo.beta` default to null, which the "
-        f"algorithm resolves when the run starts and records in its `config.yaml`: `{AUTO}` "
-        "(adapted to the entropy targets `algo.eta_target_entropy` and "
-        "`algo.beta_target_entropy`) on DM Control tasks, and the paper's literal "
-        f"`eta={PAPER_ETA}`, `beta={PAPER_BETA}` on Gymnasium ones. A number or `auto` set on "
-        "the command line or by a preset is kept as it is.",
         "",
         "### The `algo=` presets",
         "",

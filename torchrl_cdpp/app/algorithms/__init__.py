@@ -2,7 +2,7 @@
 
 Everything that needs to know the algorithms reads this registry: the config's validation (the
 allowed ``algo.name`` values and each one's schema), resuming a run
-(:func:`~torchrl_cdpp.app.config.config_with_current_defaults`), the agent
+(:func:`~torchrl_cdpp.app.config.structured_config`), the agent
 (:func:`~torchrl_cdpp.app.agents.make_agent`), the suite runner (``benchmarks/run_suite.py``)
 and the README's table of algorithms (a test compares them).
 
@@ -24,8 +24,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from torchrl_cdpp.app.algorithms.base import AlgoConfig, Algorithm, ParamGroup
-from torchrl_cdpp.app.algorithms.cdpp import CDPP, CDPPConfig, resolve_cdpp_temperatures
+from torchrl_cdpp.app.algorithms.base import AlgoConfig, Algorithm, Cost, ParamGroup, UpdateCheck
+from torchrl_cdpp.app.algorithms.cdpp import CDPP, CDPPConfig
 from torchrl_cdpp.app.algorithms.ddpg import DDPG, DDPGConfig
 from torchrl_cdpp.app.algorithms.sac import SAC, SACConfig
 from torchrl_cdpp.app.algorithms.td3 import TD3, TD3Config
@@ -39,15 +39,16 @@ __all__ = [
     "AlgoConfig",
     "Algorithm",
     "CDPPConfig",
+    "Cost",
     "DDPGConfig",
     "ParamGroup",
     "SACConfig",
     "TD3Config",
+    "UpdateCheck",
     "get_algorithm",
     "names",
     "register",
     "resolve_defaults",
-    "resolve_cdpp_temperatures",
     "schemas",
     "store_schemas",
 ]
@@ -59,7 +60,7 @@ ALGORITHMS: dict[str, Algorithm] = {}
 def register(algorithm: Algorithm, *, replace: bool = False) -> Algorithm:
     """Adds ``algorithm`` under its name (``replace``: over one of the same name); returns it.
 
-    Call :func:`~torchrl_cdpp.app.config.register_configs` afterwards (again) for Hydra to
+    Call :func:`~torchrl_cdpp.app.hydra_store.register_configs` afterwards (again) for Hydra to
     know its schema.
     """
     if not isinstance(algorithm, Algorithm):
