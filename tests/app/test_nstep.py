@@ -15,6 +15,8 @@ from torchrl.data import Bounded
 
 from torchrl_cdpp.app.agents import make_agent
 from torchrl_cdpp.app.algorithms import names, resolve_defaults
+from torchrl_cdpp.app.bufferdump import dump_folder
+from torchrl_cdpp.app.checkpoint import load_checkpoint
 from torchrl_cdpp.app.collectors import make_collector, make_n_step_postproc
 from torchrl_cdpp.app.hydra_store import config_dir, register_configs
 from torchrl_cdpp.app.validation import validate_config
@@ -145,8 +147,9 @@ SHORT = [
 
 
 def dumped_steps(run_dir: Path) -> torch.Tensor:
-    """The ``steps_to_next_obs`` of every transition in the run's buffer dump."""
-    dump = run_dir / "checkpoints" / "buffer"
+    """The ``steps_to_next_obs`` of every transition in the run's buffer dump (its last one)."""
+    frames = load_checkpoint(run_dir / "checkpoints" / "last.pt")["frames"]
+    dump = dump_folder(run_dir / "checkpoints" / "buffer", frames)
     keys = json.loads((dump / "buffer.json").read_text())["keys"]
     tensors = torch.load(dump / "tensors.pt", weights_only=True)
     return tensors[str(keys.index(["steps_to_next_obs"]))]
