@@ -697,3 +697,22 @@ def test_a_collector_worker_killed_ends_the_run_by_name_within_seconds(tmp_path,
         errors = [line for line in err.splitlines() if line.startswith("error: ")]
         assert len(errors) == 1 and "Traceback" not in err, err[-3000:]
         assert "failed to start" in errors[0] or "died with exit code" in errors[0]
+
+
+@pytest.mark.slow
+def test_a_multirun_into_one_fixed_folder_keeps_the_first_jobs_run(tmp_path):
+    sweep = tmp_path / "sweep"
+    proc = _subprocess(
+        "-m",
+        *SHORT,
+        "collector.total_frames=200",
+        "seed=0,1",
+        f"hydra.sweep.dir={sweep}",
+        "hydra.sweep.subdir=fixed",
+    )
+    assert proc.returncode == 2, proc.stderr[-3000:]
+    summary = [line for line in proc.stderr.splitlines() if line.startswith("error: multirun")]
+    assert len(summary) == 1 and "1 job(s) failed" in summary[0], proc.stderr[-3000:]
+    assert "seed=1" in summary[0] and "already holds a run" in summary[0]
+    assert _status(sweep / "fixed")["status"] == "finished"
+    assert OmegaConf.load(sweep / "fixed" / "config.yaml").seed == 0
