@@ -8,11 +8,17 @@
 Every key is documented in conf/, torchrl_cdpp/app/config.py and torchrl_cdpp/app/algorithms/.
 """
 
-import hydra
+import sys
 
-from torchrl_cdpp.app.cli import run_hydra
-from torchrl_cdpp.app.hydra_store import register_configs
-from torchrl_cdpp.app.launch import main as launch
+try:  # Ctrl-C in the seconds the imports take: the one line the rest of the start-up prints
+    import hydra
+
+    from torchrl_cdpp.app.cli import run_hydra
+    from torchrl_cdpp.app.hydra_store import register_configs
+    from torchrl_cdpp.app.launch import main as launch
+except KeyboardInterrupt:
+    print("error: interrupted (SIGINT) while starting; nothing was written", file=sys.stderr)
+    sys.exit(2)
 
 register_configs()
 

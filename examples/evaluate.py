@@ -4,11 +4,17 @@ python examples/evaluate.py checkpoint=outputs/<date>/<run>/checkpoints/last.pt
 python examples/evaluate.py checkpoint=... episodes=10 video=true
 """
 
-import hydra
+import sys
 
-from torchrl_cdpp.app.cli import run_hydra
-from torchrl_cdpp.app.evaluation import main as evaluate_main
-from torchrl_cdpp.app.hydra_store import register_configs
+try:  # Ctrl-C in the seconds the imports take: the one line the rest of the start-up prints
+    import hydra
+
+    from torchrl_cdpp.app.cli import run_hydra
+    from torchrl_cdpp.app.evaluation import main as evaluate_main
+    from torchrl_cdpp.app.hydra_store import register_configs
+except KeyboardInterrupt:
+    print("error: interrupted (SIGINT) while starting; nothing was written", file=sys.stderr)
+    sys.exit(2)
 
 register_configs()
 

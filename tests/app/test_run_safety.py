@@ -716,3 +716,221 @@ def test_a_multirun_into_one_fixed_folder_keeps_the_first_jobs_run(tmp_path):
     assert "seed=1" in summary[0] and "already holds a run" in summary[0]
     assert _status(sweep / "fixed")["status"] == "finished"
     assert OmegaConf.load(sweep / "fixed" / "config.yaml").seed == 0
+
+
+# -- 7. a full disk and a read-only mount, for real: a small tmpfs of the test's own ---------
+
+
+def _can_mount_a_small_disk() -> bool:
+    try:
+        probe = subprocess.run(
+            ["unshare", "-rm", "sh", "-c", "mount -t tmpfs -o size=64k tmpfs /mnt"],
+            capture_output=True,
+            timeout=30,
+        )
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+    return probe.returncode == 0
+
+
+SMALL_DISK = pytest.mark.skipif(
+    not _can_mount_a_small_disk(),
+    reason="needs `unshare -rm` (user and mount namespaces) to mount a small tmpfs",
+)
+
+
+def _on_small_disk(tmp_path: Path, size: str, script: str) -> subprocess.CompletedProcess:
+    """``script`` (bash) with ``$DISK`` a tmpfs of ``size`` mounted for it alone.
+
+    The mount lives in a private mount namespace and goes with it: what the test reads after
+    the script, the script copies to ``$OUT``. ``fill`` fills the disk to its last byte.
+    """
+    disk, out = tmp_path / "disk", tmp_path / "out"
+    disk.mkdir()
+    out.mkdir()
+    prelude = textwrap.dedent(
+        f"""
+        set -u
+        DISK={disk}; OUT={out}; PY={sys.executable}; TRAIN={TRAIN}; EVALUATE={EVALUATE}
+        fill() {{ dd if=/dev/zero of=$DISK/filler bs=4k 2>/dev/null; true; }}
+        mount -t tmpfs -o size={size} tmpfs $DISK
+        """
+    )
+    return subprocess.run(
+        ["unshare", "-rm", "bash", "-c", prelude + textwrap.dedent(script)],
+        cwd=ROOT,
+        env=_child_env(),
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+
+
+def _last_status(proc: subprocess.CompletedProcess) -> int:
+    """The exit code the script printed as ``rc=N`` (the script's own is its last command's)."""
+    return int(re.findall(r"^rc=(\d+)$", proc.stdout, re.M)[-1])
+
+
+@pytest.mark.slow
+@SMALL_DISK
+def test_a_full_disk_when_the_run_writes_its_first_file_is_named(tmp_path):
+    # Hydra's records go elsewhere and a lock file of an earlier process holds the page the
+    # lock needs: the first file the run writes on the full disk is its config.yaml.
+    records = tmp_path / "records"
+    records.mkdir()
+    proc = _on_small_disk(
+        tmp_path,
+        "256k",
+        f"""
+        mkdir $DISK/run && echo 12345 > $DISK/run/{LOCK_NAME} && fill
+        $PY $TRAIN {" ".join(SHORT)} collector.total_frames=400 hydra.run.dir=$DISK/run \\
+            hydra.output_subdir={records}/.hydra \\
+            hydra.job_logging.handlers.file.filename={records}/cdpp.log
+        echo rc=$?
+        ls -A $DISK/run > $OUT/files
+        """,
+    )
+    done = subprocess.CompletedProcess(proc.args, _last_status(proc), proc.stdout, proc.stderr)
+    assert_one_error_line(done, "config.yaml' could not be written: the disk is full")
+    assert (tmp_path / "out" / "files").read_text().split() == [LOCK_NAME]  # nothing else
+
+
+@pytest.mark.slow
+@SMALL_DISK
+def test_a_full_disk_when_hydra_writes_its_records_is_one_line(tmp_path):
+    proc = _on_small_disk(
+        tmp_path,
+        "256k",
+        f"""
+        fill
+        $PY $TRAIN {" ".join(SHORT)} collector.total_frames=400 hydra.run.dir=$DISK/run
+        echo rc=$?
+        """,
+    )
+    done = subprocess.CompletedProcess(proc.args, _last_status(proc), proc.stdout, proc.stderr)
+    assert_one_error_line(done, "the run's records could not be written: the disk is full")
+
+
+@pytest.mark.slow
+@SMALL_DISK
+def test_a_full_disk_during_a_resumes_cut_changes_nothing(finished, tmp_path):
+    source = _copy(finished, tmp_path / "source")
+    with open(source / "metrics.csv", "ab") as f:
+        f.write(b"500,train/return,-1.0\n")  # a row past the checkpoint: the resume cuts it
+    before = _snapshot(source)
+    resume = f"$PY $TRAIN resume=$DISK/run collector.total_frames=600 hydra.run.dir={tmp_path}/h"
+    proc = _on_small_disk(
+        tmp_path,
+        "512k",
+        f"""
+        cp -a {source} $DISK/run && fill
+        {resume}; echo rc=$?
+        cp -a $DISK/run $OUT/full
+        rm $DISK/filler
+        {resume}; echo rc=$?
+        cp -a $DISK/run $OUT/freed
+        """,
+    )
+    first, second = (int(code) for code in re.findall(r"^rc=(\d+)$", proc.stdout, re.M))
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("error: ")]
+    assert first == 2 and len(errors) == 1 and "Traceback" not in proc.stderr, proc.stderr[-3000:]
+    assert "metrics.csv' could not be written: the disk is full" in errors[0], errors
+    assert _snapshot(tmp_path / "out" / "full") == before
+    assert second == 0, proc.stderr[-3000:]  # once there is room, the same resume runs
+    assert _status(tmp_path / "out" / "freed")["status"] == "finished"
+    assert "500,train/return,-1.0" not in (tmp_path / "out" / "freed" / "metrics.csv").read_text()
+
+
+@pytest.mark.slow
+@SMALL_DISK
+def test_a_full_disk_at_a_checkpoint_is_named_and_recorded(tmp_path):
+    # Two 256-wide layers: the checkpoint (networks, targets, optimisers) is about 2 MB.
+    proc = _on_small_disk(
+        tmp_path,
+        "512k",
+        f"""
+        $PY $TRAIN {" ".join(SHORT)} collector.total_frames=400 'network.hidden_sizes=[256,256]' \\
+            hydra.run.dir=$DISK/run
+        echo rc=$?
+        cp -a $DISK/run $OUT/run
+        """,
+    )
+    done = subprocess.CompletedProcess(proc.args, _last_status(proc), proc.stdout, proc.stderr)
+    assert_one_error_line(done, "checkpoints/last.pt' could not be written: the disk is full")
+    status = _status(tmp_path / "out" / "run")
+    assert status["status"] == "stopped" and "the disk is full" in status["reason"]
+    assert not (tmp_path / "out" / "run" / "checkpoints" / "last.pt").exists()
+
+
+@pytest.mark.slow
+@SMALL_DISK
+def test_a_video_on_a_read_only_mount_is_refused_before_the_episodes(finished, tmp_path):
+    proc = _on_small_disk(
+        tmp_path,
+        "1m",
+        f"""
+        cp -a {finished} $DISK/run && mount -o remount,ro $DISK
+        $PY $EVALUATE checkpoint=$DISK/run/checkpoints/last.pt video=true episodes=1
+        echo rc=$?
+        """,
+    )
+    done = subprocess.CompletedProcess(proc.args, _last_status(proc), proc.stdout, proc.stderr)
+    assert_one_error_line(done, "video_path=")
+    assert "the file system is read-only" in done.stderr
+    assert "checkpoint at" not in proc.stdout  # refused before any episode
+
+
+# -- 7. SIGINT while the run starts: one line, whatever it was doing --------------------------
+
+
+def _text(path: Path) -> str:
+    return path.read_text() if path.is_file() else ""
+
+
+def _loaded(pid: int, library: str) -> bool:
+    try:
+        return library in Path(f"/proc/{pid}/maps").read_text()
+    except OSError:
+        return False
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("phase", ["importing", "building", "training"])
+def test_sigint_while_starting_is_one_line_and_leaves_a_run_to_start_again(tmp_path, phase):
+    import time
+
+    run_dir = tmp_path / "run"
+    args = [*SHORT, "collector.total_frames=400", f"hydra.run.dir={run_dir}"]
+    proc = subprocess.Popen(
+        [sys.executable, str(TRAIN), *args],
+        cwd=ROOT,
+        env=_child_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    reached = {
+        "importing": lambda: _loaded(proc.pid, "libtorch_cpu"),  # torch loads, more follow
+        "building": lambda: (run_dir / LOCK_NAME).exists(),  # checks, then the build
+        "training": lambda: "\n100," in _text(run_dir / "metrics.csv"),  # the first batch
+    }[phase]
+    deadline = time.monotonic() + 300
+    while not reached():
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[1][-3000:]
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    if phase == "training":  # the loop's own stop: a checkpoint to resume from
+        assert proc.returncode == 0 and "Traceback" not in err, err[-3000:]
+        assert _status(run_dir)["status"] == "stopped"
+        return
+    done = subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+    assert_one_error_line(done, "interrupted (SIGINT)")
+    found = [
+        name for name in ("config.yaml", "metrics.csv", "status.json") if (run_dir / name).exists()
+    ]
+    if found:  # interrupted between its first write and its first checkpoint: it says so
+        assert "delete it to start again" in err
+        shutil.rmtree(run_dir)
+    again = _subprocess(*args)
+    assert again.returncode == 0, again.stderr[-3000:]

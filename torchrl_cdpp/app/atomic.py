@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import errno
 import os
-import shutil
 import signal
 import tempfile
 from collections import Counter
@@ -23,6 +22,7 @@ from typing import IO
 
 __all__ = [
     "CRASH_AT",
+    "WRITE_FAILURES",
     "crash_point",
     "describe_os_error",
     "fsync_dir",
@@ -52,11 +52,13 @@ def crash_point(name: str) -> None:
         os.kill(os.getpid(), signal.SIGKILL)
 
 
-def describe_os_error(err: BaseException, path: str | os.PathLike | None = None) -> str:
-    """A failed write's cause in words: a full disk, a read-only folder, or the error's first line.
+#: The errors of a write that say where it is going, not what wrote: a full disk, a quota, a
+#: read-only mount, a folder this process may not write. Reported on one line, never a bug's.
+WRITE_FAILURES = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM})
 
-    torch's checkpoint writer reports a full disk as ``[enforce fail at inline_container.cc]``
-    without the errno: the free space where ``path`` is decides then.
+
+def describe_os_error(err: BaseException) -> str:
+    """A failed write's cause in words: a full disk, a read-only folder, or the error's first line.
 
     Example:
         >>> describe_os_error(OSError(errno.ENOSPC, "No space left on device"))
@@ -71,13 +73,6 @@ def describe_os_error(err: BaseException, path: str | os.PathLike | None = None)
         return f"the file system is read-only ({what})"
     if code in (errno.EACCES, errno.EPERM):
         return f"permission denied ({what})"
-    if path is not None and not isinstance(err, OSError):
-        try:
-            free = shutil.disk_usage(probe_writable_parent(path)).free
-        except OSError:
-            free = None
-        if free is not None and free < 64 * 2**20:
-            return f"the disk is probably full ({free} bytes free; {what})"
     return what
 
 
@@ -113,15 +108,44 @@ def fsync_dir(directory: str | os.PathLike) -> None:
         os.close(fd)
 
 
+class _KeepsWriteError:
+    """A file whose failed write is kept: torch.save's writer drops the OSError (a full disk)
+    and reports only ``[enforce fail at inline_container.cc] ... unexpected pos``."""
+
+    def __init__(self, file: IO[bytes]) -> None:
+        self.file, self.error = file, None
+
+    def write(self, data) -> int:
+        try:
+            return self.file.write(data)
+        except OSError as err:
+            self.error = err
+            raise
+
+    def flush(self) -> None:
+        self.file.flush()
+
+
 def replace_file(path: str | os.PathLike, write: Callable[[IO[bytes]], None]) -> Path:
-    """Calls ``write(f)`` on a temporary file beside ``path``, then renames it over ``path``."""
+    """Calls ``write(f)`` on a temporary file beside ``path``, then renames it over ``path``.
+
+    Raises:
+        OSError: the temporary file could not be written (the write's own error, also where
+            ``write`` is ``torch.save``, whose writer reports it as a RuntimeError).
+    """
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
-        with open(tmp, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
+        with open(tmp, "wb") as file:
+            f = _KeepsWriteError(file)
+            try:
+                write(f)
+            except RuntimeError:
+                if f.error is None:
+                    raise
+                raise f.error from None
+            file.flush()
+            os.fsync(file.fileno())
         crash_point(f"before-rename:{path.name}")
         os.replace(tmp, path)
         crash_point(f"after-rename:{path.name}")

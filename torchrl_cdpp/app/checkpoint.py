@@ -54,7 +54,7 @@ def save_checkpoint(state: dict[str, Any], path: str | os.PathLike) -> Path:
         return replace_file(path, lambda f: torch.save(state, f))
     except (OSError, RuntimeError) as err:
         raise CheckpointError(
-            f"checkpoint {str(path)!r} could not be written: {describe_os_error(err, path)}; "
+            f"checkpoint {str(path)!r} could not be written: {describe_os_error(err)}; "
             "the previous checkpoint, if any, is unchanged"
         ) from err
 

@@ -21,11 +21,12 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import NoReturn
 
+from torchrl_cdpp.app.atomic import WRITE_FAILURES, describe_os_error
 from torchrl_cdpp.app.checkpoint import CheckpointError
 from torchrl_cdpp.app.rundir import check_run_path
 from torchrl_cdpp.app.settings import one_line
 
-__all__ = ["JobFailed", "one_line_hydra_error", "refuse", "run_hydra"]
+__all__ = ["INTERRUPTED_STARTING", "JobFailed", "one_line_hydra_error", "refuse", "run_hydra"]
 
 
 class JobFailed(Exception):
@@ -96,6 +97,10 @@ def run_dir_override(argv: Sequence[str]) -> str | None:
     return found
 
 
+#: Ctrl-C before the run's directory holds anything (``examples/*.py`` print it for the imports).
+INTERRUPTED_STARTING = "interrupted (SIGINT) while starting; nothing was written"
+
+
 def run_hydra(main: Callable[[], object], argv: Sequence[str] | None = None) -> None:
     """Runs a ``hydra.main``-decorated ``main``; its composition errors exit 2 on one line.
 
@@ -122,6 +127,15 @@ def run_hydra(main: Callable[[], object], argv: Sequence[str] | None = None) -> 
         main()
     except (HydraException, OmegaConfBaseException) as err:
         print(f"error: {one_line_hydra_error(err)}", file=sys.stderr)
+        sys.exit(2)
+    except OSError as err:  # Hydra's own records (.hydra/, the job's log) on a full disk
+        if err.errno not in WRITE_FAILURES:
+            raise
+        where = repr(err.filename) if err.filename else "the run's records"
+        print(f"error: {where} could not be written: {describe_os_error(err)}", file=sys.stderr)
+        sys.exit(2)
+    except KeyboardInterrupt:  # composing, checking: the run's own loop stops on the first
+        print(f"error: {INTERRUPTED_STARTING}", file=sys.stderr)
         sys.exit(2)
     except JobFailed as err:  # a multirun whose other jobs all ran; Hydra raised the first
         failed = _failed_jobs or [err]  # a launcher of other processes: the first it reports

@@ -16,7 +16,7 @@ from omegaconf import DictConfig
 from omegaconf.errors import OmegaConfBaseException
 
 from torchrl_cdpp.app.agents import make_agent
-from torchrl_cdpp.app.atomic import describe_os_error
+from torchrl_cdpp.app.atomic import WRITE_FAILURES, describe_os_error, probe_writable
 from torchrl_cdpp.app.budget import check_task_and_budget
 from torchrl_cdpp.app.checkpoint import CHECKPOINT_VERSION, CheckpointError, load_checkpoint
 from torchrl_cdpp.app.config import structured_config
@@ -203,24 +203,32 @@ def main(cfg) -> dict:
         print("no video: no headless OpenGL backend (EGL or OSMesa) renders here", file=sys.stderr)
     from hydra.core.hydra_config import HydraConfig
 
+    video_path = None
     try:
         if HydraConfig.initialized():  # examples/evaluate.py: the command line's text
             check_override_values(cfg, HydraConfig.get().overrides.task)
         validate_evaluate_config(cfg)
         ckpt = Path(cfg.checkpoint).expanduser().resolve()
-        video_path = None
         if cfg.video:
-            video_path = cfg.video_path or ckpt.parent.parent / "videos" / "evaluate.mp4"
+            video_path = Path(cfg.video_path or ckpt.parent.parent / "videos" / "evaluate.mp4")
+            try:  # before the episodes: a read-only mount, a file where the folder goes
+                probe_writable(video_path.parent)
+            except OSError as err:
+                raise ConfigError(
+                    f"video_path={str(video_path)!r} is invalid: no file can be created in its "
+                    f"folder: {describe_os_error(err)}"
+                ) from None
         result = evaluate_checkpoint(
             ckpt, episodes=cfg.episodes, seed=cfg.seed, device=cfg.device, video_path=video_path
         )
     except (ConfigError, CheckpointError) as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)
-    except OSError as err:  # the video's folder: read-only, full, not a folder
-        where = f" {str(err.filename)!r}" if err.filename else ""
+    except OSError as err:  # the video's own write: a full disk
+        if video_path is None or err.errno not in WRITE_FAILURES:
+            raise
         print(
-            f"error: video_path:{where} could not be written: {describe_os_error(err)}",
+            f"error: video_path={str(video_path)!r} could not be written: {describe_os_error(err)}",
             file=sys.stderr,
         )
         sys.exit(2)

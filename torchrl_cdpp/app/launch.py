@@ -14,12 +14,13 @@ from torchrl_cdpp.app.algorithms import resolve_defaults
 from torchrl_cdpp.app.budget import check_task_and_budget
 from torchrl_cdpp.app.bufferdump import buffer_dir, check_writable
 from torchrl_cdpp.app.checkpoint import CheckpointError
-from torchrl_cdpp.app.cli import refuse
+from torchrl_cdpp.app.cli import INTERRUPTED_STARTING, refuse
 from torchrl_cdpp.app.faults import EnvironmentFailed, NonFiniteError
 from torchrl_cdpp.app.lock import lock_run_dir
 from torchrl_cdpp.app.metrics import MetricsError
 from torchrl_cdpp.app.render import quiet_simulators
 from torchrl_cdpp.app.rundir import (
+    RUN_FILES,
     check_fresh_run_dir,
     check_logger_dir,
     check_run_path,
@@ -123,6 +124,18 @@ def _resumed_config(cfg: DictConfig, run_dir: Path, overrides: list[str]) -> Dic
     return resumed
 
 
+def _interrupted(run_dir: Path) -> str:
+    """What a Ctrl-C after the run directory was locked left there, and what to do next."""
+    if (run_dir / "checkpoints" / "last.pt").is_file():
+        return f"interrupted (SIGINT); resume={run_dir} continues from its last checkpoint"
+    if any((run_dir / name).exists() for name in RUN_FILES):
+        return (
+            f"interrupted (SIGINT) before the first checkpoint; {run_dir} has nothing to resume: "
+            "delete it to start again"
+        )
+    return INTERRUPTED_STARTING
+
+
 def main(cfg: DictConfig) -> dict:
     """Body of ``examples/cdpp.py``: prepare the run, then train. Bad input exits with code 2."""
     from hydra.core.hydra_config import HydraConfig
@@ -135,18 +148,15 @@ def main(cfg: DictConfig) -> dict:
         cfg, run_dir, lock = prepare_run(cfg, hydra_cfg.runtime.output_dir, overrides, algo_choice)
     except (ValueError, CheckpointError) as err:  # ConfigError included; nothing was built
         refuse(one_line(err), 2, hydra_cfg)
+    except KeyboardInterrupt:  # prepare_run writes nothing
+        refuse(INTERRUPTED_STARTING, 2, hydra_cfg)
     print(f"run directory: {run_dir}", flush=True)
     try:
         # train() turns the core's and the environments' ValueErrors of its build phase into
         # ConfigError; a ValueError from the training itself keeps its traceback.
         summary = train(cfg, run_dir)
     except KeyboardInterrupt:  # while starting, or a second Ctrl-C: the loop stops on the first
-        refuse(
-            f"interrupted (SIGINT); {run_dir} keeps its last checkpoint, if it has one "
-            f"(resume={run_dir})",
-            2,
-            hydra_cfg,
-        )
+        refuse(_interrupted(run_dir), 2, hydra_cfg)
     except (ConfigError, CheckpointError, MetricsError, EnvironmentFailed) as err:
         refuse(one_line(err), 2, hydra_cfg)
     except NonFiniteError as err:

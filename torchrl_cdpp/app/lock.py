@@ -12,6 +12,7 @@ import fcntl
 import os
 from pathlib import Path
 
+from torchrl_cdpp.app.atomic import describe_os_error
 from torchrl_cdpp.app.checkpoint import CheckpointError
 
 __all__ = ["LOCK_NAME", "RunDirInUse", "lock_run_dir"]
@@ -32,6 +33,7 @@ def lock_run_dir(run_dir: Path, key: str) -> int:
 
     Raises:
         RunDirInUse: another process holds it; the message names that process's pid.
+        CheckpointError: the lock file could not be written (a full disk, a read-only mount).
 
     Example:
         >>> import tempfile, pathlib
@@ -55,6 +57,13 @@ def lock_run_dir(run_dir: Path, key: str) -> int:
     # Spawned children (collector workers started with exec) do not inherit the descriptor,
     # so a worker that outlives the learner does not keep the directory locked.
     os.set_inheritable(fd, False)
-    os.ftruncate(fd, 0)
-    os.pwrite(fd, str(os.getpid()).encode(), 0)
+    try:
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, str(os.getpid()).encode(), 0)
+    except OSError as err:  # the run's first write: a full disk shows here first
+        os.close(fd)
+        raise CheckpointError(
+            f"{key}={str(run_dir)!r} is invalid: {str(path)!r} could not be written: "
+            f"{describe_os_error(err)}"
+        ) from err
     return fd

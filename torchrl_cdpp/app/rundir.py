@@ -432,14 +432,26 @@ def commit_start(run_dir: Path, config_yaml: str, metrics_bytes: int | None) -> 
     ``config.yaml`` saved, ``metrics.csv`` cut back to the checkpoint's ``metrics_bytes``
     (a resume; ``None`` for a fresh run), and the temporaries a killed process left in the run
     directory removed (the lock says no other process writes there).
+
+    Raises:
+        CheckpointError: a file could not be written (a full disk, a read-only mount), named.
     """
     for folder in (run_dir, run_dir / "checkpoints"):
         for leftover in folder.glob(".*.tmp-*"):
             if leftover.is_file():
                 leftover.unlink()
-    if metrics_bytes is not None:
-        MetricsWriter.cut(run_dir / "metrics.csv", metrics_bytes)
-    write_text(run_dir / "config.yaml", config_yaml)
+    # The cut first: the rows it drops are past the checkpoint, which every resume drops.
+    path = run_dir / "metrics.csv"
+    try:
+        if metrics_bytes is not None:
+            MetricsWriter.cut(path, metrics_bytes)
+        path = run_dir / "config.yaml"
+        write_text(path, config_yaml)
+    except OSError as err:  # each write is atomic: the file stays whole, as it was
+        raise CheckpointError(
+            f"{str(path)!r} could not be written: {describe_os_error(err)}; the run "
+            "directory's files are as they were"
+        ) from err
 
 
 def write_status(run_dir: Path, status: str, **fields: Any) -> None:

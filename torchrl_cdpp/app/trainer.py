@@ -32,6 +32,7 @@ runs log bit-identical metrics. ``examples/cdpp.py`` is the Hydra entry point th
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -48,7 +49,6 @@ from torchrl.envs import RewardScaling
 from torchrl_cdpp.app import resume
 from torchrl_cdpp.app.agents import Agent, make_agent, mean_over_updates
 from torchrl_cdpp.app.algorithms import UpdateCheck
-from torchrl_cdpp.app.atomic import describe_os_error
 from torchrl_cdpp.app.bufferdump import buffer_dir, prune_dumps
 from torchrl_cdpp.app.checkpoint import CheckpointError
 from torchrl_cdpp.app.collectors import make_collector
@@ -325,12 +325,17 @@ class Trainer:
             "wandb_id": self.metrics.run_id,
         }
         with_buffer = last and bool(cfg.checkpoint.save_buffer)
-        resume.save(
-            self.run_dir / resume.CHECKPOINT if last else path,
-            state,
-            self.buffer if with_buffer else None,
-            buffer_dir(cfg, self.run_dir),
-        )
+        try:
+            resume.save(
+                self.run_dir / resume.CHECKPOINT if last else path,
+                state,
+                self.buffer if with_buffer else None,
+                buffer_dir(cfg, self.run_dir),
+            )
+        except CheckpointError as err:  # a full disk: status.json says so, if it still fits
+            with contextlib.suppress(CheckpointError):
+                self.write_status("stopped", reason=str(err))
+            raise
 
     # -- what the steps call -----------------------------------------------------------------
 
@@ -502,13 +507,7 @@ def _start(cfg, run_dir: Path) -> Trainer:
     )
     # Every check passed and every logger is open: only now is the run directory written.
     metrics_bytes = None if resumed is None else resumed.checkpoint["metrics_bytes"]
-    try:
-        commit_start(run_dir, OmegaConf.to_yaml(cfg, resolve=True), metrics_bytes)
-    except OSError as err:  # each write is atomic: the previous file stays whole
-        raise CheckpointError(
-            f"run directory {str(run_dir)!r} could not be written: {describe_os_error(err)}; "
-            "its files are as they were"
-        ) from err
+    commit_start(run_dir, OmegaConf.to_yaml(cfg, resolve=True), metrics_bytes)
     if resumed is not None and cfg.checkpoint.save_buffer:
         prune_dumps(buffer_dir(cfg, run_dir), keep=run.frames)  # what a killed save left
     metrics = MetricsWriter(run_dir / "metrics.csv", logger=logger)
