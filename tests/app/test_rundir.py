@@ -831,3 +831,5 @@ def test_evaluate_refuses_what_a_resume_refuses(finished_run, tmp_path, monkeypa
             runs.append(_run(EVALUATE, *args, cwd=tmp_path))
         for proc in runs:
             assert_one_error_line(proc, name)
+            if case == "garbage agent":  # no config.yaml beside it: the message reads none
+                assert "config.yaml" not in proc.stderr and "its own config" in proc.stderr
