@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The prepared GPU check of issue 13, item 6: one script, about five minutes at most on one GPU.
+# The prepared GPU check: one script, about five minutes at most on one GPU.
 #
 #   bash benchmarks/gpu_check.sh                 # on the GPU machine, from the repository root
 #   bash benchmarks/gpu_check.sh --dry           # on a CPU: the current environment, tiny sizes

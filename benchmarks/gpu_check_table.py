@@ -34,7 +34,7 @@ STAGES = {
 MODES = ("eager", "compiled", "compiled+cudagraphs")
 MC_DTYPES = ("float32", "bfloat16")
 E2E_ALGOS = ("cdpp", "ddpg")
-#: The goal of issue 13 for CDPP's end-to-end speed against DDPG's.
+#: The goal for CDPP's end-to-end speed against DDPG's (a fraction of its frames per second).
 E2E_GOAL = 0.9
 #: The packages whose versions the report names.
 PACKAGES = ("torchrl", "tensordict", "gymnasium", "mujoco", "hydra-core", "omegaconf", "numpy")
@@ -225,7 +225,7 @@ def report(work: Path, total_seconds: float | None, init_random_frames: int, ski
         pass
     packages = info.get("packages", {})
     mode = info.get("mode", "?")
-    lines = ["# GPU check (issue 13, item 6)", ""]
+    lines = ["# GPU check", ""]
     lines += ["| | |", "| --- | --- |"]
     lines += [
         f"| mode | {'GPU' if mode == 'gpu' else 'dry run (CPU, tiny sizes)'} |",

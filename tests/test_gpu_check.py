@@ -1,4 +1,4 @@
-"""benchmarks/gpu_check.sh (issue 13, item 6): its report helpers, the TD3 policy-delay verdict,
+"""benchmarks/gpu_check.sh: its report helpers, the TD3 policy-delay verdict,
 update_speed.py's CPU rows, and the script's dry run and failure reporting end to end."""
 
 from __future__ import annotations
