@@ -45,6 +45,9 @@ from pathlib import Path
 import pandas as pd
 
 ROOT = Path(__file__).resolve().parents[1]
+# The runner's own imports (the arms' configs) and the runs' (PYTHONPATH below) take this
+# checkout's package, also where another checkout is installed in editable mode.
+sys.path.insert(0, str(ROOT))
 
 
 def registered_algorithms() -> list[str]:
