@@ -16,6 +16,8 @@ import torch
 from torchrl_cdpp.app import checkpoint as ckpt_module
 from torchrl_cdpp.app.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 
+from . import forked
+
 ROOT = Path(__file__).resolve().parents[2]
 TRAIN = ROOT / "examples" / "cdpp.py"
 
@@ -53,9 +55,8 @@ def start(run_dir: Path, *args: str, **env: str) -> subprocess.Popen:
 
 
 def run(run_dir: Path, *args: str, timeout: int = 240, **env: str) -> subprocess.CompletedProcess:
-    proc = start(run_dir, *args, **env)
-    out, err = proc.communicate(timeout=timeout)
-    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+    args = [*BASE, *args, f"hydra.run.dir={run_dir}"]
+    return forked.run(TRAIN, *args, env=child_env(**env), cwd=run_dir.parent, timeout=timeout)
 
 
 def wait_for(predicate, proc: subprocess.Popen, timeout: float = 180) -> None:

@@ -29,6 +29,7 @@ from torchrl_cdpp.app.lock import LOCK_NAME
 from torchrl_cdpp.app.metrics import MetricsError, MetricsWriter
 from torchrl_cdpp.app.schedule import Schedule, count_updates, refill_until
 
+from . import forked
 from .command_line import EVALUATE, TRAIN, assert_one_error_line, run_command_line
 from .test_rundir import SHORT
 
@@ -63,14 +64,7 @@ def _child_env(**extra: str) -> dict:
 
 
 def _subprocess(*args: str, timeout: int = 300, **env: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, str(TRAIN), *args],
-        cwd=ROOT,
-        env=_child_env(**env),
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+    return forked.run(TRAIN, *args, env=_child_env(**env), cwd=ROOT, timeout=timeout)
 
 
 @pytest.fixture(scope="module")

@@ -52,6 +52,7 @@ from torchrl_cdpp.app.rundir import (
     check_run_path,
 )
 
+from . import forked
 from .command_line import assert_one_error_line, run_command_line
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -465,6 +466,8 @@ def _env() -> dict:
 
 
 def _run(script: Path, *args: str, cwd: Path, timeout: int = 240, **kw):
+    if not kw:  # a process set up otherwise (preexec_fn) starts a new interpreter
+        return forked.run(script, *args, env=_env(), cwd=cwd, timeout=timeout)
     return subprocess.run(
         [sys.executable, str(script), *args],
         cwd=cwd,

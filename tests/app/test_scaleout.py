@@ -6,7 +6,6 @@ import functools
 import importlib.util
 import os
 import subprocess
-import sys
 import warnings
 from pathlib import Path
 
@@ -21,6 +20,8 @@ from torchrl_cdpp.app.collectors import make_collector, make_train_env
 from torchrl_cdpp.app.hydra_store import config_dir, register_configs
 from torchrl_cdpp.app.settings import ConfigError
 from torchrl_cdpp.app.validation import validate_config
+
+from . import forked
 
 ROOT = Path(__file__).resolve().parents[2]
 TRAIN = ROOT / "examples" / "cdpp.py"
@@ -41,15 +42,9 @@ SMALL = [
 
 def train(tmp_path: Path, *args: str) -> tuple[Path, subprocess.CompletedProcess]:
     run_dir = tmp_path / "run"
-    proc = subprocess.run(
-        [sys.executable, str(TRAIN), *SMALL, *args, f"hydra.run.dir={run_dir}"],
-        cwd=tmp_path,
-        env={**os.environ, "OMP_NUM_THREADS": "1"},
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    return run_dir, proc
+    args = [*SMALL, *args, f"hydra.run.dir={run_dir}"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    return run_dir, forked.run(TRAIN, *args, env=env, cwd=tmp_path, timeout=300)
 
 
 def check_trained(run_dir: Path, proc: subprocess.CompletedProcess) -> pd.DataFrame:

@@ -6,7 +6,6 @@ import math
 import os
 import re
 import subprocess
-import sys
 from collections import Counter
 from pathlib import Path
 
@@ -17,6 +16,7 @@ import torch
 from torchrl_cdpp.app.algorithms import names
 from torchrl_cdpp.app.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 
+from . import forked
 from .command_line import EVALUATE, TRAIN, run_command_line
 from suite_environment import COMPILE_THREADS_FROM_ENV
 
@@ -45,14 +45,7 @@ def run(
         **(env or {}),
     }
     env = {key: value for key, value in env.items() if value is not None}
-    return subprocess.run(
-        [sys.executable, str(script), *args],
-        cwd=cwd,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+    return forked.run(script, *args, env=env, cwd=cwd, timeout=timeout)
 
 
 def train(

@@ -1,0 +1,116 @@
+"""The app's command lines as real processes, forked from one that has already imported torch.
+
+A new interpreter spends most of a short run importing torch, TorchRL and Hydra (about 5 s of
+a 400-frame run's 8). The tests that need a process of the run's own (its pid holds the lock,
+a crash point kills it, a signal stops it, its exit code is the operating system's) run it here
+instead: a ``forkserver`` that imported those libraries once forks a child per command line,
+which runs the script as ``python <script> <args>`` would, with its own environment, folder and
+standard streams. The import phase itself is what a forked child skips: the tests of a Ctrl-C
+during the imports start a new interpreter.
+"""
+
+from __future__ import annotations
+
+import atexit
+import logging
+import multiprocessing
+import os
+import runpy
+import subprocess
+import sys
+import tempfile
+import traceback
+from pathlib import Path
+
+#: What the fork server imports once: what every command line of the app imports first.
+PRELOAD = ["torch", "tensordict", "torchrl", "hydra", "omegaconf", "torchrl_cdpp.app.launch"]
+#: What those imports read from the environment (TorchRL imports MuJoCo, which picks its OpenGL
+#: backend then; torch reads its logging and Inductor settings): a command line that sets one
+#: otherwise starts a new interpreter, as does a multirun (joblib's workers hang in a fork).
+READ_AT_IMPORT = ("MUJOCO_GL", "PYOPENGL_PLATFORM", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+PREFIXES = ("TORCH_", "TORCHINDUCTOR_", "TORCHDYNAMO_", "PYTORCH_")
+
+_context = None
+_server_env: dict = {}
+
+
+def _forkserver():
+    global _context
+    if _context is None:
+        _context = multiprocessing.get_context("forkserver")
+        # The server starts with this process's environment: one thread, as the runs use.
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
+        _server_env.update(_read_at_import(os.environ))
+        _context.set_forkserver_preload(PRELOAD)
+    return _context
+
+
+def _read_at_import(env) -> dict:
+    return {k: v for k, v in env.items() if k in READ_AT_IMPORT or k.startswith(PREFIXES)}
+
+
+def _main(script: str, args: list[str], env: dict, cwd: str, out: str, err: str) -> None:
+    """The child: ``python <script> <args>`` with ``env`` in ``cwd``, streams to ``out``/``err``."""
+    os.chdir(cwd)
+    os.environ.clear()
+    os.environ.update(env)
+    for fd, path in ((1, out), (2, err)):
+        target = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        os.dup2(target, fd)
+        os.close(target)
+    sys.stdout = open(1, "w", buffering=1, closefd=False)  # noqa: SIM115
+    sys.stderr = open(2, "w", buffering=1, closefd=False)  # noqa: SIM115
+    sys.argv = [script, *args]
+    sys.path[0] = str(Path(script).parent)  # as the interpreter sets it for a script
+    code = 0
+    try:
+        runpy.run_path(script, run_name="__main__")
+    except SystemExit as exit_:
+        if isinstance(exit_.code, int) or exit_.code is None:
+            code = exit_.code or 0
+        else:  # sys.exit("message"), as the interpreter reports it
+            print(exit_.code, file=sys.stderr)
+            code = 1
+    except BaseException:  # noqa: BLE001 - reported as the interpreter would, exit status 1
+        traceback.print_exc()
+        code = 1
+    finally:
+        atexit._run_exitfuncs()  # a forked child ends with os._exit, which runs none
+        logging.shutdown()
+        sys.stdout.flush()
+        sys.stderr.flush()
+    os._exit(code)
+
+
+def run(
+    script: Path, *args: str, env: dict, cwd: Path, timeout: float = 300
+) -> subprocess.CompletedProcess:
+    """``subprocess.run([python, script, *args], ...)``'s result, from a forked process."""
+    context = _forkserver()
+    multirun = "-m" in args or "--multirun" in args
+    if multirun or _read_at_import(env) != _server_env:
+        return subprocess.run(
+            [sys.executable, str(script), *args],
+            cwd=cwd,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+        )
+    with tempfile.TemporaryDirectory(prefix="forked-") as tmp:
+        out, err = os.path.join(tmp, "out"), os.path.join(tmp, "err")
+        proc = context.Process(
+            target=_main, args=(str(script), list(args), dict(env), str(cwd), out, err)
+        )
+        proc.start()
+        proc.join(timeout)
+        if proc.exitcode is None:
+            proc.kill()
+            proc.join()
+            raise subprocess.TimeoutExpired([str(script), *args], timeout)
+        return subprocess.CompletedProcess(
+            [sys.executable, str(script), *args],
+            proc.exitcode,
+            Path(out).read_text(errors="replace"),
+            Path(err).read_text(errors="replace"),
+        )
