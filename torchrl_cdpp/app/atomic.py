@@ -76,14 +76,6 @@ def describe_os_error(err: BaseException) -> str:
     return what
 
 
-def probe_writable_parent(path: str | os.PathLike) -> Path:
-    """The nearest existing folder of ``path``."""
-    folder = Path(path)
-    while not folder.exists() and folder != folder.parent:
-        folder = folder.parent
-    return folder
-
-
 def probe_writable(path: str | os.PathLike) -> Path:
     """The nearest existing folder of ``path`` (itself or an ancestor), proved writable.
 
@@ -93,7 +85,9 @@ def probe_writable(path: str | os.PathLike) -> Path:
     Raises:
         OSError: the file could not be created there (or the nearest existing entry is a file).
     """
-    folder = probe_writable_parent(path)
+    folder = Path(path)
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
     with tempfile.NamedTemporaryFile(dir=folder, prefix=".write-probe-"):
         pass
     return folder

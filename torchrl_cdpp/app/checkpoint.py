@@ -74,14 +74,7 @@ def _unsafe_part(err: BaseException) -> str:
     return ""
 
 
-def load_tensors(
-    path: Path,
-    what: str,
-    *,
-    map_location: str | torch.device = "cpu",
-    mmap: bool = False,
-    remedy: str = "",
-) -> Any:
+def load_tensors(path: Path, what: str, *, mmap: bool = False, remedy: str = "") -> Any:
     """``torch.load(weights_only=True)`` of ``path``, every failure one :class:`CheckpointError`.
 
     The one safe load of the app's files (checkpoints, buffer dumps): pickled objects are
@@ -90,7 +83,7 @@ def load_tensors(
     """
     suffix = f"; {remedy}" if remedy else ""
     try:
-        return torch.load(path, map_location=map_location, weights_only=True, mmap=mmap)
+        return torch.load(path, map_location="cpu", weights_only=True, mmap=mmap)
     except pickle.UnpicklingError as err:
         if not _torch_or_pickle_format(path):  # text, garbage: refused, but not as code
             raise CheckpointError(
@@ -108,8 +101,8 @@ def load_tensors(
         ) from err
 
 
-def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:
-    """Loads a checkpoint without executing code (``weights_only=True``).
+def load_checkpoint(path: str | os.PathLike) -> dict:
+    """Loads a checkpoint onto the CPU without executing code (``weights_only=True``).
 
     Raises:
         CheckpointError: the file is missing, unreadable, or holds pickled objects.
@@ -117,7 +110,7 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint {str(path)!r} does not exist")
-    return load_tensors(path, "checkpoint", map_location=map_location)
+    return load_tensors(path, "checkpoint")
 
 
 def rng_state() -> dict[str, Any]:

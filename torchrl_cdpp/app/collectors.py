@@ -69,17 +69,13 @@ __all__ = [
 ]
 
 
-def _env_factory(cfg, seed: int):
-    return functools.partial(env_from_config, cfg, seed)
-
-
 def make_train_env(cfg, seed: int, *, in_worker: bool = False) -> EnvBase:
     """The training environment: one env, or ``env_per_collector`` of them batched."""
     n = cfg.collector.env_per_collector
     if n == 1:
-        return _env_factory(cfg, seed)()
+        return env_from_config(cfg, seed)
     batched = SerialEnv if in_worker else ParallelEnv
-    env = batched(n, _env_factory(cfg, seed))
+    env = batched(n, functools.partial(env_from_config, cfg, seed))
     env.set_seed(seed)
     return env
 

@@ -23,7 +23,6 @@ from torchrl_cdpp.app.render import configure_gl_backend
 from torchrl_cdpp.app.settings import one_line
 
 if TYPE_CHECKING:
-    import torch
     from torchrl.envs import EnvBase, TransformedEnv
 
 __all__ = [
@@ -259,10 +258,8 @@ def _gym_pixel_kwargs(name: str) -> dict:
     return {"camera_name": GYM_TRACKING_CAMERA} if _is_gym_mujoco(name) else {}
 
 
-def _make_base_env(
-    name: str, backend: str, device: str | torch.device, frame_skip: int, from_pixels: bool
-) -> EnvBase:
-    """The library environment, before any of our transforms."""
+def _make_base_env(name: str, backend: str, frame_skip: int, from_pixels: bool) -> EnvBase:
+    """The library environment on the CPU, before any of our transforms."""
     from torchrl.envs import DMControlEnv, GymEnv
 
     # Pixels are kept beside the state: they feed videos, while the policy still acts on state.
@@ -271,10 +268,10 @@ def _make_base_env(
         # TorchRL renders DM Control's camera 0, which tracks the agent in the suite's
         # locomotion models (cheetah, walker, hopper: mode="trackcom").
         domain, task = name.split("-", 1)
-        return DMControlEnv(domain, task, device=device, frame_skip=frame_skip, **pixels)
+        return DMControlEnv(domain, task, device="cpu", frame_skip=frame_skip, **pixels)
     if from_pixels:
         pixels.update(_gym_pixel_kwargs(name))
-    return GymEnv(name, device=device, frame_skip=frame_skip, **pixels)
+    return GymEnv(name, device="cpu", frame_skip=frame_skip, **pixels)
 
 
 def _check_action_spec(env: EnvBase, name: str) -> None:
@@ -308,7 +305,6 @@ def make_env(
     *,
     backend: str = "auto",
     seed: int | None = None,
-    device: str | torch.device = "cpu",
     frame_skip: int = 1,
     max_episode_steps: int | None = None,
     from_pixels: bool = False,
@@ -354,7 +350,7 @@ def make_env(
         configure_gl_backend()
 
     resolved = check_env_name(name, backend)
-    base = _make_base_env(name, resolved, device, frame_skip, from_pixels)
+    base = _make_base_env(name, resolved, frame_skip, from_pixels)
     try:
         _check_action_spec(base, name)
     except ValueError:

@@ -10,11 +10,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_cdpp.app.envs import env_from_config
 
-__all__ = ["VideoUnavailable", "record_episode"]
-
-
-class VideoUnavailable(RuntimeError):
-    """No headless OpenGL backend renders on this machine (or MUJOCO_GL forbids rendering)."""
+__all__ = ["record_episode"]
 
 
 @torch.no_grad()
