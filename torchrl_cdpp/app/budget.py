@@ -243,10 +243,5 @@ def check_task_and_budget(cfg: Any, *, training: bool = True) -> None:
     Raises:
         ConfigError: naming ``env.name`` or the key that drives the estimate.
     """
-    try:
-        n_obs, n_act = task_sizes(cfg.env.name, cfg.env.backend)
-    except ConfigError:
-        raise
-    except ValueError as err:
-        raise ConfigError(str(err)) from None
+    n_obs, n_act = task_sizes(cfg.env.name, cfg.env.backend)
     check_budget(cfg, n_obs, n_act, training=training)

@@ -20,7 +20,7 @@ import re
 from typing import TYPE_CHECKING
 
 from torchrl_cdpp.app.render import configure_gl_backend
-from torchrl_cdpp.app.settings import one_line
+from torchrl_cdpp.app.settings import ConfigError, one_line
 
 if TYPE_CHECKING:
     from torchrl.envs import EnvBase, TransformedEnv
@@ -88,7 +88,7 @@ def _invalid_name_message(name: object, reason: str) -> str:
 
 
 def infer_backend(name: str) -> str:
-    """Return ``"dm_control"`` or ``"gym"`` for a task name, or raise ``ValueError``.
+    """Return ``"dm_control"`` or ``"gym"`` for a task name, or raise :class:`ConfigError`.
 
     Example:
         >>> infer_backend("ball_in_cup-catch")
@@ -98,7 +98,7 @@ def infer_backend(name: str) -> str:
         >>> infer_backend("cheetah-runn")
         Traceback (most recent call last):
         ...
-        ValueError: env.name='cheetah-runn' is invalid: unknown task (did you mean 'cheetah-run'?)...
+        torchrl_cdpp.app.settings.ConfigError: env.name='cheetah-runn' is invalid: unknown task (did you mean 'cheetah-run'?)...
     """
     if isinstance(name, str):
         if _GYM_VERSION.search(name):
@@ -106,7 +106,7 @@ def infer_backend(name: str) -> str:
                 return "gym"
         elif name in _dm_control_tasks():
             return "dm_control"
-    raise ValueError(_invalid_name_message(name, "unknown task"))
+    raise ConfigError(_invalid_name_message(name, "unknown task"))
 
 
 def check_env_name(name: str, backend: str = "auto") -> str:
@@ -121,20 +121,20 @@ def check_env_name(name: str, backend: str = "auto") -> str:
         >>> check_env_name("walker-walk", "gym")
         Traceback (most recent call last):
         ...
-        ValueError: env.name='walker-walk' is invalid: not a Gymnasium id...
+        torchrl_cdpp.app.settings.ConfigError: env.name='walker-walk' is invalid: not a Gymnasium id...
     """
     if backend == "auto":
         return infer_backend(name)
     if backend == "dm_control":
         if isinstance(name, str) and name in _dm_control_tasks():
             return backend
-        raise ValueError(_invalid_name_message(name, "not a DM Control task"))
+        raise ConfigError(_invalid_name_message(name, "not a DM Control task"))
     if backend == "gym":
         if isinstance(name, str) and name in _gym_ids():
             return backend
-        raise ValueError(_invalid_name_message(name, "not a Gymnasium id"))
+        raise ConfigError(_invalid_name_message(name, "not a Gymnasium id"))
     allowed = ", ".join(repr(b) for b in ("auto", *BACKENDS))
-    raise ValueError(f"env.backend={backend!r} is invalid: must be one of {allowed}")
+    raise ConfigError(f"env.backend={backend!r} is invalid: must be one of {allowed}")
 
 
 _UNSUPPORTED = "CDPP and the baselines here need"
@@ -151,24 +151,24 @@ def check_gym_spaces(name: str, observation_space, action_space) -> tuple[int, i
         >>> check_gym_spaces("CartPole-v1", spaces.Box(-1, 1, (4,)), spaces.Discrete(2))
         Traceback (most recent call last):
         ...
-        ValueError: env.name='CartPole-v1' is invalid: CDPP and the baselines here need a continuous Box action space; CartPole-v1 has Discrete(2)
+        torchrl_cdpp.app.settings.ConfigError: env.name='CartPole-v1' is invalid: CDPP and the baselines here need a continuous Box action space; CartPole-v1 has Discrete(2)
     """
     import numpy as np
     from gymnasium import spaces
 
     if not isinstance(action_space, spaces.Box):
-        raise ValueError(
+        raise ConfigError(
             f"env.name={name!r} is invalid: {_UNSUPPORTED} a continuous Box action space; "
             f"{name} has {action_space}"
         )
     if len(action_space.shape) != 1 or action_space.shape[0] == 0:
-        raise ValueError(
+        raise ConfigError(
             f"env.name={name!r} is invalid: the action space must be a vector Box of at least one "
             f"action (shape (n,), n >= 1), as the actor outputs one vector; {name} has shape "
             f"{action_space.shape}"
         )
     if not (np.isfinite(action_space.low).all() and np.isfinite(action_space.high).all()):
-        raise ValueError(
+        raise ConfigError(
             f"env.name={name!r} is invalid: the action space must be bounded (finite low and "
             f"high), because actions are scaled to the bounds; {name} has {action_space}"
         )
@@ -179,7 +179,7 @@ def check_gym_spaces(name: str, observation_space, action_space) -> tuple[int, i
     )
     for part in parts:
         if not isinstance(part, spaces.Box) or len(part.shape) > 1:
-            raise ValueError(
+            raise ConfigError(
                 f"env.name={name!r} is invalid: {_UNSUPPORTED} state-vector observations, "
                 f"but {name}'s are {observation_space} (pixel observations are not supported)"
             )
@@ -192,7 +192,7 @@ def task_sizes(name: str, backend: str = "auto") -> tuple[int, int]:
 
     Builds the library environment (cheap, no TorchRL wrapper) to read its spaces, and refuses
     a task the app cannot train on (:func:`check_gym_spaces`) or cannot build, with a one-line
-    ``ValueError`` naming ``env.name``.
+    :class:`ConfigError` naming ``env.name``.
 
     Example:
         >>> task_sizes("Pendulum-v1"), task_sizes("cheetah-run")
@@ -216,10 +216,10 @@ def task_sizes(name: str, backend: str = "auto") -> tuple[int, int]:
         import gymnasium
 
         env = gymnasium.make(name)
-    except ValueError:
-        raise
+    except ValueError as err:  # the library's own refusal, in its words
+        raise ConfigError(str(err)) from None
     except Exception as err:  # a missing extra (Box2D), a broken plugin: named, on one line
-        raise ValueError(
+        raise ConfigError(
             f"env.name={name!r} is invalid: it cannot be built here ({one_line(err, named=True)})"
         ) from None
     try:
@@ -280,7 +280,7 @@ def _check_action_spec(env: EnvBase, name: str) -> None:
 
     spec = env.action_spec
     if spec.domain != "continuous":
-        raise ValueError(
+        raise ConfigError(
             f"env.name={name!r} is invalid: only continuous-action tasks are supported "
             f"(a Box action space), but its action spec is {type(spec).__name__}"
         )
@@ -288,7 +288,7 @@ def _check_action_spec(env: EnvBase, name: str) -> None:
         math.isfinite(v) for v in (*spec.space.low.flatten(), *spec.space.high.flatten())
     )
     if not bounded:
-        raise ValueError(
+        raise ConfigError(
             f"env.name={name!r} is invalid: the action space must be bounded "
             "(finite low and high), because actions are scaled to the bounds"
         )
@@ -337,11 +337,11 @@ def make_env(
     )
 
     if not isinstance(frame_skip, int) or frame_skip < 1:
-        raise ValueError(f"env.frame_skip={frame_skip!r} is invalid: must be an integer >= 1")
+        raise ConfigError(f"env.frame_skip={frame_skip!r} is invalid: must be an integer >= 1")
     if max_episode_steps is not None and (
         not isinstance(max_episode_steps, int) or max_episode_steps < 1
     ):
-        raise ValueError(
+        raise ConfigError(
             f"env.max_episode_steps={max_episode_steps!r} is invalid: must be None or an "
             "integer >= 1"
         )
@@ -381,8 +381,9 @@ def env_from_config(cfg, seed: int, *, from_pixels: bool = False) -> EnvBase:
     """One environment of ``cfg.env`` (training, evaluation and video all build it this way).
 
     Raises:
-        ValueError: the task is not one the app trains on, or its library failed to build or
+        ConfigError: the task is not one the app trains on, or its library failed to build or
             reset it (the library's own exception, named on one line).
+        ValueError: the library's own, raised as it is.
     """
     try:
         return make_env(
@@ -396,7 +397,7 @@ def env_from_config(cfg, seed: int, *, from_pixels: bool = False) -> EnvBase:
     except ValueError:
         raise
     except Exception as err:  # noqa: BLE001 - a simulator raises what it likes
-        raise ValueError(
+        raise ConfigError(
             f"env.name={cfg.env.name!r}: the environment failed to start "
             f"({one_line(err, named=True)})"
         ) from err

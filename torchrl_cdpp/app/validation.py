@@ -170,10 +170,7 @@ def _learning_has_frames(cfg: Any) -> None:
 
 
 def _env_name_is_known(cfg: Any) -> None:
-    try:
-        check_env_name(cfg.env.name, cfg.env.backend)  # looks the name up; builds nothing
-    except ValueError as err:
-        raise ConfigError(str(err)) from None
+    check_env_name(cfg.env.name, cfg.env.backend)  # looks the name up; builds nothing
 
 
 def _batches_fit_the_collector(cfg: Any) -> None:
