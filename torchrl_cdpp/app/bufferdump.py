@@ -39,11 +39,11 @@ from torchrl_cdpp.app.atomic import (
     crash_point,
     describe_os_error,
     fsync_dir,
-    probe_writable,
     replace_file,
     write_text,
 )
 from torchrl_cdpp.app.checkpoint import CheckpointError, load_tensors
+from torchrl_cdpp.app.rundir import check_run_path
 
 __all__ = [
     "DUMP_VERSION",
@@ -80,8 +80,7 @@ def dump_folder(directory: Path, frames: int) -> Path:
 
 def _is_ours(entry: Path) -> bool:
     """A generation folder, or one a save cut short left (``frames-<N>.tmp-<pid>``)."""
-    name = entry.name
-    return entry.is_dir() and not entry.is_symlink() and name.startswith(_GENERATION)
+    return entry.is_dir() and not entry.is_symlink() and entry.name.startswith(_GENERATION)
 
 
 def check_writable(directory: Path, key: str) -> None:
@@ -104,13 +103,7 @@ def check_writable(directory: Path, key: str) -> None:
                 f"than buffer dumps ({', '.join(others[:3])}), which saving would mix with its "
                 "own; pick an empty or new folder"
             )
-    try:
-        probe_writable(directory)
-    except OSError as err:
-        raise CheckpointError(
-            f"{key}={str(directory)!r} is invalid: a file cannot be created there "
-            f"({type(err).__name__}: {err.strerror or err})"
-        ) from None
+    check_run_path(directory, key)  # a file can be created there
 
 
 def save_buffer(buffer: TensorDictReplayBuffer, directory: Path, frames: int) -> Path:
