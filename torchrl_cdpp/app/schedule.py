@@ -2,9 +2,9 @@
 
 One rule, :func:`updates_for_batch`, decides it for the training loop
 (:meth:`torchrl_cdpp.app.trainer.Trainer.learn`) and for every count made without running the loop: the
-validation's "does this run learn at all" (:func:`updates_in_run`), a resume's "does the rest
-of the run learn" and the count an uninterrupted run makes, which each run's ``status.json``
-records beside its own (:func:`count_updates`), and where learning restarts after a resume that
+validation's "does this run learn at all" and the count an uninterrupted run makes, which each
+run's ``status.json`` records beside its own (:func:`updates_in_run`), a resume's "does the rest
+of the run learn" (:func:`count_updates`), and where learning restarts after a resume that
 refills the replay buffer (:func:`refill_until`).
 """
 
@@ -124,12 +124,13 @@ def count_updates(
     return made
 
 
-def updates_in_run(cfg: Any, *, at_least: int = 1) -> int:
-    """The gradient updates a fresh run of ``cfg`` makes, counted up to ``at_least``."""
+def updates_in_run(cfg: Any, *, end: int | None = None, at_least: int | None = 1) -> int:
+    """The gradient updates a fresh run of ``cfg`` makes until frame ``end`` (default: its
+    ``collector.total_frames``), counted up to ``at_least`` (``None``: all of them)."""
     return count_updates(
         Schedule.of(cfg),
         start=0,
-        end=int(cfg.collector.total_frames),
+        end=int(cfg.collector.total_frames if end is None else end),
         learning_starts=int(cfg.collector.init_random_frames),
         at_least=at_least,
     )

@@ -64,7 +64,7 @@ from torchrl_cdpp.app.faults import (
 from torchrl_cdpp.app.metrics import MetricsWriter, Progress, make_torchrl_logger, say
 from torchrl_cdpp.app.plots import plot_learning_curve
 from torchrl_cdpp.app.rundir import commit_start, write_status
-from torchrl_cdpp.app.schedule import Schedule, count_updates, updates_for_batch
+from torchrl_cdpp.app.schedule import updates_for_batch, updates_in_run
 from torchrl_cdpp.app.settings import ConfigError, one_line
 from torchrl_cdpp.app.video import record_episode
 from torchrl_cdpp.app.watchdog import WorkerDied, WorkerWatchdog
@@ -379,19 +379,13 @@ class Trainer:
 
     def write_status(self, status: str, reason: str | None = None) -> None:
         """``status.json`` with the run's frames, its updates and an uninterrupted run's."""
-        cfg, frames = self.cfg, self.run.frames
-        expected = count_updates(
-            Schedule.of(cfg),
-            start=0,
-            end=frames,
-            learning_starts=cfg.collector.init_random_frames,
-        )
+        frames = self.run.frames
         write_status(
             self.run_dir,
             status,
             frames=frames,
             updates=self.agent.num_updates,
-            expected_updates=expected,
+            expected_updates=updates_in_run(self.cfg, end=frames, at_least=None),
             reason=reason,
         )
 
