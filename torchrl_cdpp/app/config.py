@@ -310,33 +310,17 @@ class Config:
     cudagraphs: bool = setting(
         False, doc="with compile, capture the updates as CUDA graphs; needs a CUDA device"
     )
-    env: EnvConfig = field(default_factory=EnvConfig, metadata={"doc": "the task"})
-    # Typed Any so that the group option (an algorithm's schema) sets the node's type; its
-    # schema is the registry's for its name, which the validation reads by algo.name.
-    algo: Any = field(
-        default=MISSING,
-        metadata={
-            "schemas": schemas,
-            "name_rule": ALGO_NAME_RULE,
-            "doc": "the algorithm and its hyperparameters, chosen by the algo= group",
-        },
-    )
-    collector: CollectorConfig = field(
-        default_factory=CollectorConfig, metadata={"doc": "data collection"}
-    )
-    replay_buffer: ReplayBufferConfig = field(
-        default_factory=ReplayBufferConfig, metadata={"doc": "the replay buffer"}
-    )
-    optim: OptimConfig = field(default_factory=OptimConfig, metadata={"doc": "the updates"})
-    network: NetworkConfig = field(
-        default_factory=NetworkConfig, metadata={"doc": "the networks' shape"}
-    )
-    logger: LoggerConfig = field(
-        default_factory=LoggerConfig, metadata={"doc": "metrics and evaluation"}
-    )
-    checkpoint: CheckpointConfig = field(
-        default_factory=CheckpointConfig, metadata={"doc": "checkpoints"}
-    )
+    env: EnvConfig = field(default_factory=EnvConfig)
+    # The algorithm and its hyperparameters, chosen by the algo= group. Typed Any so that the
+    # group option (an algorithm's schema) sets the node's type; its schema is the registry's
+    # for its name, which the validation reads by algo.name.
+    algo: Any = field(default=MISSING, metadata={"schemas": schemas, "name_rule": ALGO_NAME_RULE})
+    collector: CollectorConfig = field(default_factory=CollectorConfig)
+    replay_buffer: ReplayBufferConfig = field(default_factory=ReplayBufferConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    logger: LoggerConfig = field(default_factory=LoggerConfig)
+    checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
 
 
 @dataclass
