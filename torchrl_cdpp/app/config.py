@@ -24,6 +24,8 @@ from omegaconf import DictConfig, OmegaConf
 
 from torchrl_cdpp.app.algorithms import names, schemas
 from torchrl_cdpp.app.devices import COMPILE_BACKENDS
+from torchrl_cdpp.app.envs import BACKENDS
+from torchrl_cdpp.app.networks import ACTIVATIONS
 from torchrl_cdpp.app.settings import MISSING, ConfigError, Rule, setting
 
 __all__ = [
@@ -42,9 +44,7 @@ __all__ = [
     "structured_config",
 ]
 
-ENV_BACKENDS = ("auto", "dm_control", "gym")
 COLLECTOR_KINDS = ("sync", "multi_sync", "multi_async", "ray")
-ACTIVATIONS = ("relu", "tanh", "elu")
 LOGGER_BACKENDS = ("csv", "wandb", "tensorboard", "none")
 WANDB_MODES = ("online", "offline")
 _DEVICE = r"cpu|cuda|cuda:\d+|auto"
@@ -80,7 +80,9 @@ class EnvConfig:
         "suffix; it needs a continuous, bounded action space and state-vector observations",
     )
     backend: str = setting(
-        "auto", choices=ENV_BACKENDS, doc="the simulator library; auto infers it from env.name"
+        "auto",
+        choices=("auto", *BACKENDS),
+        doc="the simulator library; auto infers it from env.name",
     )
     frame_skip: int = setting(
         1,
@@ -215,7 +217,7 @@ class NetworkConfig:
         "or an update costs too much",
     )
     activation: str = setting(
-        "relu", choices=ACTIVATIONS, doc="the hidden layers' activation function"
+        "relu", choices=tuple(ACTIVATIONS), doc="the hidden layers' activation function"
     )
 
 
