@@ -50,23 +50,15 @@ WANDB_MODES = ("online", "offline")
 _DEVICE = r"cpu|cuda|cuda:\d+|auto"
 _DEVICE_RULE = "must be 'cpu', 'cuda', 'cuda:N' or 'auto'"
 _MAX_SEED = 2**32 - 1  # NumPy and DM Control reject larger seeds
-MIN_REWARD_SCALE = 1e-6
 
 
 #: What ``algo.name`` allows: a registered algorithm (read when checked, so that one registered
 #: later counts). The schemas declare the field; the registry, which imports them, says its values.
 ALGO_NAME_RULE = Rule(choices=names)
 
-#: The ceilings the schemas share, each with the reason users read in the key's doc.
+#: The ceilings several keys share, each with the reason users read in the key's doc.
 MAX_FRAMES = 10**10  # 1e10 environment steps: months of collection at a thousand frames a second
-MAX_REWARD_SCALE = 1e6
-MAX_HIDDEN = 65_536
-MAX_BATCH = 2**20
-MAX_UTD = 64
-MAX_FRAME_SKIP = 100
 MAX_EPISODES = 1_000
-MAX_GRAD_NORM = 1e6
-MAX_N_STEPS = 100
 _FRAMES_DOC = "at most 1e10 (months of collection at a thousand frames per second)"
 
 
@@ -87,7 +79,7 @@ class EnvConfig:
     frame_skip: int = setting(
         1,
         ge=1,
-        le=MAX_FRAME_SKIP,
+        le=100,
         doc="simulator steps per agent action; at most 100, beyond which an agent acts a "
         "handful of times per episode",
     )
@@ -100,8 +92,8 @@ class EnvConfig:
     )
     reward_scale: float = setting(
         1.0,
-        ge=MIN_REWARD_SCALE,
-        le=MAX_REWARD_SCALE,
+        ge=1e-6,
+        le=1e6,
         doc="multiplies the rewards the loss sees (returns are logged in the task's units); "
         "in [1e-6, 1e6]: TorchRL clamps smaller scales, and larger ones push float32 returns "
         "and critic values past the precision the updates need",
@@ -168,7 +160,7 @@ class ReplayBufferConfig:
     n_steps: int = setting(
         1,
         ge=1,
-        le=MAX_N_STEPS,
+        le=100,
         doc="n of the stored n-step transitions (TorchRL's MultiStep on each collected batch; "
         "every algorithm's target then discounts its bootstrap by gamma**n); 1: one-step "
         "transitions, no MultiStep; at most 100, where gamma**n at gamma=0.99 is 0.37 and the "
@@ -184,21 +176,21 @@ class OptimConfig:
     batch_size: int = setting(
         64,
         ge=1,
-        le=MAX_BATCH,
+        le=2**20,
         doc="transitions per gradient update; at most 2**20, and the run is refused when the "
         "update's memory or cost (with the Monte Carlo sets) is beyond the budget",
     )
     utd_ratio: float = setting(
         1.0,
         gt=0,
-        le=MAX_UTD,
+        le=64,
         doc="gradient updates per collected frame; at most 64 (3 times REDQ's 20), beyond "
         "which one batch of updates runs for hours",
     )
     max_grad_norm: float | None = setting(
         None,
         gt=0,
-        le=MAX_GRAD_NORM,
+        le=1e6,
         doc="clip each optimiser's gradient norm to this (null: no clipping); at most 1e6, "
         "above which clipping never acts",
     )
@@ -211,7 +203,7 @@ class NetworkConfig:
     hidden_sizes: list[int] = setting(
         factory=lambda: [256, 256],
         ge=1,
-        le=MAX_HIDDEN,
+        le=65_536,
         doc="widths of the hidden layers, each at most 65536 (a 65536-wide square layer is "
         "17 GB with its Adam state); the run is refused when the networks do not fit in memory "
         "or an update costs too much",

@@ -64,7 +64,6 @@ MC_DTYPES = (*MC_DTYPE_NAMES, "auto")
 MAX_INVERSE_TEMPERATURE = 1e4
 MAX_MC_SAMPLES = 4096
 MAX_NOISE_STD = 100.0
-MAX_KL_COEFFICIENT = 1e3
 
 
 @dataclass
@@ -109,7 +108,7 @@ class CDPPConfig(AlgoConfig):
     alpha: float = setting(
         1.0,
         ge=0,
-        le=MAX_KL_COEFFICIENT,
+        le=1e3,
         doc="coefficient of the critic target's relative-entropy term, Psi^-(s, a) - M(s) "
         "(eq. 19); at most 1e3, where that term already outweighs the rest of the target by "
         "three orders",
