@@ -65,7 +65,8 @@ class Agent:
         self._critic_update = self.critic_step
         self._actor_update = self.actor_step
         self._cudagraphs = False
-        self._num_updates = 0
+        # The gradient updates made so far (a resumed run's include those before its stop).
+        self.num_updates = 0
 
     def compile(self, *, cudagraphs: bool = False, backend: str = COMPILE_BACKENDS[0]) -> None:
         """Compiles the loss terms of each step (forward and, through AOTAutograd, backward).
@@ -162,8 +163,8 @@ class Agent:
         updates there is no ``loss_actor``; the trainer averages each term over the updates
         that returned it).
         """
-        self._num_updates += 1
-        actor_step = self._num_updates % self.policy_delay == 0
+        self.num_updates += 1
+        actor_step = self.num_updates % self.policy_delay == 0
         # The actor step gets the batch as sampled: the critic step writes ``td_error`` into
         # its input, except on a CUDA-graph replay, and a key that comes and goes would make
         # the compiled actor terms recompile, or its graph copy its inputs key by key.
@@ -236,16 +237,11 @@ class Agent:
     def _policy_state(self) -> dict[str, nn.Module]:
         return self.algorithm.policy_state(self.exploration_policy)
 
-    @property
-    def num_updates(self) -> int:
-        """The gradient updates made so far (a resumed run's include those before its stop)."""
-        return self._num_updates
-
     def state_dict(self) -> dict:
         return {
             "loss": self.loss.state_dict(),
             "optimizers": {name: optim.state_dict() for name, optim in self.optimizers.items()},
-            "num_updates": self._num_updates,
+            "num_updates": self.num_updates,
             "policy_temperatures": {
                 name: module.state_dict() for name, module in self._policy_state().items()
             },
@@ -259,7 +255,7 @@ class Agent:
         # A checkpoint of a CUDA-graph run saved its groups capturable; whether this run's are
         # is for compile() to say, not the checkpoint (a capturable Adam cannot step on a CPU).
         _set_capturable(self.optimizers, False)
-        self._num_updates = int(state["num_updates"])
+        self.num_updates = int(state["num_updates"])
         for name, module in self._policy_state().items():
             module.load_state_dict(state["policy_temperatures"][name])
 
@@ -311,8 +307,7 @@ def make_agent(cfg, n_obs: int, action_spec: Bounded, device: torch.device) -> A
     algo, net = cfg.algo, cfg.network
     action_spec = action_spec.to(device)
     actor = algorithm.make_actor(n_obs, action_spec, net).to(device)
-    critic = algorithm.make_critic(n_obs, action_spec.shape[-1], net)
-    critic = critic.to(device)
+    critic = algorithm.make_critic(n_obs, action_spec.shape[-1], net).to(device)
     loss = algorithm.make_loss(algo, actor, critic, action_spec)
     # The updater first: a loss warns when its target parameters are read without one.
     updater = SoftUpdate(loss, tau=algo.tau)
