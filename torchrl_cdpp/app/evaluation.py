@@ -54,14 +54,13 @@ class EvaluationStopped(Exception):
 
 
 @torch.no_grad()
-def evaluate(
-    env, policy, num_episodes: int, max_steps: int, *, return_rollouts: bool = False, stop=None
-):
-    """Returns of ``num_episodes`` deterministic episodes (``ExplorationType.DETERMINISTIC``).
+def evaluate(env, policy, num_episodes: int, max_steps: int, *, stop=None):
+    """``(returns, rollouts)`` of ``num_episodes`` deterministic episodes
+    (``ExplorationType.DETERMINISTIC``): the return of each, and each episode itself (for the
+    diagnostics).
 
     Each episode ends at the task's own end or after ``max_steps`` steps
-    (``logger.eval_max_steps``), whichever comes first. With ``return_rollouts=True``, also the
-    episodes themselves (for the diagnostics).
+    (``logger.eval_max_steps``), whichever comes first.
 
     Raises:
         EvaluationStopped: ``stop`` (polled at every step) became truthy: a stop request is
@@ -84,7 +83,7 @@ def evaluate(
             )
             returns.append(rollout["next", "reward"].sum().item())
             rollouts.append(rollout)
-    return (returns, rollouts) if return_rollouts else returns
+    return returns, rollouts
 
 
 class Evaluator:
@@ -115,7 +114,6 @@ class Evaluator:
             agent.eval_policy,
             self.episodes,
             max_steps=self.max_steps,
-            return_rollouts=True,
             stop=stop,
         )
         log = {"eval/return": float(np.mean(returns)), "eval/return_std": float(np.std(returns))}
@@ -184,7 +182,7 @@ def evaluate_checkpoint(
     n_obs = env.observation_spec["observation"].shape[-1]
     agent = make_agent(cfg, n_obs, env.action_spec, resolve_device(device))
     restore_agent(agent, state["agent"], path, cfg, "its own config")
-    returns = evaluate(env, agent.eval_policy, episodes, cfg.logger.eval_max_steps)
+    returns, _ = evaluate(env, agent.eval_policy, episodes, cfg.logger.eval_max_steps)
     video = None
     if video_path is not None:
         video = record_episode(cfg, agent.eval_policy, video_path, seed=seed)

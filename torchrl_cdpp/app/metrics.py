@@ -190,11 +190,7 @@ def make_torchrl_logger(cfg, run_dir: Path, config: dict, run_id: str | None = N
         from torchrl.record.loggers import TensorboardLogger
 
         return TensorboardLogger(exp_name=exp_name, log_dir=str(run_dir / "tensorboard"))
-    if backend != "wandb":
-        raise ValueError(
-            f"logger.backend={backend!r} is invalid: must be one of csv, wandb, tensorboard, none"
-        )
-    import wandb
+    import wandb  # logger.backend=wandb, the last of the values the validation allows
     from torchrl.record.loggers import WandbLogger
 
     offline = cfg.logger.mode == "offline"
