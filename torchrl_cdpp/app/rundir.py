@@ -19,6 +19,9 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+from yaml import YAMLError
 
 from torchrl_cdpp.app.atomic import describe_os_error, probe_writable, write_text
 from torchrl_cdpp.app.checkpoint import CheckpointError
@@ -293,9 +296,13 @@ def restore_agent(
 
 
 def agent_layout(agent) -> dict:
-    """What :func:`check_agent_state` compares with: the agent's state, with parameter shapes."""
+    """What :func:`check_agent_state` compares with: the agent's state, with each optimiser
+    group's parameter shapes beside its parameter ids (a fresh optimiser has no moments yet)."""
     state = agent.state_dict()
-    state["optimizers"] = {name: optimizer_layout(o) for name, o in agent.optimizers.items()}
+    for name, optimizer in agent.optimizers.items():
+        groups = state["optimizers"][name]["param_groups"]
+        for group, live in zip(groups, optimizer.param_groups, strict=True):
+            group["shapes"] = [tuple(p.shape) for p in live["params"]]
     return state
 
 
@@ -350,8 +357,6 @@ def check_saved_config(saved: dict, cfg: Any, path: Path, source: str = "config.
         CheckpointError: naming the first key that differs (``config.yaml`` edited, or a
             checkpoint of another run).
     """
-    from omegaconf import OmegaConf
-
     current = cfg if isinstance(cfg, dict) else OmegaConf.to_container(cfg, resolve=True)
     now = _leaves(current)
     for key, value in _leaves(saved).items():
@@ -363,14 +368,6 @@ def check_saved_config(saved: dict, cfg: Any, path: Path, source: str = "config.
                 f"{key}={now[key]!r}: a run goes on with the settings it trained with (only "
                 f"{', '.join(RESUMABLE_KEYS)} may change); put {key} back, or start a new run"
             )
-
-
-def optimizer_layout(optimizer: torch.optim.Optimizer) -> dict:
-    """A fresh optimiser's ``state_dict()`` with each group's parameter shapes (for the check)."""
-    state = optimizer.state_dict()
-    for group, live in zip(state["param_groups"], optimizer.param_groups, strict=True):
-        group["shapes"] = [tuple(p.shape) for p in live["params"]]
-    return state
 
 
 def check_metrics(path: Path, size: int | None = None) -> list[list[str]]:
@@ -479,10 +476,6 @@ def load_run_config(path: Path, key: str) -> Any:
         ConfigError: naming the file (YAML that does not parse or is not a mapping, an unknown
             key, a value of the wrong type).
     """
-    from omegaconf import DictConfig, OmegaConf
-    from omegaconf.errors import OmegaConfBaseException
-    from yaml import YAMLError
-
     try:
         loaded = OmegaConf.load(path)
     except (YAMLError, UnicodeDecodeError, OmegaConfBaseException, ValueError) as err:
@@ -507,10 +500,9 @@ def check_logger_dir(cfg: Any, run_dir: Path) -> None:
     Raises:
         CheckpointError: naming ``logger.backend`` and the file in the way.
     """
-    folder = {"tensorboard": "tensorboard", "wandb": "wandb"}.get(cfg.logger.backend)
-    if folder is None:
+    if cfg.logger.backend not in ("tensorboard", "wandb"):
         return
-    path = run_dir / folder
+    path = run_dir / cfg.logger.backend  # each writes into a folder of its name
     if path.exists() and not path.is_dir():
         raise CheckpointError(
             f"logger.backend={cfg.logger.backend} is invalid in {str(run_dir)!r}: it writes into "
