@@ -130,8 +130,6 @@ def available_memory(device: str = "cpu") -> tuple[int, str] | None:
     CPU: ``MemAvailable`` in ``/proc/meminfo``. CUDA: the device's free memory.
     """
     if device.startswith("cuda") or device == "auto":
-        import torch
-
         if torch.cuda.is_available():
             free, _ = torch.cuda.mem_get_info(torch.device(device if device != "auto" else "cuda"))
             return int(free), f"free on {device}"

@@ -192,11 +192,7 @@ def generate() -> str:
     notes = dict.fromkeys(algorithm.reference_note() for algorithm in ALGORITHMS.values())
     for note in filter(None, notes):
         lines += ["", note]
-    lines += [
-        "",
-        "### The `algo=` presets",
-        "",
-    ]
+    lines += ["", "### The `algo=` presets", ""]
     lines += _table(("`algo=`", "`algo.name`", "sets", "what it is"), _preset_rows())
     lines += ["", "### Keys of `examples/evaluate.py`", ""]
     lines += _table(_HEADER, key_rows(EvaluateConfig))

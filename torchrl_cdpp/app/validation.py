@@ -128,13 +128,12 @@ def _cudagraphs_need_cuda(cfg: Any) -> None:
         fail(
             "cudagraphs", cfg.cudagraphs, "needs a CUDA device (device='cuda', 'cuda:N' or 'auto')"
         )
-    if cfg.device == "auto":
-        if not torch.cuda.is_available():
-            fail(
-                "cudagraphs",
-                cfg.cudagraphs,
-                "needs a CUDA device, and device='auto' resolves to the CPU on this machine",
-            )
+    if cfg.device == "auto" and not torch.cuda.is_available():
+        fail(
+            "cudagraphs",
+            cfg.cudagraphs,
+            "needs a CUDA device, and device='auto' resolves to the CPU on this machine",
+        )
 
 
 def _learning_has_frames(cfg: Any) -> None:
@@ -222,8 +221,6 @@ def _checkpoint_exists(cfg: Any) -> None:
         )
 
 
-#: The rules of :class:`Config` that relate several keys (or look outside the config), run in
-#: this order once every key has passed its own :class:`Rule`.
 def _steps_per_row(collector: Any) -> int:
     """The consecutive steps of one environment in a collected batch (its time dimension).
 
@@ -252,6 +249,8 @@ def _n_step_windows_fit_a_batch(cfg: Any) -> None:
     )
 
 
+#: The rules of :class:`Config` that relate several keys (or look outside the config), run in
+#: this order once every key has passed its own :class:`Rule`.
 CROSS_FIELD_RULES: tuple[Callable[[Any], None], ...] = (
     _cudagraphs_need_cuda,
     _env_name_is_known,
