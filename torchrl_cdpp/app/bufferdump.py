@@ -25,6 +25,7 @@ policy).
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import shutil
@@ -216,23 +217,22 @@ def _read_meta(directory: Path) -> dict:
     for key in ints:
         value = meta.get(key)
         if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-            raise CheckpointError(
-                f"buffer dump {str(path)!r}: {key}={value!r} is invalid: must be an int >= 0; "
-                f"{_REFILL}"
-            )
+            raise _refused(path, f"{key}={value!r} is invalid: must be an int >= 0")
     if meta["version"] != DUMP_VERSION:
-        raise CheckpointError(
-            f"buffer dump {str(path)!r}: version={meta['version']} is invalid: this version "
-            f"reads {DUMP_VERSION}; {_REFILL}"
+        raise _refused(
+            path, f"version={meta['version']} is invalid: this version reads {DUMP_VERSION}"
         )
     keys = meta.get("keys")
     if not isinstance(keys, list) or not all(
         isinstance(k, list) and k and all(isinstance(p, str) for p in k) for k in keys
     ):
-        raise CheckpointError(
-            f"buffer dump {str(path)!r}: keys is invalid: must be a list of key paths; {_REFILL}"
-        )
+        raise _refused(path, "keys is invalid: must be a list of key paths")
     return meta
+
+
+def _refused(path: Path, what: str) -> CheckpointError:
+    """The refusal of a dump's file: its path, what is wrong, and how to resume without it."""
+    return CheckpointError(f"buffer dump {str(path)!r}: {what}; {_REFILL}")
 
 
 #: What one stored transition holds: each entry's key path, dtype and shape after the batch
@@ -261,10 +261,7 @@ def load_buffer(buffer: TensorDictReplayBuffer, directory: Path, layout: Layout)
     path = directory / _TENSORS
     storage = buffer.storage
     tensors = load_tensors(path, "buffer dump", mmap=True, remedy=_REFILL)
-
-    def refuse(what: str) -> CheckpointError:
-        return CheckpointError(f"buffer dump {str(path)!r}: {what}; {_REFILL}")
-
+    refuse = functools.partial(_refused, path)
     if meta["max_size"] != storage.max_size:
         raise refuse(
             f"its capacity {meta['max_size']} is not replay_buffer.size={storage.max_size}"

@@ -131,10 +131,9 @@ def check_checkpoint(state: Any, path: Path, version: int) -> dict:
             raise refuse(f"{key!r} is a {type(state[key]).__name__}: {state[key]!r}")
     if not 1 <= state["version"] <= version:
         raise refuse(f"version={state['version']} is not one this code reads (1 to {version})")
-    if state["frames"] < 0:
-        raise refuse(f"frames={state['frames']} is negative")
-    if state["metrics_bytes"] < 0:
-        raise refuse(f"metrics_bytes={state['metrics_bytes']} is negative")
+    for key in ("frames", "metrics_bytes"):
+        if state[key] < 0:
+            raise refuse(f"{key}={state[key]} is negative")
     pending = state["pending_updates"]
     if not (math.isfinite(pending) and pending >= 0):
         raise refuse(f"pending_updates={pending!r} must be a finite number >= 0")
