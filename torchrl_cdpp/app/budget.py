@@ -27,7 +27,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import torch
 from torchrl.data import Bounded
@@ -36,7 +36,7 @@ from torchrl_cdpp.app.algorithms import get_algorithm
 from torchrl_cdpp.app.algorithms.base import FLOAT_BYTES, FORWARD_FLOP, Algorithm, Cost
 from torchrl_cdpp.app.config import NetworkConfig, OptimConfig
 from torchrl_cdpp.app.envs import task_sizes
-from torchrl_cdpp.app.settings import ConfigError
+from torchrl_cdpp.app.settings import fail
 
 __all__ = [
     "MAX_STEP_FLOP",
@@ -143,12 +143,12 @@ def available_memory(device: str = "cpu") -> tuple[int, str] | None:
     return None
 
 
-def _fail(cfg: Any, key: str, reason: str) -> None:
+def _fail(cfg: Any, key: str, reason: str) -> NoReturn:
     head, _, tail = key.partition(".")
     value = getattr(getattr(cfg, head), tail)  # a DictConfig or the dataclasses
     if not isinstance(value, (int, float, str)):
         value = list(value)
-    raise ConfigError(f"{key}={value!r} is invalid: {reason}")
+    fail(key, value, reason)
 
 
 def _largest_driver(cfg: Any, own: Cost | None) -> str:

@@ -56,7 +56,7 @@ from torchrl.weight_update import SharedMemWeightSyncScheme
 from torchrl_cdpp._compat import ATOMIC_WEIGHT_SYNC
 from torchrl_cdpp.app.config import COLLECTOR_KINDS
 from torchrl_cdpp.app.envs import env_from_config
-from torchrl_cdpp.app.settings import ConfigError
+from torchrl_cdpp.app.settings import ConfigError, fail
 from torchrl_cdpp.nstep import NStepReturns
 
 # COLLECTOR_KINDS (the values of collector.kind) is config.py's, which validates them.
@@ -118,8 +118,7 @@ def make_collector(
     """The collector named by ``cfg.collector.kind`` (see the module docstring)."""
     kind = cfg.collector.kind
     if kind not in COLLECTOR_KINDS:
-        allowed = ", ".join(repr(k) for k in COLLECTOR_KINDS)
-        raise ConfigError(f"collector.kind={kind!r} is invalid: must be one of {allowed}")
+        fail("collector.kind", kind, "must be one of " + ", ".join(map(repr, COLLECTOR_KINDS)))
     common = {
         "frames_per_batch": cfg.collector.frames_per_batch,
         "total_frames": total_frames,

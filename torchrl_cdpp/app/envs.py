@@ -20,7 +20,7 @@ import re
 from typing import TYPE_CHECKING
 
 from torchrl_cdpp.app.render import configure_gl_backend
-from torchrl_cdpp.app.settings import ConfigError, one_line
+from torchrl_cdpp.app.settings import ConfigError, fail, one_line
 
 if TYPE_CHECKING:
     from torchrl.envs import EnvBase, TransformedEnv
@@ -133,8 +133,7 @@ def check_env_name(name: str, backend: str = "auto") -> str:
         if isinstance(name, str) and name in _gym_ids():
             return backend
         raise ConfigError(_invalid_name_message(name, "not a Gymnasium id"))
-    allowed = ", ".join(repr(b) for b in ("auto", *BACKENDS))
-    raise ConfigError(f"env.backend={backend!r} is invalid: must be one of {allowed}")
+    fail("env.backend", backend, "must be one of " + ", ".join(map(repr, ("auto", *BACKENDS))))
 
 
 _UNSUPPORTED = "CDPP and the baselines here need"
@@ -337,14 +336,11 @@ def make_env(
     )
 
     if not isinstance(frame_skip, int) or frame_skip < 1:
-        raise ConfigError(f"env.frame_skip={frame_skip!r} is invalid: must be an integer >= 1")
+        fail("env.frame_skip", frame_skip, "must be an integer >= 1")
     if max_episode_steps is not None and (
         not isinstance(max_episode_steps, int) or max_episode_steps < 1
     ):
-        raise ConfigError(
-            f"env.max_episode_steps={max_episode_steps!r} is invalid: must be None or an "
-            "integer >= 1"
-        )
+        fail("env.max_episode_steps", max_episode_steps, "must be None or an integer >= 1")
     if from_pixels:
         # Must run before DM Control is first imported (check_env_name imports it).
         configure_gl_backend()
