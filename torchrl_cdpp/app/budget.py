@@ -27,7 +27,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import torch
 from torchrl.data import Bounded
@@ -36,7 +36,7 @@ from torchrl_cdpp.app.algorithms import get_algorithm
 from torchrl_cdpp.app.algorithms.base import FLOAT_BYTES, FORWARD_FLOP, Algorithm, Cost
 from torchrl_cdpp.app.config import NetworkConfig, OptimConfig
 from torchrl_cdpp.app.envs import task_sizes
-from torchrl_cdpp.app.settings import ConfigError
+from torchrl_cdpp.app.settings import fail
 
 __all__ = [
     "MAX_STEP_FLOP",
@@ -130,8 +130,6 @@ def available_memory(device: str = "cpu") -> tuple[int, str] | None:
     CPU: ``MemAvailable`` in ``/proc/meminfo``. CUDA: the device's free memory.
     """
     if device.startswith("cuda") or device == "auto":
-        import torch
-
         if torch.cuda.is_available():
             free, _ = torch.cuda.mem_get_info(torch.device(device if device != "auto" else "cuda"))
             return int(free), f"free on {device}"
@@ -145,12 +143,12 @@ def available_memory(device: str = "cpu") -> tuple[int, str] | None:
     return None
 
 
-def _fail(cfg: Any, key: str, reason: str) -> None:
+def _fail(cfg: Any, key: str, reason: str) -> NoReturn:
     head, _, tail = key.partition(".")
     value = getattr(getattr(cfg, head), tail)  # a DictConfig or the dataclasses
     if not isinstance(value, (int, float, str)):
         value = list(value)
-    raise ConfigError(f"{key}={value!r} is invalid: {reason}")
+    fail(key, value, reason)
 
 
 def _largest_driver(cfg: Any, own: Cost | None) -> str:
@@ -243,10 +241,5 @@ def check_task_and_budget(cfg: Any, *, training: bool = True) -> None:
     Raises:
         ConfigError: naming ``env.name`` or the key that drives the estimate.
     """
-    try:
-        n_obs, n_act = task_sizes(cfg.env.name, cfg.env.backend)
-    except ConfigError:
-        raise
-    except ValueError as err:
-        raise ConfigError(str(err)) from None
+    n_obs, n_act = task_sizes(cfg.env.name, cfg.env.backend)
     check_budget(cfg, n_obs, n_act, training=training)

@@ -25,6 +25,7 @@ policy).
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import shutil
@@ -39,11 +40,11 @@ from torchrl_cdpp.app.atomic import (
     crash_point,
     describe_os_error,
     fsync_dir,
-    probe_writable,
     replace_file,
     write_text,
 )
 from torchrl_cdpp.app.checkpoint import CheckpointError, load_tensors
+from torchrl_cdpp.app.rundir import check_run_path
 
 __all__ = [
     "DUMP_VERSION",
@@ -80,8 +81,7 @@ def dump_folder(directory: Path, frames: int) -> Path:
 
 def _is_ours(entry: Path) -> bool:
     """A generation folder, or one a save cut short left (``frames-<N>.tmp-<pid>``)."""
-    name = entry.name
-    return entry.is_dir() and not entry.is_symlink() and name.startswith(_GENERATION)
+    return entry.is_dir() and not entry.is_symlink() and entry.name.startswith(_GENERATION)
 
 
 def check_writable(directory: Path, key: str) -> None:
@@ -104,13 +104,7 @@ def check_writable(directory: Path, key: str) -> None:
                 f"than buffer dumps ({', '.join(others[:3])}), which saving would mix with its "
                 "own; pick an empty or new folder"
             )
-    try:
-        probe_writable(directory)
-    except OSError as err:
-        raise CheckpointError(
-            f"{key}={str(directory)!r} is invalid: a file cannot be created there "
-            f"({type(err).__name__}: {err.strerror or err})"
-        ) from None
+    check_run_path(directory, key)  # a file can be created there
 
 
 def save_buffer(buffer: TensorDictReplayBuffer, directory: Path, frames: int) -> Path:
@@ -223,23 +217,22 @@ def _read_meta(directory: Path) -> dict:
     for key in ints:
         value = meta.get(key)
         if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-            raise CheckpointError(
-                f"buffer dump {str(path)!r}: {key}={value!r} is invalid: must be an int >= 0; "
-                f"{_REFILL}"
-            )
+            raise _refused(path, f"{key}={value!r} is invalid: must be an int >= 0")
     if meta["version"] != DUMP_VERSION:
-        raise CheckpointError(
-            f"buffer dump {str(path)!r}: version={meta['version']} is invalid: this version "
-            f"reads {DUMP_VERSION}; {_REFILL}"
+        raise _refused(
+            path, f"version={meta['version']} is invalid: this version reads {DUMP_VERSION}"
         )
     keys = meta.get("keys")
     if not isinstance(keys, list) or not all(
         isinstance(k, list) and k and all(isinstance(p, str) for p in k) for k in keys
     ):
-        raise CheckpointError(
-            f"buffer dump {str(path)!r}: keys is invalid: must be a list of key paths; {_REFILL}"
-        )
+        raise _refused(path, "keys is invalid: must be a list of key paths")
     return meta
+
+
+def _refused(path: Path, what: str) -> CheckpointError:
+    """The refusal of a dump's file: its path, what is wrong, and how to resume without it."""
+    return CheckpointError(f"buffer dump {str(path)!r}: {what}; {_REFILL}")
 
 
 #: What one stored transition holds: each entry's key path, dtype and shape after the batch
@@ -268,10 +261,7 @@ def load_buffer(buffer: TensorDictReplayBuffer, directory: Path, layout: Layout)
     path = directory / _TENSORS
     storage = buffer.storage
     tensors = load_tensors(path, "buffer dump", mmap=True, remedy=_REFILL)
-
-    def refuse(what: str) -> CheckpointError:
-        return CheckpointError(f"buffer dump {str(path)!r}: {what}; {_REFILL}")
-
+    refuse = functools.partial(_refused, path)
     if meta["max_size"] != storage.max_size:
         raise refuse(
             f"its capacity {meta['max_size']} is not replay_buffer.size={storage.max_size}"

@@ -24,6 +24,8 @@ from omegaconf import DictConfig, OmegaConf
 
 from torchrl_cdpp.app.algorithms import names, schemas
 from torchrl_cdpp.app.devices import COMPILE_BACKENDS
+from torchrl_cdpp.app.envs import BACKENDS
+from torchrl_cdpp.app.networks import ACTIVATIONS
 from torchrl_cdpp.app.settings import MISSING, ConfigError, Rule, setting
 
 __all__ = [
@@ -42,31 +44,21 @@ __all__ = [
     "structured_config",
 ]
 
-ENV_BACKENDS = ("auto", "dm_control", "gym")
 COLLECTOR_KINDS = ("sync", "multi_sync", "multi_async", "ray")
-ACTIVATIONS = ("relu", "tanh", "elu")
 LOGGER_BACKENDS = ("csv", "wandb", "tensorboard", "none")
 WANDB_MODES = ("online", "offline")
 _DEVICE = r"cpu|cuda|cuda:\d+|auto"
 _DEVICE_RULE = "must be 'cpu', 'cuda', 'cuda:N' or 'auto'"
 _MAX_SEED = 2**32 - 1  # NumPy and DM Control reject larger seeds
-MIN_REWARD_SCALE = 1e-6
 
 
 #: What ``algo.name`` allows: a registered algorithm (read when checked, so that one registered
 #: later counts). The schemas declare the field; the registry, which imports them, says its values.
 ALGO_NAME_RULE = Rule(choices=names)
 
-#: The ceilings the schemas share, each with the reason users read in the key's doc.
+#: The ceilings several keys share, each with the reason users read in the key's doc.
 MAX_FRAMES = 10**10  # 1e10 environment steps: months of collection at a thousand frames a second
-MAX_REWARD_SCALE = 1e6
-MAX_HIDDEN = 65_536
-MAX_BATCH = 2**20
-MAX_UTD = 64
-MAX_FRAME_SKIP = 100
 MAX_EPISODES = 1_000
-MAX_GRAD_NORM = 1e6
-MAX_N_STEPS = 100
 _FRAMES_DOC = "at most 1e10 (months of collection at a thousand frames per second)"
 
 
@@ -80,12 +72,14 @@ class EnvConfig:
         "suffix; it needs a continuous, bounded action space and state-vector observations",
     )
     backend: str = setting(
-        "auto", choices=ENV_BACKENDS, doc="the simulator library; auto infers it from env.name"
+        "auto",
+        choices=("auto", *BACKENDS),
+        doc="the simulator library; auto infers it from env.name",
     )
     frame_skip: int = setting(
         1,
         ge=1,
-        le=MAX_FRAME_SKIP,
+        le=100,
         doc="simulator steps per agent action; at most 100, beyond which an agent acts a "
         "handful of times per episode",
     )
@@ -98,8 +92,8 @@ class EnvConfig:
     )
     reward_scale: float = setting(
         1.0,
-        ge=MIN_REWARD_SCALE,
-        le=MAX_REWARD_SCALE,
+        ge=1e-6,
+        le=1e6,
         doc="multiplies the rewards the loss sees (returns are logged in the task's units); "
         "in [1e-6, 1e6]: TorchRL clamps smaller scales, and larger ones push float32 returns "
         "and critic values past the precision the updates need",
@@ -166,7 +160,7 @@ class ReplayBufferConfig:
     n_steps: int = setting(
         1,
         ge=1,
-        le=MAX_N_STEPS,
+        le=100,
         doc="n of the stored n-step transitions (TorchRL's MultiStep on each collected batch; "
         "every algorithm's target then discounts its bootstrap by gamma**n); 1: one-step "
         "transitions, no MultiStep; at most 100, where gamma**n at gamma=0.99 is 0.37 and the "
@@ -182,21 +176,21 @@ class OptimConfig:
     batch_size: int = setting(
         64,
         ge=1,
-        le=MAX_BATCH,
+        le=2**20,
         doc="transitions per gradient update; at most 2**20, and the run is refused when the "
         "update's memory or cost (with the Monte Carlo sets) is beyond the budget",
     )
     utd_ratio: float = setting(
         1.0,
         gt=0,
-        le=MAX_UTD,
+        le=64,
         doc="gradient updates per collected frame; at most 64 (3 times REDQ's 20), beyond "
         "which one batch of updates runs for hours",
     )
     max_grad_norm: float | None = setting(
         None,
         gt=0,
-        le=MAX_GRAD_NORM,
+        le=1e6,
         doc="clip each optimiser's gradient norm to this (null: no clipping); at most 1e6, "
         "above which clipping never acts",
     )
@@ -209,13 +203,13 @@ class NetworkConfig:
     hidden_sizes: list[int] = setting(
         factory=lambda: [256, 256],
         ge=1,
-        le=MAX_HIDDEN,
+        le=65_536,
         doc="widths of the hidden layers, each at most 65536 (a 65536-wide square layer is "
         "17 GB with its Adam state); the run is refused when the networks do not fit in memory "
         "or an update costs too much",
     )
     activation: str = setting(
-        "relu", choices=ACTIVATIONS, doc="the hidden layers' activation function"
+        "relu", choices=tuple(ACTIVATIONS), doc="the hidden layers' activation function"
     )
 
 
@@ -310,33 +304,17 @@ class Config:
     cudagraphs: bool = setting(
         False, doc="with compile, capture the updates as CUDA graphs; needs a CUDA device"
     )
-    env: EnvConfig = field(default_factory=EnvConfig, metadata={"doc": "the task"})
-    # Typed Any so that the group option (an algorithm's schema) sets the node's type; its
-    # schema is the registry's for its name, which the validation reads by algo.name.
-    algo: Any = field(
-        default=MISSING,
-        metadata={
-            "schemas": schemas,
-            "name_rule": ALGO_NAME_RULE,
-            "doc": "the algorithm and its hyperparameters, chosen by the algo= group",
-        },
-    )
-    collector: CollectorConfig = field(
-        default_factory=CollectorConfig, metadata={"doc": "data collection"}
-    )
-    replay_buffer: ReplayBufferConfig = field(
-        default_factory=ReplayBufferConfig, metadata={"doc": "the replay buffer"}
-    )
-    optim: OptimConfig = field(default_factory=OptimConfig, metadata={"doc": "the updates"})
-    network: NetworkConfig = field(
-        default_factory=NetworkConfig, metadata={"doc": "the networks' shape"}
-    )
-    logger: LoggerConfig = field(
-        default_factory=LoggerConfig, metadata={"doc": "metrics and evaluation"}
-    )
-    checkpoint: CheckpointConfig = field(
-        default_factory=CheckpointConfig, metadata={"doc": "checkpoints"}
-    )
+    env: EnvConfig = field(default_factory=EnvConfig)
+    # The algorithm and its hyperparameters, chosen by the algo= group. Typed Any so that the
+    # group option (an algorithm's schema) sets the node's type; its schema is the registry's
+    # for its name, which the validation reads by algo.name.
+    algo: Any = field(default=MISSING, metadata={"schemas": schemas, "name_rule": ALGO_NAME_RULE})
+    collector: CollectorConfig = field(default_factory=CollectorConfig)
+    replay_buffer: ReplayBufferConfig = field(default_factory=ReplayBufferConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    logger: LoggerConfig = field(default_factory=LoggerConfig)
+    checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
 
 
 @dataclass
