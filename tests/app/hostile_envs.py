@@ -21,8 +21,11 @@ class _Point(gym.Env):
     observation_space = spaces.Box(-np.inf, np.inf, (3,), np.float32)
     action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
 
-    def __init__(self, nan_after: int | None = None, reset_raises: bool = False) -> None:
+    def __init__(
+        self, nan_after: int | None = None, reset_raises: bool = False, step_reward: bool = False
+    ) -> None:
         self.nan_after, self.reset_raises, self.steps = nan_after, reset_raises, 0
+        self.step_reward = step_reward  # 1 per step: an episode's return is its length
         self.state = np.zeros(3, np.float32)
 
     def reset(self, *, seed=None, options=None):
@@ -39,7 +42,8 @@ class _Point(gym.Env):
         obs = self.state.copy()
         if self.nan_after is not None and self.steps > self.nan_after:
             obs[0] = np.nan
-        return obs, -float(np.linalg.norm(self.state)), False, False, {}
+        reward = 1.0 if self.step_reward else -float(np.linalg.norm(self.state))
+        return obs, reward, False, False, {}
 
 
 def register_hostile_envs() -> None:
@@ -47,5 +51,5 @@ def register_hostile_envs() -> None:
     if NAN_OBSERVATIONS in gym.registry:
         return
     gym.register(NAN_OBSERVATIONS, entry_point=_Point, kwargs={"nan_after": 150})
-    gym.register(NO_TIME_LIMIT, entry_point=_Point)
+    gym.register(NO_TIME_LIMIT, entry_point=_Point, kwargs={"step_reward": True})
     gym.register(RESET_RAISES, entry_point=_Point, kwargs={"reset_raises": True})

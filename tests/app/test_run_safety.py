@@ -441,14 +441,15 @@ def test_a_multirun_runs_every_job_and_names_the_failed_ones(tmp_path, launcher)
         "-m",
         *SHORT,
         "collector.total_frames=200",
-        "algo.eta=-1,0.05",
+        "algo.eta=-1,-2,0.05",
         f"hydra/launcher={launcher}",
         f"hydra.sweep.dir={tmp_path / 'sweep'}",
     )
     assert proc.returncode == 2, proc.stderr[-3000:]
     summary = [line for line in proc.stderr.splitlines() if line.startswith("error: multirun")]
-    assert len(summary) == 1 and "1 job(s) failed" in summary[0] and "algo.eta=-1" in summary[0]
-    good = next((tmp_path / "sweep").glob("1_*"))
+    assert len(summary) == 1 and "2 job(s) failed" in summary[0], proc.stderr[-3000:]
+    assert "#0 (" in summary[0] and "#1 (" in summary[0] and "#2 (" not in summary[0]
+    good = next((tmp_path / "sweep").glob("2_*"))
     assert json.loads((good / "status.json").read_text())["status"] == "finished"
 
 
@@ -537,14 +538,16 @@ def test_an_evaluation_episode_without_a_time_limit_ends_at_its_cap(hostile, tmp
     run_dir = tmp_path / "run"
     proc = _train(
         run_dir,
-        f"env.name={NO_TIME_LIMIT}",
+        f"env.name={NO_TIME_LIMIT}",  # no episode ends, in training or in evaluation
         *HOSTILE,
-        "env.max_episode_steps=100",  # the training's episodes; the evaluation's is the cap
         "logger.eval_max_steps=50",
         monkeypatch=monkeypatch,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert _status(run_dir)["status"] == "finished"
+    rows = [line.split(",") for line in (run_dir / "metrics.csv").read_text().splitlines()]
+    # A reward of 1 per step: the evaluation's return is its episode's length, the cap.
+    assert [float(value) for _, key, value in rows if key == "eval/return"] == [50.0]
 
 
 def test_non_finite_observations_are_blamed_on_the_environment(hostile, tmp_path, monkeypatch):

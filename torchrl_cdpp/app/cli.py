@@ -15,8 +15,10 @@ the failed jobs (exit 2, or 3 when one diverged).
 
 from __future__ import annotations
 
+import json
 import os
 import sys
+import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import NoReturn
@@ -44,8 +46,25 @@ class JobFailed(Exception):
         return self.args[0]
 
 
-#: The failed jobs of this process's multirun (the basic launcher runs them all here).
-_failed_jobs: list[JobFailed] = []
+#: The file where the jobs of a multirun record their refusals, one JSON line each: the jobs of
+#: a launcher of other processes (joblib) inherit it, and Hydra re-raises only the first.
+FAILED_JOBS = "TORCHRL_CDPP_FAILED_JOBS"
+
+
+def _record(failed: JobFailed) -> None:
+    path = os.environ.get(FAILED_JOBS)
+    if path:
+        line = json.dumps({"message": str(failed), "code": failed.code}) + "\n"
+        fd = os.open(path, os.O_WRONLY | os.O_APPEND)  # one write per line: jobs never interleave
+        try:
+            os.write(fd, line.encode())
+        finally:
+            os.close(fd)
+
+
+def _recorded(path: str) -> list[JobFailed]:
+    with open(path) as f:
+        return [JobFailed(**json.loads(line)) for line in f if line.strip()]
 
 
 def refuse(message: str, code: int, hydra_cfg) -> NoReturn:
@@ -62,7 +81,7 @@ def refuse(message: str, code: int, hydra_cfg) -> NoReturn:
         sys.exit(code)
     job = f"#{hydra_cfg.job.num} ({' '.join(hydra_cfg.overrides.task)})"
     failed = JobFailed(f"{job}: {message}", code)
-    _failed_jobs.append(failed)
+    _record(failed)
     raise failed
 
 
@@ -122,7 +141,9 @@ def run_hydra(main: Callable[[], object], argv: Sequence[str] | None = None) -> 
         return
     # Hydra re-raises instead of printing its own report while this is set.
     os.environ["HYDRA_FULL_ERROR"] = "1"
-    _failed_jobs.clear()
+    fd, failed_jobs = tempfile.mkstemp(prefix="torchrl-cdpp-failed-jobs-")
+    os.close(fd)
+    os.environ[FAILED_JOBS] = failed_jobs
     try:
         main()
     except (HydraException, OmegaConfBaseException) as err:
@@ -138,7 +159,7 @@ def run_hydra(main: Callable[[], object], argv: Sequence[str] | None = None) -> 
         print(f"error: {INTERRUPTED_STARTING}", file=sys.stderr)
         sys.exit(2)
     except JobFailed as err:  # a multirun whose other jobs all ran; Hydra raised the first
-        failed = _failed_jobs or [err]  # a launcher of other processes: the first it reports
+        failed = _recorded(failed_jobs) or [err]
         print(
             f"error: multirun: {len(failed)} job(s) failed, the others ran: "
             + "; ".join(str(job) for job in failed),
@@ -146,4 +167,5 @@ def run_hydra(main: Callable[[], object], argv: Sequence[str] | None = None) -> 
         )
         sys.exit(max(job.code for job in failed))
     finally:
-        del os.environ["HYDRA_FULL_ERROR"]
+        del os.environ["HYDRA_FULL_ERROR"], os.environ[FAILED_JOBS]
+        os.unlink(failed_jobs)
