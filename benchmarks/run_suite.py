@@ -199,16 +199,19 @@ def run_arguments(args, arm: Arm, seed: int) -> list[str]:
     return [*cmd, f"hydra.run.dir={run_dir}"]
 
 
-def _restart_if_never_checkpointed(run_dir: Path) -> None:
+def _restart_if_never_checkpointed(run_dir: Path, cache: Path | None) -> None:
     """A run stopped before its first checkpoint has nothing to resume: it starts again.
 
-    The app refuses a fresh run in a folder that holds a run; the runner owns its folders, so
-    it clears such a run's files (its ``stdout.log`` keeps the record, with a line saying so).
+    The app refuses a fresh run in a folder that holds a run, or with a dump folder that holds
+    dumps; the runner owns its folders, so it clears such a run's files and its dump folder
+    (its ``stdout.log`` keeps the record, with a line saying so).
     """
     from torchrl_cdpp.app.rundir import RUN_FILES
 
     if (run_dir / "checkpoints" / "last.pt").exists():
         return
+    if cache is not None and cache.exists():
+        shutil.rmtree(cache)  # what a save cut short left: no checkpoint names it
     found = [name for name in RUN_FILES if (run_dir / name).is_file()]
     if not found:
         return
@@ -227,7 +230,7 @@ def run_one(args, arm: Arm, seed: int) -> str:
         _tidy_finished(run_dir, cache)
         return f"{algo} seed{seed}: done already"
     run_dir.mkdir(parents=True, exist_ok=True)
-    _restart_if_never_checkpointed(run_dir)
+    _restart_if_never_checkpointed(run_dir, cache)
     cmd = [sys.executable, str(ROOT / "examples" / "cdpp.py"), *run_arguments(args, arm, seed)]
     # PYTHONPATH: the runs use this checkout's package even where another one is installed.
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}

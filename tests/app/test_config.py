@@ -129,7 +129,7 @@ def test_the_saved_config_records_the_resolved_temperatures(tmp_path) -> None:
     from torchrl_cdpp.app.launch import prepare_run
 
     # The config prepare_run returns is the one the run saves as config.yaml (trainer.start).
-    cfg, run_dir, lock = prepare_run(compose_cfg("env=cheetah-run"), tmp_path / "run", [])
+    cfg, run_dir, (lock,) = prepare_run(compose_cfg("env=cheetah-run"), tmp_path / "run", [])
     os.close(lock)
     assert not (run_dir / "config.yaml").exists()  # written once the run is built
     saved = OmegaConf.create(OmegaConf.to_yaml(cfg, resolve=True))

@@ -123,7 +123,7 @@ def test_the_saved_config_records_what_auto_picked_on_this_machine(tmp_path, cap
     hydra_store.register_configs()
     with initialize_config_dir(version_base="1.3", config_dir=str(hydra_store.config_dir())):
         cfg = compose("config", overrides=["env=Pendulum-v1", "algo.mc_dtype=auto"])
-    cfg, run_dir, lock = prepare_run(cfg, tmp_path / "run", [])
+    cfg, run_dir, (lock,) = prepare_run(cfg, tmp_path / "run", [])
     os.close(lock)
     # What the run saves once it is built (trainer.start writes this very text).
     (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
@@ -136,6 +136,6 @@ def test_the_saved_config_records_what_auto_picked_on_this_machine(tmp_path, cap
     overrides = ["env=Pendulum-v1", "algo.mc_dtype=auto", f"resume={run_dir}"]
     with initialize_config_dir(version_base="1.3", config_dir=str(hydra_store.config_dir())):
         again = compose("config", overrides=overrides)
-    resumed, _, lock = prepare_run(again, tmp_path / "elsewhere", overrides)
+    resumed, _, (lock,) = prepare_run(again, tmp_path / "elsewhere", overrides)
     os.close(lock)
     assert resumed.algo.mc_dtype == picked

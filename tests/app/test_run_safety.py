@@ -245,6 +245,44 @@ def test_a_kill_during_a_resumes_own_writes_leaves_it_resumable(finished, tmp_pa
     assert _status(run_dir)["updates"] == _status(run_dir)["expected_updates"]
 
 
+def test_a_buffer_dir_holding_another_runs_dumps_is_refused_for_a_fresh_run(
+    finished, tmp_path, monkeypatch
+):
+    first = _copy(finished, tmp_path)
+    shared = first / "checkpoints" / "buffer"  # the finished run's dumps
+    before = _snapshot(first)
+    proc = _train(
+        tmp_path / "other",
+        *SHORT,
+        "collector.total_frames=400",
+        "checkpoint.save_buffer=true",
+        f"checkpoint.buffer_dir={shared}",
+        monkeypatch=monkeypatch,
+    )
+    assert_one_error_line(proc, "it holds another run's buffer dumps (frames-400)")
+    assert _snapshot(first) == before
+    assert not (tmp_path / "other" / "config.yaml").exists()
+
+
+def test_a_buffer_dir_in_use_by_another_run_is_refused_naming_it(
+    tmp_path, lock_holder, monkeypatch
+):
+    shared = tmp_path / "buffers"
+    shared.mkdir()
+    holder = lock_holder(shared)  # a run in progress that dumps there
+    proc = _train(
+        tmp_path / "run",
+        *SHORT,
+        "collector.total_frames=400",
+        "checkpoint.save_buffer=true",
+        f"checkpoint.buffer_dir={shared}",
+        monkeypatch=monkeypatch,
+    )
+    assert_one_error_line(proc, f"is in use by process {holder.pid}")
+    assert "checkpoint.buffer_dir=" in proc.stderr
+    assert not (tmp_path / "run" / "config.yaml").exists()
+
+
 def test_leftovers_of_a_killed_process_are_removed_on_the_next_start(
     finished, tmp_path, monkeypatch
 ):

@@ -44,6 +44,7 @@ from torchrl_cdpp.app.atomic import (
     write_text,
 )
 from torchrl_cdpp.app.checkpoint import CheckpointError, load_tensors
+from torchrl_cdpp.app.lock import LOCK_NAME
 from torchrl_cdpp.app.rundir import check_run_path
 
 __all__ = [
@@ -84,12 +85,15 @@ def _is_ours(entry: Path) -> bool:
     return entry.is_dir() and not entry.is_symlink() and entry.name.startswith(_GENERATION)
 
 
-def check_writable(directory: Path, key: str) -> None:
+def check_writable(directory: Path, key: str, fresh: bool = False) -> None:
     """Refuses a dump folder that holds something other than dumps, or where none can be made.
+
+    ``fresh``: for a fresh run, whose folder must hold no dump either (they are another run's:
+    its checkpoints would take them for their own).
 
     Raises:
         CheckpointError: ``directory`` is an existing file, or a folder holding other entries
-            than dump generations; no file can be created there.
+            than dump generations (or, ``fresh``, holding any); no file can be created there.
     """
     if directory.exists() and not directory.is_dir():
         raise CheckpointError(
@@ -97,12 +101,19 @@ def check_writable(directory: Path, key: str) -> None:
             "a folder of its own (a new path, or a previous dump's)"
         )
     if directory.is_dir():
-        others = sorted(p.name for p in directory.iterdir() if not _is_ours(p))
+        entries = [p for p in directory.iterdir() if p.name != LOCK_NAME]
+        others = sorted(p.name for p in entries if not _is_ours(p))
         if others:
             raise CheckpointError(
                 f"{key}={str(directory)!r} is invalid: it is a folder that holds entries other "
                 f"than buffer dumps ({', '.join(others[:3])}), which saving would mix with its "
                 "own; pick an empty or new folder"
+            )
+        dumps = sorted(p.name for p in entries)
+        if fresh and dumps:
+            raise CheckpointError(
+                f"{key}={str(directory)!r} is invalid: it holds another run's buffer dumps "
+                f"({', '.join(dumps[:3])}); give each run a folder of its own"
             )
     check_run_path(directory, key)  # a file can be created there
 

@@ -40,7 +40,7 @@ __all__ = ["main", "prepare_run"]
 
 def prepare_run(
     cfg: DictConfig, output_dir: str | Path, overrides: list[str], algo_choice: str | None = None
-) -> tuple[DictConfig, Path, int]:
+) -> tuple[DictConfig, Path, list[int]]:
     """The boundary: every check of the command line, the config and the run directory, once.
 
     Picks the run directory and locks it (:func:`~torchrl_cdpp.app.lock.lock_run_dir`) before
@@ -55,7 +55,8 @@ def prepare_run(
     written: the run's files are written once it is built (``trainer.start``).
 
     Returns:
-        the config, the run directory and the lock's file descriptor (held until it is closed).
+        the config, the run directory and the locks' file descriptors (held until closed): the
+        run directory's, and a buffer dump folder's outside it.
 
     Raises:
         ConfigError: a value is invalid or an override is incompatible with the resumed run.
@@ -76,17 +77,22 @@ def prepare_run(
         check_run_path(run_dir, "hydra.run.dir")
         run_dir.mkdir(parents=True, exist_ok=True)
         lock = lock_run_dir(run_dir, "hydra.run.dir")
+    locks = [lock]
     try:
-        return _checked(cfg, run_dir, overrides, algo_choice), run_dir, lock
+        return _checked(cfg, run_dir, overrides, algo_choice, locks), run_dir, locks
     except BaseException:
-        os.close(lock)  # a refused run leaves its directory to the next process at once
+        for fd in locks:  # a refused run leaves its folders to the next process at once
+            os.close(fd)
         raise
 
 
 def _checked(
-    cfg: DictConfig, run_dir: Path, overrides: list[str], algo_choice: str | None
+    cfg: DictConfig, run_dir: Path, overrides: list[str], algo_choice: str | None, locks: list
 ) -> DictConfig:
-    """``prepare_run``'s checks once the directory is locked; the config the run uses."""
+    """``prepare_run``'s checks once the directory is locked; the config the run uses.
+
+    A buffer dump's folder outside the run directory gets a lock of its own (``locks``).
+    """
     check_override_values(cfg, overrides)
     if cfg.resume:
         cfg = _resumed_config(cfg, run_dir, overrides)
@@ -103,9 +109,14 @@ def _checked(
     check_task_and_budget(cfg)  # builds nothing of the run: before its directory is written
     # config.yaml records the values the run uses (a resume on another machine keeps them).
     resolve_defaults(cfg)  # the algorithm's defaults that depend on the task or the machine
-    if cfg.checkpoint.save_buffer:
-        check_writable(buffer_dir(cfg, run_dir), "checkpoint.buffer_dir")
     check_logger_dir(cfg, run_dir)
+    if cfg.checkpoint.save_buffer:
+        key, directory = "checkpoint.buffer_dir", buffer_dir(cfg, run_dir)
+        check_writable(directory, key)
+        if not directory.resolve().is_relative_to(run_dir.resolve()):  # no other run's lock
+            directory.mkdir(parents=True, exist_ok=True)
+            locks.append(lock_run_dir(directory, key))
+        check_writable(directory, key, fresh=not cfg.resume)
     return cfg
 
 
@@ -145,7 +156,7 @@ def main(cfg: DictConfig) -> dict:
     overrides = list(hydra_cfg.overrides.task)
     algo_choice = hydra_cfg.runtime.choices.get("algo")
     try:
-        cfg, run_dir, lock = prepare_run(cfg, hydra_cfg.runtime.output_dir, overrides, algo_choice)
+        cfg, run_dir, locks = prepare_run(cfg, hydra_cfg.runtime.output_dir, overrides, algo_choice)
     except (ValueError, CheckpointError) as err:  # ConfigError included; nothing was built
         refuse(one_line(err), 2, hydra_cfg)
     except KeyboardInterrupt:  # prepare_run writes nothing
@@ -162,7 +173,8 @@ def main(cfg: DictConfig) -> dict:
     except NonFiniteError as err:
         refuse(str(err), 3, hydra_cfg)
     finally:
-        os.close(lock)
+        for fd in locks:
+            os.close(fd)
     print(
         f"{summary['status']}: {summary['frames']} frames in {summary['wall_time_s']:.0f} s, "
         f"last eval/return {summary['last_eval_return']:.1f}; outputs in {run_dir}",
