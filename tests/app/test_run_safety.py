@@ -447,6 +447,22 @@ def test_the_keys_a_resume_may_change_change(finished, tmp_path, monkeypatch):
     assert (saved.logger.backend, saved.logger.eval_iter) == ("tensorboard", 100)
 
 
+def test_another_algorithm_on_a_resume_is_refused_naming_both(finished, tmp_path, monkeypatch):
+    run_dir = _copy(finished, tmp_path)
+    before = _snapshot(run_dir)
+    proc = _train(
+        tmp_path / "u",
+        f"resume={run_dir}",
+        "collector.total_frames=600",
+        "algo=td3",
+        monkeypatch=monkeypatch,
+    )
+    assert_one_error_line(
+        proc, "algo='td3' is invalid when resuming: the run has algo='cdpp'; only"
+    )
+    assert _snapshot(run_dir) == before
+
+
 # -- 4. a failed resume changes nothing -------------------------------------------------------
 
 

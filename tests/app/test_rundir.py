@@ -471,7 +471,8 @@ def _run(script: Path, *args: str, cwd: Path, timeout: int = 240, **kw):
     return subprocess.run(
         [sys.executable, str(script), *args],
         cwd=cwd,
-        env=_env(),
+        # Under a file-size limit a bytecode cache would be cut short, and break later imports.
+        env={**_env(), "PYTHONDONTWRITEBYTECODE": "1"},
         capture_output=True,
         text=True,
         timeout=timeout,
@@ -743,6 +744,29 @@ def test_a_checkpoint_that_cannot_be_written_is_one_line_and_keeps_the_last_one(
     assert checkpoint.read_bytes() == before
     assert [p.name for p in checkpoint.parent.iterdir()] == ["last.pt"]  # no temporary left
     assert "400,eval/return" in (run_dir / "metrics.csv").read_text()  # the rows of the resume
+
+
+@pytest.mark.slow
+def test_metrics_that_cannot_be_appended_mid_run_are_one_line_and_recorded(tmp_path):
+    # The file-size limit stops metrics.csv part-way through the run, before any checkpoint
+    # (only the last one is due): one line, whole rows, and status.json says why it stopped.
+    run_dir, limit = tmp_path / "run", 8000  # Hydra's records fit
+    proc = _run(
+        TRAIN,
+        *SHORT,
+        "collector.total_frames=3000",
+        "checkpoint.interval=100000",
+        f"hydra.run.dir={run_dir}",
+        cwd=tmp_path,
+        preexec_fn=_file_size_limit(limit),
+    )
+    assert_one_error_line(proc, "metrics.csv' could not be appended to")
+    text = (run_dir / "metrics.csv").read_text()
+    assert len(text) <= limit and text.endswith("\n")
+    assert all(len(line.split(",")) == 3 for line in text.splitlines())
+    status = json.loads((run_dir / "status.json").read_text())
+    assert status["status"] == "stopped" and "could not be appended to" in status["reason"]
+    assert 0 < status["frames"] < 3000
 
 
 @pytest.mark.slow

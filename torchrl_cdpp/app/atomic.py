@@ -53,8 +53,10 @@ def crash_point(name: str) -> None:
 
 
 #: The errors of a write that say where it is going, not what wrote: a full disk, a quota, a
-#: read-only mount, a folder this process may not write. Reported on one line, never a bug's.
-WRITE_FAILURES = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM})
+#: file-size limit, a read-only mount, a folder this process may not write. Reported on one line, never a bug's.
+WRITE_FAILURES = frozenset(
+    {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EACCES, errno.EPERM}
+)
 
 
 def describe_os_error(err: BaseException) -> str:
@@ -69,6 +71,8 @@ def describe_os_error(err: BaseException) -> str:
     what = f"{type(err).__name__}: {first}"
     if code in (errno.ENOSPC, errno.EDQUOT):
         return f"the disk is full ({what})"
+    if code == errno.EFBIG:
+        return f"a file-size limit was reached ({what})"
     if code == errno.EROFS:
         return f"the file system is read-only ({what})"
     if code in (errno.EACCES, errno.EPERM):

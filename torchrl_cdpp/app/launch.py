@@ -9,6 +9,7 @@ import os
 from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
 
 from torchrl_cdpp.app.algorithms import resolve_defaults
 from torchrl_cdpp.app.budget import check_task_and_budget
@@ -127,7 +128,11 @@ def _resumed_config(cfg: DictConfig, run_dir: Path, overrides: list[str]) -> Dic
     resumed = OmegaConf.merge(saved, {})
     OmegaConf.set_struct(resumed, False)
     for key in keys:
-        OmegaConf.update(resumed, key, OmegaConf.select(cfg, key), force_add=True)
+        try:
+            OmegaConf.update(resumed, key, OmegaConf.select(cfg, key), force_add=True)
+        except OmegaConfBaseException:  # another schema's group (algo=td3 on a CDPP run)
+            check_resume_overrides(saved, cfg, [key])  # refuses it by name
+            raise
     # A value left to the algorithm (auto, null) resolves as the run's first part's did.
     resolve_defaults(resumed)
     check_resume_overrides(saved, resumed, keys)

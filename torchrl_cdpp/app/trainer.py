@@ -61,7 +61,13 @@ from torchrl_cdpp.app.faults import (
     NonFiniteError,
     first_non_finite,
 )
-from torchrl_cdpp.app.metrics import MetricsWriter, Progress, make_torchrl_logger, say
+from torchrl_cdpp.app.metrics import (
+    MetricsError,
+    MetricsWriter,
+    Progress,
+    make_torchrl_logger,
+    say,
+)
 from torchrl_cdpp.app.plots import plot_learning_curve
 from torchrl_cdpp.app.rundir import commit_start, write_status
 from torchrl_cdpp.app.schedule import updates_for_batch, updates_in_run
@@ -170,6 +176,10 @@ class Trainer:
                 self.save()
                 self.write_status(run.status, reason=self.stop.requested)
                 say(self.update_check.finish())  # a run shorter than the check's window
+        except (CheckpointError, MetricsError) as err:  # a write failed: a full disk, say
+            with contextlib.suppress(CheckpointError):  # status.json says why, if it fits
+                self.write_status("stopped", reason=str(err))
+            raise
         finally:
             self.close()
         return self.finish()
@@ -325,17 +335,12 @@ class Trainer:
             "wandb_id": self.metrics.run_id,
         }
         with_buffer = last and bool(cfg.checkpoint.save_buffer)
-        try:
-            resume.save(
-                self.run_dir / resume.CHECKPOINT if last else path,
-                state,
-                self.buffer if with_buffer else None,
-                buffer_dir(cfg, self.run_dir),
-            )
-        except CheckpointError as err:  # a full disk: status.json says so, if it still fits
-            with contextlib.suppress(CheckpointError):
-                self.write_status("stopped", reason=str(err))
-            raise
+        resume.save(
+            self.run_dir / resume.CHECKPOINT if last else path,
+            state,
+            self.buffer if with_buffer else None,
+            buffer_dir(cfg, self.run_dir),
+        )
 
     # -- what the steps call -----------------------------------------------------------------
 
