@@ -53,7 +53,8 @@ def crash_point(name: str) -> None:
 
 
 #: The errors of a write that say where it is going, not what wrote: a full disk, a quota, a
-#: file-size limit, a read-only mount, a folder this process may not write. Reported on one line, never a bug's.
+#: file-size limit, a read-only mount, a folder this process may not write. Reported on one
+#: line, never a bug's.
 WRITE_FAILURES = frozenset(
     {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EACCES, errno.EPERM}
 )
