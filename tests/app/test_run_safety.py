@@ -463,6 +463,19 @@ def test_another_algorithm_on_a_resume_is_refused_naming_both(finished, tmp_path
     assert _snapshot(run_dir) == before
 
 
+def test_a_text_file_as_config_yaml_is_called_not_a_runs_config(finished, tmp_path, monkeypatch):
+    run_dir = _copy(finished, tmp_path)
+    (run_dir / "config.yaml").write_text("notes of the experiment, not a config\n")
+    before = _snapshot(run_dir)
+    for script, args in (
+        (TRAIN, [f"resume={run_dir}", "collector.total_frames=600", f"hydra.run.dir={tmp_path}/u"]),
+        (EVALUATE, [f"checkpoint={run_dir}/checkpoints/last.pt", f"hydra.run.dir={tmp_path}/e"]),
+    ):
+        proc = run_command_line(script, *args, monkeypatch=monkeypatch)
+        assert_one_error_line(proc, "config.yaml' is invalid: it is not a run's config")
+    assert _snapshot(run_dir) == before
+
+
 # -- 4. a failed resume changes nothing -------------------------------------------------------
 
 

@@ -484,6 +484,10 @@ def load_run_config(path: Path, key: str) -> Any:
             f"{key}: {str(path)!r} is invalid: it holds a {type(loaded).__name__}, not the "
             "mapping of a run's config"
         )
+    if not OmegaConf.is_dict(loaded.get("algo")):  # text, or a mapping of something else
+        raise ConfigError(
+            f"{key}: {str(path)!r} is invalid: it is not a run's config (it has no algo section)"
+        )
     try:
         saved = structured_config(loaded)
     except ConfigError as err:
