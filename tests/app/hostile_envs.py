@@ -13,6 +13,7 @@ from gymnasium import spaces
 NAN_OBSERVATIONS = "HostileNaNObservations-v0"
 NO_TIME_LIMIT = "HostileNoTimeLimit-v0"
 RESET_RAISES = "HostileResetRaises-v0"
+MATRIX_ACTIONS = "HostileMatrixActions-v0"
 
 
 class _Point(gym.Env):
@@ -46,6 +47,12 @@ class _Point(gym.Env):
         return obs, reward, False, False, {}
 
 
+class _MatrixActions(_Point):
+    """The point with its actions as a 2 x 2 matrix, which no policy here can output."""
+
+    action_space = spaces.Box(-1.0, 1.0, (2, 2), np.float32)
+
+
 def register_hostile_envs() -> None:
     """Registers the tasks (once per process); none has a time limit of its own."""
     if NAN_OBSERVATIONS in gym.registry:
@@ -53,3 +60,4 @@ def register_hostile_envs() -> None:
     gym.register(NAN_OBSERVATIONS, entry_point=_Point, kwargs={"nan_after": 150})
     gym.register(NO_TIME_LIMIT, entry_point=_Point, kwargs={"step_reward": True})
     gym.register(RESET_RAISES, entry_point=_Point, kwargs={"reset_raises": True})
+    gym.register(MATRIX_ACTIONS, entry_point=_MatrixActions)

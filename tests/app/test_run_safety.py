@@ -640,6 +640,15 @@ def test_an_environment_whose_reset_raises_is_one_line_naming_its_error(
     assert not (run_dir / "config.yaml").exists()
 
 
+def test_a_task_with_matrix_actions_is_one_line_and_writes_nothing(hostile, tmp_path, monkeypatch):
+    from .hostile_envs import MATRIX_ACTIONS
+
+    run_dir = tmp_path / "run"
+    proc = _train(run_dir, f"env.name={MATRIX_ACTIONS}", *HOSTILE, monkeypatch=monkeypatch)
+    assert_one_error_line(proc, "a vector Box of at least one action")
+    assert not any((run_dir / name).exists() for name in ("config.yaml", "metrics.csv"))
+
+
 def test_a_matrix_or_empty_action_space_is_refused_as_not_a_vector():
     from gymnasium import spaces
 
@@ -656,11 +665,13 @@ def test_a_matrix_or_empty_action_space_is_refused_as_not_a_vector():
 def test_a_text_file_as_last_pt_is_called_unreadable_not_code(finished, tmp_path, monkeypatch):
     run_dir = _copy(finished, tmp_path)
     (run_dir / "checkpoints" / "last.pt").write_text("class: notes\nconfig: mine\n")
+    before = _snapshot(run_dir)
     proc = _train(
         tmp_path / "u", f"resume={run_dir}", "collector.total_frames=600", monkeypatch=monkeypatch
     )
     assert_one_error_line(proc, "is unreadable: it is not a file that torch.save wrote")
     assert "execute code" not in proc.stderr
+    assert _snapshot(run_dir) == before
 
 
 @pytest.mark.slow
