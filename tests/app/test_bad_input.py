@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -26,6 +25,7 @@ from torchrl_cdpp.app.schedule import updates_in_run
 from torchrl_cdpp.app.settings import ConfigError
 from torchrl_cdpp.app.validation import check_algo_choice, check_override_values, validate_config
 
+from . import forked
 from .command_line import EVALUATE, TRAIN, assert_one_error_line, run_command_line
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -195,8 +195,6 @@ def test_the_counted_updates_are_the_runs(tmp_path, overrides):
     run_dir = tmp_path / "run"
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "WANDB_MODE": "offline"}
     args = [
-        sys.executable,
-        str(ROOT / "examples" / "cdpp.py"),
         "env=Pendulum-v1",
         "algo=ddpg",
         "network.hidden_sizes=[16]",
@@ -207,7 +205,7 @@ def test_the_counted_updates_are_the_runs(tmp_path, overrides):
         f"hydra.run.dir={run_dir}",
         *overrides,
     ]
-    proc = subprocess.run(args, capture_output=True, text=True, env=env, timeout=240, cwd=tmp_path)
+    proc = forked.run(ROOT / "examples" / "cdpp.py", *args, env=env, cwd=tmp_path, timeout=240)
     assert proc.returncode == 0, proc.stderr[-3000:]
     made = load_checkpoint(run_dir / "checkpoints" / "last.pt")["agent"]["num_updates"]
     cfg = OmegaConf.load(run_dir / "config.yaml")
@@ -338,14 +336,7 @@ EVALUATE_SUBPROCESS = ("an int for a bool",)
 def _subprocess(script: Path, args: list[str], cwd: Path) -> subprocess.CompletedProcess:
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
     env.pop("HYDRA_FULL_ERROR", None)
-    return subprocess.run(
-        [sys.executable, str(script), *args],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=60,
-        cwd=cwd,
-    )
+    return forked.run(script, *args, env=env, cwd=cwd, timeout=60)
 
 
 @pytest.mark.parametrize("case", list(BAD_TRAIN_COMMANDS))
