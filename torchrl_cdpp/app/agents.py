@@ -309,6 +309,7 @@ def make_agent(cfg, n_obs: int, action_spec: Bounded, device: torch.device) -> A
     actor = algorithm.make_actor(n_obs, action_spec, net).to(device)
     critic = algorithm.make_critic(n_obs, action_spec.shape[-1], net).to(device)
     loss = algorithm.make_loss(algo, actor, critic, action_spec)
+    loss.make_value_estimator(gamma=algo.gamma)  # every algorithm's, discounting by gamma
     # The updater first: a loss warns when its target parameters are read without one.
     updater = SoftUpdate(loss, tau=algo.tau)
     policy = algorithm.make_policy(algo, loss, actor, action_spec)

@@ -190,7 +190,11 @@ class Algorithm:
         return make_critic(n_obs, n_act, network.hidden_sizes, network.activation, device)
 
     def make_loss(self, algo: Any, actor, critic, action_spec: Bounded) -> LossModule:
-        """The loss, with its value estimator made (``algo``: the config's ``algo`` node)."""
+        """The loss (``algo``: the config's ``algo`` node).
+
+        :func:`~torchrl_cdpp.app.agents.make_agent` then makes its value estimator with
+        ``algo.gamma``, the same for every algorithm.
+        """
         raise NotImplementedError(f"{type(self).__name__}.make_loss")
 
     def make_policy(

@@ -333,7 +333,7 @@ class CDPP(Algorithm):
         # this is.
         device = next(critic.parameters()).device
         mc_dtype = resolve_mc_dtype(algo.mc_dtype, device, log=True)
-        loss = CDPPLoss(
+        return CDPPLoss(
             actor,
             critic,
             action_spec=action_spec,
@@ -346,8 +346,6 @@ class CDPP(Algorithm):
             operator=algo.operator,
             mc_dtype=mc_dtype,
         )
-        loss.make_value_estimator(gamma=algo.gamma)
-        return loss
 
     def make_policy(self, algo, loss, actor, action_spec) -> TensorDictModuleBase:
         # Algorithm 2: Boltzmann sampling around the target actor, scored by the target critic.

@@ -54,9 +54,7 @@ class DDPG(Algorithm):
 
     def make_loss(self, algo, actor, critic, action_spec) -> LossModule:
         # The paper's DDPG baseline keeps target copies of both networks.
-        loss = DDPGLoss(actor, critic, delay_actor=True, delay_value=True)
-        loss.make_value_estimator(gamma=algo.gamma)
-        return loss
+        return DDPGLoss(actor, critic, delay_actor=True, delay_value=True)
 
     def make_policy(self, algo, loss, actor, action_spec) -> TensorDictModuleBase:
         return gaussian_exploration(algo, actor, action_spec)

@@ -69,7 +69,6 @@ class SAC(Algorithm):
             alpha_init=algo.alpha_init,
             target_entropy="auto",
         )
-        loss.make_value_estimator(gamma=algo.gamma)
         # SACLoss makes its target-entropy buffer on first access, which is inside the first
         # actor step: under torch.compile that changed the loss mid-run and Dynamo traced the
         # actor's terms a second time. Made here, before anything is compiled.

@@ -62,7 +62,7 @@ class TD3(Algorithm):
     num_critics = 2
 
     def make_loss(self, algo, actor, critic, action_spec) -> LossModule:
-        loss = TD3Loss(
+        return TD3Loss(
             actor,
             critic,
             action_spec=action_spec,
@@ -70,8 +70,6 @@ class TD3(Algorithm):
             policy_noise=algo.policy_noise,
             noise_clip=algo.noise_clip,
         )
-        loss.make_value_estimator(gamma=algo.gamma)
-        return loss
 
     def make_policy(self, algo, loss, actor, action_spec) -> TensorDictModuleBase:
         return gaussian_exploration(algo, actor, action_spec)
