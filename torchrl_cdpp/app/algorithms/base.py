@@ -252,8 +252,15 @@ class Algorithm:
     # -- diagnostics ----------------------------------------------------------------------
 
     def predict_value(self, loss: LossModule, td: TensorDictBase) -> torch.Tensor:
-        """The online critic's value of ``td``'s state-actions (no gradient is needed)."""
-        return loss.value_network(td)["state_action_value"].squeeze(-1)
+        """The online critic's value of ``td``'s state-actions (no gradient is needed).
+
+        With several critics (:attr:`num_critics` > 1: TorchRL's losses stack them as
+        ``qvalue_network_params``), the first Q-network's value.
+        """
+        if self.num_critics == 1:
+            return loss.value_network(td)["state_action_value"].squeeze(-1)
+        with loss.qvalue_network_params[0].to_module(loss.qvalue_network):
+            return loss.qvalue_network(td)["state_action_value"].squeeze(-1)
 
     # -- the loop's hooks: what shared code asks of the algorithm ---------------------------
 

@@ -7,7 +7,6 @@ from dataclasses import dataclass
 from torchrl.objectives import LossModule, SACLoss
 
 from torchrl_cdpp.app.algorithms.base import AlgoConfig, Algorithm, ParamGroup
-from torchrl_cdpp.app.algorithms.td3 import predict_first_q
 from torchrl_cdpp.app.networks import make_stochastic_actor
 from torchrl_cdpp.app.settings import setting
 
@@ -102,10 +101,6 @@ class SAC(Algorithm):
             "alpha": loss._alpha,
             "entropy": -log_prob.mean(),
         }
-
-    def predict_value(self, loss, td):
-        """The first Q-network's value."""
-        return predict_first_q(loss, td)
 
     def update_metrics(self, means, policy):
         """The entropy temperature."""

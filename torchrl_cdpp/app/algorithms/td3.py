@@ -4,8 +4,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import torch
-from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.objectives import LossModule, TD3Loss
 
@@ -46,12 +44,6 @@ class TD3Config(DDPGConfig):
     )
 
 
-def predict_first_q(loss: LossModule, td: TensorDictBase) -> torch.Tensor:
-    """The first of the loss's stacked Q-networks on ``td`` (TD3 and SAC)."""
-    with loss.qvalue_network_params[0].to_module(loss.qvalue_network):
-        return loss.qvalue_network(td)["state_action_value"].squeeze(-1)
-
-
 class TD3(Algorithm):
     """TD3: two Q-networks, target policy smoothing, a delayed actor; Gaussian exploration."""
 
@@ -87,7 +79,3 @@ class TD3(Algorithm):
         """TD3Loss.actor_loss: ``-Q_1(s, mu(s))`` with the Q-networks detached."""
         loss_actor, metadata = loss.actor_loss(batch)
         return {"loss_actor": loss_actor, **metadata}
-
-    def predict_value(self, loss, td):
-        """The first Q-network's value."""
-        return predict_first_q(loss, td)
