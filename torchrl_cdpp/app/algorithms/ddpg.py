@@ -11,7 +11,7 @@ from torchrl.objectives import DDPGLoss, LossModule
 from torchrl_cdpp.app.algorithms.base import AlgoConfig, Algorithm
 from torchrl_cdpp.app.settings import setting
 
-__all__ = ["DDPG", "DDPGConfig", "MAX_NOISE_STD", "gaussian_exploration"]
+__all__ = ["DDPG", "DDPGConfig", "MAX_NOISE_STD"]
 
 #: The ceiling of the noise stds (in action units): samples are clipped to the action bounds, so
 #: a larger std only yields bound values (Pendulum's widest bound is 2).
@@ -35,17 +35,6 @@ class DDPGConfig(AlgoConfig):
     )
 
 
-def gaussian_exploration(algo, actor, action_spec) -> TensorDictModuleBase:
-    """The actor followed by constant Gaussian noise of std ``algo.exploration_noise_std``."""
-    noise = AdditiveGaussianModule(
-        spec=action_spec,
-        sigma_init=float(algo.exploration_noise_std),
-        sigma_end=float(algo.exploration_noise_std),
-        annealing_num_steps=1,
-    )
-    return TensorDictSequential(actor, noise)
-
-
 class DDPG(Algorithm):
     """DDPG with target copies of both networks and Gaussian exploration noise."""
 
@@ -57,4 +46,11 @@ class DDPG(Algorithm):
         return DDPGLoss(actor, critic, delay_actor=True, delay_value=True)
 
     def make_policy(self, algo, loss, actor, action_spec) -> TensorDictModuleBase:
-        return gaussian_exploration(algo, actor, action_spec)
+        """The actor followed by constant Gaussian noise of std ``algo.exploration_noise_std``."""
+        noise = AdditiveGaussianModule(
+            spec=action_spec,
+            sigma_init=float(algo.exploration_noise_std),
+            sigma_end=float(algo.exploration_noise_std),
+            annealing_num_steps=1,
+        )
+        return TensorDictSequential(actor, noise)

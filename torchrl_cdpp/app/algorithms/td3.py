@@ -4,11 +4,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from tensordict.nn import TensorDictModuleBase
 from torchrl.objectives import LossModule, TD3Loss
 
-from torchrl_cdpp.app.algorithms.base import Algorithm
-from torchrl_cdpp.app.algorithms.ddpg import MAX_NOISE_STD, DDPGConfig, gaussian_exploration
+from torchrl_cdpp.app.algorithms.ddpg import DDPG, MAX_NOISE_STD, DDPGConfig
 from torchrl_cdpp.app.settings import setting
 
 __all__ = ["TD3", "TD3Config"]
@@ -44,8 +42,8 @@ class TD3Config(DDPGConfig):
     )
 
 
-class TD3(Algorithm):
-    """TD3: two Q-networks, target policy smoothing, a delayed actor; Gaussian exploration."""
+class TD3(DDPG):
+    """TD3: two Q-networks, target policy smoothing, a delayed actor; DDPG's exploration noise."""
 
     name = "td3"
     config = TD3Config
@@ -62,9 +60,6 @@ class TD3(Algorithm):
             policy_noise=algo.policy_noise,
             noise_clip=algo.noise_clip,
         )
-
-    def make_policy(self, algo, loss, actor, action_spec) -> TensorDictModuleBase:
-        return gaussian_exploration(algo, actor, action_spec)
 
     def policy_delay(self, algo) -> int:
         return int(algo.policy_delay)
