@@ -7,7 +7,6 @@ from dataclasses import dataclass
 from torchrl.objectives import LossModule, SACLoss
 
 from torchrl_cdpp.app.algorithms.base import AlgoConfig, Algorithm, ParamGroup
-from torchrl_cdpp.app.algorithms.td3 import predict_first_q
 from torchrl_cdpp.app.networks import make_stochastic_actor
 from torchrl_cdpp.app.settings import setting
 
@@ -69,7 +68,6 @@ class SAC(Algorithm):
             alpha_init=algo.alpha_init,
             target_entropy="auto",
         )
-        loss.make_value_estimator(gamma=algo.gamma)
         # SACLoss makes its target-entropy buffer on first access, which is inside the first
         # actor step: under torch.compile that changed the loss mid-run and Dynamo traced the
         # actor's terms a second time. Made here, before anything is compiled.
@@ -103,10 +101,6 @@ class SAC(Algorithm):
             "alpha": loss._alpha,
             "entropy": -log_prob.mean(),
         }
-
-    def predict_value(self, loss, td):
-        """The first Q-network's value."""
-        return predict_first_q(loss, td)
 
     def update_metrics(self, means, policy):
         """The entropy temperature."""

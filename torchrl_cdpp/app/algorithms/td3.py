@@ -4,13 +4,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import torch
-from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 from torchrl.objectives import LossModule, TD3Loss
 
-from torchrl_cdpp.app.algorithms.base import Algorithm
-from torchrl_cdpp.app.algorithms.ddpg import MAX_NOISE_STD, DDPGConfig, gaussian_exploration
+from torchrl_cdpp.app.algorithms.ddpg import DDPG, MAX_NOISE_STD, DDPGConfig
 from torchrl_cdpp.app.settings import setting
 
 __all__ = ["TD3", "TD3Config"]
@@ -46,14 +42,8 @@ class TD3Config(DDPGConfig):
     )
 
 
-def predict_first_q(loss: LossModule, td: TensorDictBase) -> torch.Tensor:
-    """The first of the loss's stacked Q-networks on ``td`` (TD3 and SAC)."""
-    with loss.qvalue_network_params[0].to_module(loss.qvalue_network):
-        return loss.qvalue_network(td)["state_action_value"].squeeze(-1)
-
-
-class TD3(Algorithm):
-    """TD3: two Q-networks, target policy smoothing, a delayed actor; Gaussian exploration."""
+class TD3(DDPG):
+    """TD3: two Q-networks, target policy smoothing, a delayed actor; DDPG's exploration noise."""
 
     name = "td3"
     config = TD3Config
@@ -62,7 +52,7 @@ class TD3(Algorithm):
     num_critics = 2
 
     def make_loss(self, algo, actor, critic, action_spec) -> LossModule:
-        loss = TD3Loss(
+        return TD3Loss(
             actor,
             critic,
             action_spec=action_spec,
@@ -70,11 +60,6 @@ class TD3(Algorithm):
             policy_noise=algo.policy_noise,
             noise_clip=algo.noise_clip,
         )
-        loss.make_value_estimator(gamma=algo.gamma)
-        return loss
-
-    def make_policy(self, algo, loss, actor, action_spec) -> TensorDictModuleBase:
-        return gaussian_exploration(algo, actor, action_spec)
 
     def policy_delay(self, algo) -> int:
         return int(algo.policy_delay)
@@ -89,7 +74,3 @@ class TD3(Algorithm):
         """TD3Loss.actor_loss: ``-Q_1(s, mu(s))`` with the Q-networks detached."""
         loss_actor, metadata = loss.actor_loss(batch)
         return {"loss_actor": loss_actor, **metadata}
-
-    def predict_value(self, loss, td):
-        """The first Q-network's value."""
-        return predict_first_q(loss, td)
