@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import sys
 import tempfile
 from collections.abc import Callable, Sequence
@@ -28,7 +29,14 @@ from torchrl_cdpp.app.checkpoint import CheckpointError
 from torchrl_cdpp.app.rundir import check_run_path
 from torchrl_cdpp.app.settings import one_line
 
-__all__ = ["INTERRUPTED_STARTING", "JobFailed", "one_line_hydra_error", "refuse", "run_hydra"]
+__all__ = [
+    "INTERRUPTED_STARTING",
+    "JobFailed",
+    "interrupted",
+    "one_line_hydra_error",
+    "refuse",
+    "run_hydra",
+]
 
 
 class JobFailed(Exception):
@@ -119,6 +127,21 @@ def run_dir_override(argv: Sequence[str]) -> str | None:
 #: Ctrl-C before the run's directory holds anything (``examples/*.py`` print it for the imports).
 INTERRUPTED_STARTING = "interrupted (SIGINT) while starting; nothing was written"
 
+_sigint = {"seen": False}
+
+
+def _interrupt(signum, frame) -> None:
+    """Python's own SIGINT handler (a KeyboardInterrupt), remembering that it came."""
+    _sigint["seen"] = True
+    raise KeyboardInterrupt
+
+
+def interrupted() -> bool:
+    """Whether Ctrl-C came during this command line's start: a library that was interrupted
+    part-way (OmegaConf, Hydra) may raise an error of its own instead of the KeyboardInterrupt,
+    and that error is then the interruption's, not the input's."""
+    return _sigint["seen"]
+
 
 def run_hydra(main: Callable[[], object], argv: Sequence[str] | None = None) -> None:
     """Runs a ``hydra.main``-decorated ``main``; its composition errors exit 2 on one line.
@@ -144,10 +167,18 @@ def run_hydra(main: Callable[[], object], argv: Sequence[str] | None = None) -> 
     fd, failed_jobs = tempfile.mkstemp(prefix="torchrl-cdpp-failed-jobs-")
     os.close(fd)
     os.environ[FAILED_JOBS] = failed_jobs
+    _sigint["seen"] = False
+    try:
+        previous = signal.signal(signal.SIGINT, _interrupt)
+    except ValueError:  # not the main thread: signals are the main thread's
+        previous = None
     try:
         main()
     except (HydraException, OmegaConfBaseException) as err:
-        print(f"error: {one_line_hydra_error(err)}", file=sys.stderr)
+        print(
+            f"error: {INTERRUPTED_STARTING if interrupted() else one_line_hydra_error(err)}",
+            file=sys.stderr,
+        )
         sys.exit(2)
     except OSError as err:  # Hydra's own records (.hydra/, the job's log) on a full disk
         if err.errno not in WRITE_FAILURES:
@@ -167,5 +198,7 @@ def run_hydra(main: Callable[[], object], argv: Sequence[str] | None = None) -> 
         )
         sys.exit(max(job.code for job in failed))
     finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
         del os.environ["HYDRA_FULL_ERROR"], os.environ[FAILED_JOBS]
         os.unlink(failed_jobs)

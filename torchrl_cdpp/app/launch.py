@@ -15,7 +15,7 @@ from torchrl_cdpp.app.algorithms import resolve_defaults
 from torchrl_cdpp.app.budget import check_task_and_budget
 from torchrl_cdpp.app.bufferdump import buffer_dir, check_writable
 from torchrl_cdpp.app.checkpoint import CheckpointError
-from torchrl_cdpp.app.cli import INTERRUPTED_STARTING, refuse
+from torchrl_cdpp.app.cli import INTERRUPTED_STARTING, interrupted, refuse
 from torchrl_cdpp.app.faults import EnvironmentFailed, NonFiniteError
 from torchrl_cdpp.app.lock import lock_run_dir
 from torchrl_cdpp.app.metrics import MetricsError
@@ -163,8 +163,12 @@ def main(cfg: DictConfig) -> dict:
     try:
         cfg, run_dir, locks = prepare_run(cfg, hydra_cfg.runtime.output_dir, overrides, algo_choice)
     except (ValueError, CheckpointError) as err:  # ConfigError included; nothing was built
-        refuse(one_line(err), 2, hydra_cfg)
+        refuse(INTERRUPTED_STARTING if interrupted() else one_line(err), 2, hydra_cfg)
     except KeyboardInterrupt:  # prepare_run writes nothing
+        refuse(INTERRUPTED_STARTING, 2, hydra_cfg)
+    except Exception:  # what a library interrupted part-way raised instead
+        if not interrupted():
+            raise
         refuse(INTERRUPTED_STARTING, 2, hydra_cfg)
     print(f"run directory: {run_dir}", flush=True)
     try:
@@ -174,9 +178,13 @@ def main(cfg: DictConfig) -> dict:
     except KeyboardInterrupt:  # while starting, or a second Ctrl-C: the loop stops on the first
         refuse(_interrupted(run_dir), 2, hydra_cfg)
     except (ConfigError, CheckpointError, MetricsError, EnvironmentFailed) as err:
-        refuse(one_line(err), 2, hydra_cfg)
+        refuse(_interrupted(run_dir) if interrupted() else one_line(err), 2, hydra_cfg)
     except NonFiniteError as err:
         refuse(str(err), 3, hydra_cfg)
+    except Exception:  # what a library interrupted part-way raised instead
+        if not interrupted():
+            raise
+        refuse(_interrupted(run_dir), 2, hydra_cfg)
     finally:
         for fd in locks:
             os.close(fd)
