@@ -60,14 +60,21 @@ FAILED_JOBS = "TORCHRL_CDPP_FAILED_JOBS"
 
 
 def _record(failed: JobFailed) -> None:
+    """Best effort: a job that cannot record its refusal (another host's /tmp) still raises it."""
     path = os.environ.get(FAILED_JOBS)
-    if path:
-        line = json.dumps({"message": str(failed), "code": failed.code}) + "\n"
+    if not path:
+        return
+    line = json.dumps({"message": str(failed), "code": failed.code}) + "\n"
+    try:
         fd = os.open(path, os.O_WRONLY | os.O_APPEND)  # one write per line: jobs never interleave
-        try:
-            os.write(fd, line.encode())
-        finally:
-            os.close(fd)
+    except OSError:
+        return
+    try:
+        os.write(fd, line.encode())
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def _recorded(path: str) -> list[JobFailed]:
@@ -164,12 +171,17 @@ def run_hydra(main: Callable[[], object], argv: Sequence[str] | None = None) -> 
         return
     # Hydra re-raises instead of printing its own report while this is set.
     os.environ["HYDRA_FULL_ERROR"] = "1"
-    fd, failed_jobs = tempfile.mkstemp(prefix="torchrl-cdpp-failed-jobs-")
-    os.close(fd)
-    os.environ[FAILED_JOBS] = failed_jobs
+    failed_jobs = None
+    try:  # where a multirun's jobs record their refusals; without it, the first one is named
+        fd, failed_jobs = tempfile.mkstemp(prefix="torchrl-cdpp-failed-jobs-")
+        os.close(fd)
+        os.environ[FAILED_JOBS] = failed_jobs
+    except OSError:
+        pass
     _sigint["seen"] = False
+    previous = signal.getsignal(signal.SIGINT)
     try:
-        previous = signal.signal(signal.SIGINT, _interrupt)
+        signal.signal(signal.SIGINT, _interrupt)
     except ValueError:  # not the main thread: signals are the main thread's
         previous = None
     try:
@@ -187,10 +199,14 @@ def run_hydra(main: Callable[[], object], argv: Sequence[str] | None = None) -> 
         print(f"error: {where} could not be written: {describe_os_error(err)}", file=sys.stderr)
         sys.exit(2)
     except KeyboardInterrupt:  # composing, checking: the run's own loop stops on the first
-        print(f"error: {INTERRUPTED_STARTING}", file=sys.stderr)
+        args = sys.argv[1:] if argv is None else argv
+        if {"-m", "--multirun", "hydra.mode=MULTIRUN"} & set(args):
+            print("error: interrupted (SIGINT): the multirun stops here", file=sys.stderr)
+        else:
+            print(f"error: {INTERRUPTED_STARTING}", file=sys.stderr)
         sys.exit(2)
     except JobFailed as err:  # a multirun whose other jobs all ran; Hydra raised the first
-        failed = _recorded(failed_jobs) or [err]
+        failed = (_recorded(failed_jobs) if failed_jobs else []) or [err]
         print(
             f"error: multirun: {len(failed)} job(s) failed, the others ran: "
             + "; ".join(str(job) for job in failed),
@@ -200,5 +216,8 @@ def run_hydra(main: Callable[[], object], argv: Sequence[str] | None = None) -> 
     finally:
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
-        del os.environ["HYDRA_FULL_ERROR"], os.environ[FAILED_JOBS]
-        os.unlink(failed_jobs)
+        _sigint["seen"] = False  # a later command line in this process starts afresh
+        del os.environ["HYDRA_FULL_ERROR"]
+        if failed_jobs:
+            os.environ.pop(FAILED_JOBS, None)
+            os.unlink(failed_jobs)

@@ -140,6 +140,15 @@ def _resumed_config(cfg: DictConfig, run_dir: Path, overrides: list[str]) -> Dic
     return resumed
 
 
+def _stop_interrupted(message: str, hydra_cfg) -> None:
+    """Ends the run on a Ctrl-C: one line, exit 2; in a multirun, the whole sweep stops."""
+    from hydra.types import RunMode
+
+    if hydra_cfg.mode == RunMode.MULTIRUN:
+        raise KeyboardInterrupt  # run_hydra's one line; the jobs after it do not start
+    refuse(message, 2, hydra_cfg)
+
+
 def _interrupted(run_dir: Path) -> str:
     """What a Ctrl-C after the run directory was locked left there, and what to do next."""
     if (run_dir / "checkpoints" / "last.pt").is_file():
@@ -162,29 +171,29 @@ def main(cfg: DictConfig) -> dict:
     algo_choice = hydra_cfg.runtime.choices.get("algo")
     try:
         cfg, run_dir, locks = prepare_run(cfg, hydra_cfg.runtime.output_dir, overrides, algo_choice)
-    except (ValueError, CheckpointError) as err:  # ConfigError included; nothing was built
-        refuse(INTERRUPTED_STARTING if interrupted() else one_line(err), 2, hydra_cfg)
     except KeyboardInterrupt:  # prepare_run writes nothing
-        refuse(INTERRUPTED_STARTING, 2, hydra_cfg)
-    except Exception:  # what a library interrupted part-way raised instead
-        if not interrupted():
+        _stop_interrupted(INTERRUPTED_STARTING, hydra_cfg)
+    except Exception as err:
+        if interrupted():  # what a library interrupted part-way raised instead
+            _stop_interrupted(INTERRUPTED_STARTING, hydra_cfg)
+        if not isinstance(err, (ValueError, CheckpointError)):  # ConfigError included
             raise
-        refuse(INTERRUPTED_STARTING, 2, hydra_cfg)
-    print(f"run directory: {run_dir}", flush=True)
+        refuse(one_line(err), 2, hydra_cfg)
     try:
+        print(f"run directory: {run_dir}", flush=True)
         # train() turns the core's and the environments' ValueErrors of its build phase into
         # ConfigError; a ValueError from the training itself keeps its traceback.
         summary = train(cfg, run_dir)
     except KeyboardInterrupt:  # while starting, or a second Ctrl-C: the loop stops on the first
-        refuse(_interrupted(run_dir), 2, hydra_cfg)
-    except (ConfigError, CheckpointError, MetricsError, EnvironmentFailed) as err:
-        refuse(_interrupted(run_dir) if interrupted() else one_line(err), 2, hydra_cfg)
-    except NonFiniteError as err:
-        refuse(str(err), 3, hydra_cfg)
-    except Exception:  # what a library interrupted part-way raised instead
-        if not interrupted():
+        _stop_interrupted(_interrupted(run_dir), hydra_cfg)
+    except Exception as err:
+        if interrupted():  # what a library interrupted part-way raised instead
+            _stop_interrupted(_interrupted(run_dir), hydra_cfg)
+        if isinstance(err, NonFiniteError):
+            refuse(str(err), 3, hydra_cfg)
+        if not isinstance(err, (ConfigError, CheckpointError, MetricsError, EnvironmentFailed)):
             raise
-        refuse(_interrupted(run_dir), 2, hydra_cfg)
+        refuse(one_line(err), 2, hydra_cfg)
     finally:
         for fd in locks:
             os.close(fd)
