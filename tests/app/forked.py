@@ -12,23 +12,27 @@ during the imports start a new interpreter.
 from __future__ import annotations
 
 import atexit
+import contextlib
 import logging
 import multiprocessing
+import multiprocessing.forkserver
 import os
 import runpy
+import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import traceback
 from pathlib import Path
 
 #: What the fork server imports once: what every command line of the app imports first.
 PRELOAD = ["torch", "tensordict", "torchrl", "hydra", "omegaconf", "torchrl_cdpp.app.launch"]
-#: What those imports read from the environment (TorchRL imports MuJoCo, which picks its OpenGL
-#: backend then; torch reads its logging and Inductor settings): a command line that sets one
-#: otherwise starts a new interpreter, as does a multirun (joblib's workers hang in a fork).
-READ_AT_IMPORT = ("MUJOCO_GL", "PYOPENGL_PLATFORM", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
-PREFIXES = ("TORCH_", "TORCHINDUCTOR_", "TORCHDYNAMO_", "PYTORCH_")
+#: What a command line's environment may set otherwise than the server's and still be forked:
+#: what the app and W&B read when they run, not when they are imported. Anything else (MuJoCo's
+#: OpenGL backend, torch's logging and Inductor settings, the interpreter's own variables, the
+#: thread counts) starts a new interpreter, as does a multirun (joblib's workers hang in a fork).
+READ_WHEN_RUN = ("TORCHRL_CDPP_", "WANDB_", "HYDRA_FULL_ERROR")
 
 _context = None
 _server_env: dict = {}
@@ -38,19 +42,27 @@ def _forkserver():
     global _context
     if _context is None:
         _context = multiprocessing.get_context("forkserver")
-        # The server starts with this process's environment: one thread, as the runs use.
-        os.environ.setdefault("OMP_NUM_THREADS", "1")
-        _server_env.update(_read_at_import(os.environ))
         _context.set_forkserver_preload(PRELOAD)
+        # The server starts now, with this environment and one thread (as the runs use); the
+        # test process's own environment is left as it was.
+        saved = dict(os.environ)
+        os.environ["OMP_NUM_THREADS"] = "1"
+        try:
+            multiprocessing.forkserver.ensure_running()
+            _server_env.update(_compared(os.environ))
+        finally:
+            os.environ.clear()
+            os.environ.update(saved)
     return _context
 
 
-def _read_at_import(env) -> dict:
-    return {k: v for k, v in env.items() if k in READ_AT_IMPORT or k.startswith(PREFIXES)}
+def _compared(env) -> dict:
+    return {k: v for k, v in env.items() if not k.startswith(READ_WHEN_RUN)}
 
 
 def _main(script: str, args: list[str], env: dict, cwd: str, out: str, err: str) -> None:
     """The child: ``python <script> <args>`` with ``env`` in ``cwd``, streams to ``out``/``err``."""
+    os.setsid()  # its own process group: a timeout ends its workers with it
     os.chdir(cwd)
     os.environ.clear()
     os.environ.update(env)
@@ -59,7 +71,7 @@ def _main(script: str, args: list[str], env: dict, cwd: str, out: str, err: str)
         os.dup2(target, fd)
         os.close(target)
     sys.stdout = open(1, "w", buffering=1, closefd=False)  # noqa: SIM115
-    sys.stderr = open(2, "w", buffering=1, closefd=False)  # noqa: SIM115
+    sys.stderr = open(2, "w", buffering=1, errors="backslashreplace", closefd=False)  # noqa: SIM115
     sys.argv = [script, *args]
     sys.path[0] = str(Path(script).parent)  # as the interpreter sets it for a script
     code = 0
@@ -75,6 +87,7 @@ def _main(script: str, args: list[str], env: dict, cwd: str, out: str, err: str)
         traceback.print_exc()
         code = 1
     finally:
+        threading._shutdown()  # as the interpreter's exit: non-daemon threads are waited for
         atexit._run_exitfuncs()  # a forked child ends with os._exit, which runs none
         logging.shutdown()
         sys.stdout.flush()
@@ -87,8 +100,8 @@ def run(
 ) -> subprocess.CompletedProcess:
     """``subprocess.run([python, script, *args], ...)``'s result, from a forked process."""
     context = _forkserver()
-    multirun = "-m" in args or "--multirun" in args
-    if multirun or _read_at_import(env) != _server_env:
+    multirun = {"-m", "--multirun", "hydra.mode=MULTIRUN"} & set(args)
+    if multirun or _compared(env) != _server_env:
         return subprocess.run(
             [sys.executable, str(script), *args],
             cwd=cwd,
@@ -103,11 +116,14 @@ def run(
             target=_main, args=(str(script), list(args), dict(env), str(cwd), out, err)
         )
         proc.start()
-        proc.join(timeout)
-        if proc.exitcode is None:
-            proc.kill()
-            proc.join()
-            raise subprocess.TimeoutExpired([str(script), *args], timeout)
+        try:
+            proc.join(timeout)
+        finally:  # a timeout, or the test itself interrupted: the run and its workers end
+            if proc.exitcode is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(proc.pid, signal.SIGKILL)
+                proc.join()
+                raise subprocess.TimeoutExpired([str(script), *args], timeout)
         return subprocess.CompletedProcess(
             [sys.executable, str(script), *args],
             proc.exitcode,
