@@ -32,7 +32,7 @@ PRELOAD = ["torch", "tensordict", "torchrl", "hydra", "omegaconf", "torchrl_cdpp
 #: what the app and W&B read when they run, not when they are imported. Anything else (MuJoCo's
 #: OpenGL backend, torch's logging and Inductor settings, the interpreter's own variables, the
 #: thread counts) starts a new interpreter, as does a multirun (joblib's workers hang in a fork).
-READ_WHEN_RUN = ("TORCHRL_CDPP_", "WANDB_", "HYDRA_FULL_ERROR")
+READ_WHEN_RUN = ("TORCHRL_CDPP_", "WANDB_", "HYDRA_FULL_ERROR", "PYTEST_")  # pytest's own per test
 
 _context = None
 _server_env: dict = {}
