@@ -33,7 +33,8 @@ def lock_run_dir(run_dir: Path, key: str) -> int:
 
     Raises:
         RunDirInUse: another process holds it; the message names that process's pid.
-        CheckpointError: the lock file could not be written (a full disk, a read-only mount).
+        CheckpointError: the lock file could not be written (a full disk, a read-only mount) or
+            locked (a file system without ``flock``).
 
     Example:
         >>> import tempfile, pathlib
@@ -44,7 +45,10 @@ def lock_run_dir(run_dir: Path, key: str) -> int:
         >>> os.close(fd)  # what the end of the process does
     """
     path = Path(run_dir) / LOCK_NAME
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as err:  # a read-only mount, a folder of another user's
+        raise _failed(key, run_dir, f"{str(path)!r} could not be written", err) from err
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
@@ -54,6 +58,12 @@ def lock_run_dir(run_dir: Path, key: str) -> int:
             f"{key}={str(run_dir)!r} is in use by process {holder} (it holds {LOCK_NAME}); "
             "wait for that run to end, or choose another directory"
         ) from None
+    except OSError as err:  # a file system without flock: some NFS mounts (ENOLCK)
+        os.close(fd)
+        reason = (
+            f"{str(path)!r} could not be locked (a run directory needs a file system with flock)"
+        )
+        raise _failed(key, run_dir, reason, err) from err
     # Spawned children (collector workers started with exec) do not inherit the descriptor,
     # so a worker that outlives the learner does not keep the directory locked.
     os.set_inheritable(fd, False)
@@ -62,8 +72,9 @@ def lock_run_dir(run_dir: Path, key: str) -> int:
         os.pwrite(fd, str(os.getpid()).encode(), 0)
     except OSError as err:  # the run's first write: a full disk shows here first
         os.close(fd)
-        raise CheckpointError(
-            f"{key}={str(run_dir)!r} is invalid: {str(path)!r} could not be written: "
-            f"{describe_os_error(err)}"
-        ) from err
+        raise _failed(key, run_dir, f"{str(path)!r} could not be written", err) from err
     return fd
+
+
+def _failed(key: str, run_dir: Path, what: str, err: OSError) -> CheckpointError:
+    return CheckpointError(f"{key}={str(run_dir)!r} is invalid: {what}: {describe_os_error(err)}")
