@@ -64,21 +64,17 @@ def prepare_run(
         CheckpointError: the directory is another process's, or a fresh run's holds a run.
     """
     if cfg.resume:
-        run_dir = Path(cfg.resume).expanduser().resolve()
-        saved_path = run_dir / "config.yaml"
-        if not (run_dir / "checkpoints" / "last.pt").is_file() or not saved_path.is_file():
+        key, run_dir = "resume", Path(cfg.resume).expanduser().resolve()
+        if not all((run_dir / name).is_file() for name in ("checkpoints/last.pt", "config.yaml")):
             raise ConfigError(
                 f"resume={cfg.resume!r} is invalid: expected a run directory with config.yaml and "
                 "checkpoints/last.pt"
             )
-        check_run_path(run_dir, "resume")
-        lock = lock_run_dir(run_dir, "resume")
     else:
-        run_dir = Path(output_dir)
-        check_run_path(run_dir, "hydra.run.dir")
-        run_dir.mkdir(parents=True, exist_ok=True)
-        lock = lock_run_dir(run_dir, "hydra.run.dir")
-    locks = [lock]
+        key, run_dir = "hydra.run.dir", Path(output_dir)
+    check_run_path(run_dir, key)
+    run_dir.mkdir(parents=True, exist_ok=True)  # Hydra's, or the resumed run's: made already
+    locks = [lock_run_dir(run_dir, key)]
     try:
         return _checked(cfg, run_dir, overrides, algo_choice, locks), run_dir, locks
     except BaseException:
@@ -140,17 +136,10 @@ def _resumed_config(cfg: DictConfig, run_dir: Path, overrides: list[str]) -> Dic
     return resumed
 
 
-def _stop_interrupted(message: str, hydra_cfg) -> None:
-    """Ends the run on a Ctrl-C: one line, exit 2; in a multirun, the whole sweep stops."""
-    from hydra.types import RunMode
-
-    if hydra_cfg.mode == RunMode.MULTIRUN:
-        raise KeyboardInterrupt  # run_hydra's one line; the jobs after it do not start
-    refuse(message, 2, hydra_cfg)
-
-
-def _interrupted(run_dir: Path) -> str:
-    """What a Ctrl-C after the run directory was locked left there, and what to do next."""
+def _interrupted(run_dir: Path | None) -> str:
+    """What a Ctrl-C left in ``run_dir`` (None: before it was prepared), and what to do next."""
+    if run_dir is None:
+        return INTERRUPTED_STARTING
     if (run_dir / "checkpoints" / "last.pt").is_file():
         return f"interrupted (SIGINT); resume={run_dir} continues from its last checkpoint"
     if any((run_dir / name).exists() for name in RUN_FILES):
@@ -159,6 +148,25 @@ def _interrupted(run_dir: Path) -> str:
             "delete it to start again"
         )
     return INTERRUPTED_STARTING
+
+
+def _end_refused(err: BaseException, refusable: tuple, run_dir: Path | None, hydra_cfg) -> None:
+    """Ends the run on one line for a Ctrl-C or a ``refusable`` error; returns for any other.
+
+    A Ctrl-C (or what a library it interrupted part-way raised instead) exits 2 saying what it
+    left in ``run_dir`` (:func:`_interrupted`); in a multirun, the whole sweep stops. A run
+    that diverged exits 3, a refused one 2.
+    """
+    from hydra.types import RunMode
+
+    if isinstance(err, KeyboardInterrupt) or interrupted():
+        if hydra_cfg.mode == RunMode.MULTIRUN:
+            raise KeyboardInterrupt  # run_hydra's one line; the jobs after it do not start
+        refuse(_interrupted(run_dir), 2, hydra_cfg)
+    if isinstance(err, NonFiniteError):
+        refuse(str(err), 3, hydra_cfg)
+    if isinstance(err, refusable):
+        refuse(one_line(err), 2, hydra_cfg)
 
 
 def main(cfg: DictConfig) -> dict:
@@ -171,29 +179,19 @@ def main(cfg: DictConfig) -> dict:
     algo_choice = hydra_cfg.runtime.choices.get("algo")
     try:
         cfg, run_dir, locks = prepare_run(cfg, hydra_cfg.runtime.output_dir, overrides, algo_choice)
-    except KeyboardInterrupt:  # prepare_run writes nothing
-        _stop_interrupted(INTERRUPTED_STARTING, hydra_cfg)
-    except Exception as err:
-        if interrupted():  # what a library interrupted part-way raised instead
-            _stop_interrupted(INTERRUPTED_STARTING, hydra_cfg)
-        if not isinstance(err, (ValueError, CheckpointError)):  # ConfigError included
-            raise
-        refuse(one_line(err), 2, hydra_cfg)
+    except (KeyboardInterrupt, Exception) as err:  # prepare_run writes nothing
+        _end_refused(err, (ValueError, CheckpointError), None, hydra_cfg)  # ConfigError included
+        raise
     try:
         print(f"run directory: {run_dir}", flush=True)
         # train() turns the core's and the environments' ValueErrors of its build phase into
         # ConfigError; a ValueError from the training itself keeps its traceback.
         summary = train(cfg, run_dir)
-    except KeyboardInterrupt:  # while starting, or a second Ctrl-C: the loop stops on the first
-        _stop_interrupted(_interrupted(run_dir), hydra_cfg)
-    except Exception as err:
-        if interrupted():  # what a library interrupted part-way raised instead
-            _stop_interrupted(_interrupted(run_dir), hydra_cfg)
-        if isinstance(err, NonFiniteError):
-            refuse(str(err), 3, hydra_cfg)
-        if not isinstance(err, (ConfigError, CheckpointError, MetricsError, EnvironmentFailed)):
-            raise
-        refuse(one_line(err), 2, hydra_cfg)
+    except (KeyboardInterrupt, Exception) as err:
+        # A Ctrl-C while starting, or a second one (the loop stops on the first).
+        refusable = (ConfigError, CheckpointError, MetricsError, EnvironmentFailed)
+        _end_refused(err, refusable, run_dir, hydra_cfg)
+        raise
     finally:
         for fd in locks:
             os.close(fd)
