@@ -26,6 +26,8 @@ import threading
 import traceback
 from pathlib import Path
 
+from torchrl_cdpp.app.cli import MULTIRUN_ARGS
+
 #: What the fork server imports once: what every command line of the app imports first.
 PRELOAD = ["torch", "tensordict", "torchrl", "hydra", "omegaconf", "torchrl_cdpp.app.launch"]
 #: What a command line's environment may set otherwise than the server's and still be forked:
@@ -100,8 +102,7 @@ def run(
 ) -> subprocess.CompletedProcess:
     """``subprocess.run([python, script, *args], ...)``'s result, from a forked process."""
     context = _forkserver()
-    multirun = {"-m", "--multirun", "hydra.mode=MULTIRUN"} & set(args)
-    if multirun or _compared(env) != _server_env:
+    if MULTIRUN_ARGS & set(args) or _compared(env) != _server_env:
         return subprocess.run(
             [sys.executable, str(script), *args],
             cwd=cwd,

@@ -15,6 +15,7 @@ the failed jobs (exit 2, or 3 when one diverged).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -31,6 +32,7 @@ from torchrl_cdpp.app.settings import one_line
 
 __all__ = [
     "INTERRUPTED_STARTING",
+    "MULTIRUN_ARGS",
     "JobFailed",
     "interrupted",
     "one_line_hydra_error",
@@ -65,16 +67,10 @@ def _record(failed: JobFailed) -> None:
     if not path:
         return
     line = json.dumps({"message": str(failed), "code": failed.code}) + "\n"
-    try:
-        fd = os.open(path, os.O_WRONLY | os.O_APPEND)  # one write per line: jobs never interleave
-    except OSError:
-        return
-    try:
-        os.write(fd, line.encode())
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
+    with contextlib.suppress(OSError):
+        fd = os.open(path, os.O_WRONLY | os.O_APPEND)  # run_hydra's file: never created here
+        with open(fd, "ab", buffering=0) as f:  # one write per line: jobs never interleave
+            f.write(line.encode())
 
 
 def _recorded(path: str) -> list[JobFailed]:
@@ -131,6 +127,9 @@ def run_dir_override(argv: Sequence[str]) -> str | None:
     return found
 
 
+#: What makes a command line a multirun (``tests/app/forked.py`` reads it too).
+MULTIRUN_ARGS = frozenset({"-m", "--multirun", "hydra.mode=MULTIRUN"})
+
 #: Ctrl-C before the run's directory holds anything (``examples/*.py`` print it for the imports).
 INTERRUPTED_STARTING = "interrupted (SIGINT) while starting; nothing was written"
 
@@ -159,7 +158,8 @@ def run_hydra(main: Callable[[], object], argv: Sequence[str] | None = None) -> 
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
-    run_dir = run_dir_override(sys.argv[1:] if argv is None else argv)
+    args = sys.argv[1:] if argv is None else argv
+    run_dir = run_dir_override(args)
     if run_dir and "${" not in run_dir:  # an interpolation is Hydra's to resolve
         try:
             check_run_path(Path(run_dir).expanduser(), "hydra.run.dir")
@@ -199,8 +199,7 @@ def run_hydra(main: Callable[[], object], argv: Sequence[str] | None = None) -> 
         print(f"error: {where} could not be written: {describe_os_error(err)}", file=sys.stderr)
         sys.exit(2)
     except KeyboardInterrupt:  # composing, checking: the run's own loop stops on the first
-        args = sys.argv[1:] if argv is None else argv
-        if {"-m", "--multirun", "hydra.mode=MULTIRUN"} & set(args):
+        if MULTIRUN_ARGS & set(args):
             print("error: interrupted (SIGINT): the multirun stops here", file=sys.stderr)
         else:
             print(f"error: {INTERRUPTED_STARTING}", file=sys.stderr)
