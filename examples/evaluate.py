@@ -12,7 +12,7 @@ try:  # Ctrl-C in the seconds the imports take: the one line the rest of the sta
     from torchrl_cdpp.app.cli import run_hydra
     from torchrl_cdpp.app.evaluation import main as evaluate_main
     from torchrl_cdpp.app.hydra_store import register_configs
-except KeyboardInterrupt:
+except KeyboardInterrupt:  # cli.INTERRUPTED_STARTING, spelt out: importing it imports torch
     print("error: interrupted (SIGINT) while starting; nothing was written", file=sys.stderr)
     sys.exit(2)
 

@@ -25,6 +25,7 @@ from omegaconf import OmegaConf
 
 from torchrl_cdpp.app.atomic import CRASH_AT
 from torchrl_cdpp.app.checkpoint import load_checkpoint
+from torchrl_cdpp.app.cli import INTERRUPTED_STARTING
 from torchrl_cdpp.app.lock import LOCK_NAME
 from torchrl_cdpp.app.metrics import MetricsError, MetricsWriter
 from torchrl_cdpp.app.schedule import Schedule, count_updates, refill_until
@@ -967,6 +968,13 @@ def _loaded(pid: int, library: str) -> bool:
         return library in Path(f"/proc/{pid}/maps").read_text()
     except OSError:
         return False
+
+
+@pytest.mark.parametrize("script", ["cdpp.py", "evaluate.py"])
+def test_an_example_interrupted_while_importing_prints_the_apps_line(script):
+    # Its own copy of the line: it prints it before torchrl_cdpp (and torch) could be imported.
+    text = (ROOT / "examples" / script).read_text()
+    assert f'print("error: {INTERRUPTED_STARTING}", file=sys.stderr)' in text
 
 
 @pytest.mark.slow
