@@ -109,10 +109,11 @@ def _checked(
     check_logger_dir(cfg, run_dir)
     if cfg.checkpoint.save_buffer:
         key, directory = "checkpoint.buffer_dir", buffer_dir(cfg, run_dir)
-        check_writable(directory, key)
         if not directory.resolve().is_relative_to(run_dir.resolve()):  # no other run's lock
+            check_writable(directory, key)  # before its folder and its lock are made
             directory.mkdir(parents=True, exist_ok=True)
             locks.append(lock_run_dir(directory, key))
+        # Once locked (no other run dumps there now): a fresh run's folder holds no dump either.
         check_writable(directory, key, fresh=not cfg.resume)
     return cfg
 
