@@ -46,6 +46,7 @@ from torchrl_cdpp.app.atomic import (
 from torchrl_cdpp.app.checkpoint import CheckpointError, load_tensors
 from torchrl_cdpp.app.lock import LOCK_NAME
 from torchrl_cdpp.app.rundir import check_run_path
+from torchrl_cdpp.app.settings import is_int
 
 __all__ = [
     "DUMP_VERSION",
@@ -222,12 +223,11 @@ def _read_meta(directory: Path) -> dict:
         meta = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
         raise CheckpointError(f"buffer dump {str(path)!r} is unreadable: {err}; {_REFILL}") from err
-    ints = ("version", "frames", "max_size", "len", "cursor", "write_count")
     if not isinstance(meta, dict):
         raise CheckpointError(f"buffer dump {str(path)!r} is not a JSON object; {_REFILL}")
-    for key in ints:
+    for key in ("version", "frames", "max_size", "len", "cursor", "write_count"):
         value = meta.get(key)
-        if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+        if not is_int(value) or value < 0:
             raise _refused(path, f"{key}={value!r} is invalid: must be an int >= 0")
     if meta["version"] != DUMP_VERSION:
         raise _refused(
