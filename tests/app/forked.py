@@ -28,13 +28,29 @@ from pathlib import Path
 
 from torchrl_cdpp.app.cli import MULTIRUN_ARGS
 
-#: What the fork server imports once: what every command line of the app imports first.
-PRELOAD = ["torch", "tensordict", "torchrl", "hydra", "omegaconf", "torchrl_cdpp.app.launch"]
+#: What the fork server imports once: what every command line of the app imports first, and
+#: what a finished run imports last to draw its learning curve (about 1.5 s of a short run).
+PRELOAD = [
+    "torch",
+    "tensordict",
+    "torchrl",
+    "hydra",
+    "omegaconf",
+    "torchrl_cdpp.app.launch",
+    "pandas",
+    "matplotlib.pyplot",
+]
 #: What a command line's environment may set otherwise than the server's and still be forked:
 #: what the app and W&B read when they run, not when they are imported. Anything else (MuJoCo's
 #: OpenGL backend, torch's logging and Inductor settings, the interpreter's own variables, the
 #: thread counts) starts a new interpreter, as does a multirun (joblib's workers hang in a fork).
-READ_WHEN_RUN = ("TORCHRL_CDPP_", "WANDB_", "HYDRA_FULL_ERROR", "PYTEST_")  # pytest's own per test
+READ_WHEN_RUN = (
+    "TORCHRL_CDPP_",
+    "WANDB_",
+    "HYDRA_",  # HYDRA_FULL_ERROR; HYDRA_MAIN_MODULE, which an in-process run of a test sets
+    "PYTEST_",  # pytest's own, per test
+    "PYGAME_HIDE_SUPPORT_PROMPT",  # set when gymnasium imports pygame, read when pygame is
+)
 
 _context = None
 _server_env: dict = {}
@@ -62,9 +78,25 @@ def _compared(env) -> dict:
     return {k: v for k, v in env.items() if not k.startswith(READ_WHEN_RUN)}
 
 
-def _main(script: str, args: list[str], env: dict, cwd: str, out: str, err: str) -> None:
+def _start_method() -> str | None:
+    import torchrl  # noqa: F401 - what sets it in a new interpreter (and in the app's)
+
+    return multiprocessing.get_start_method(allow_none=True)
+
+
+def _forkable(args, env: dict) -> bool:
+    _forkserver()  # the environment to compare with is the server's
+    return not MULTIRUN_ARGS & set(args) and _compared(env) == _server_env
+
+
+def _main(
+    script: str, args: list[str], env: dict, cwd: str, out: str, err: str, start_method: str
+) -> None:
     """The child: ``python <script> <args>`` with ``env`` in ``cwd``, streams to ``out``/``err``."""
     os.setsid()  # its own process group: a timeout ends its workers with it
+    # How a new interpreter starts processes once it imported TorchRL (spawn, as this test
+    # process does), not the fork server's own: collector workers start as the app starts them.
+    multiprocessing.set_start_method(start_method, force=True)
     os.chdir(cwd)
     os.environ.clear()
     os.environ.update(env)
@@ -97,12 +129,86 @@ def _main(script: str, args: list[str], env: dict, cwd: str, out: str, err: str)
     os._exit(code)
 
 
+class Started:
+    """A forked command line in progress: the part of ``subprocess.Popen`` the tests use.
+
+    Its ``pid`` is the command line's own process (its collector workers are its children, a
+    lock it takes holds its pid); its exit status reads as Popen's (``-N`` for signal ``N``).
+    """
+
+    def __init__(self, process, args: list[str], tmp: tempfile.TemporaryDirectory):
+        self._process, self.args, self._tmp = process, args, tmp
+        self.pid = process.pid
+        self.returncode = None
+
+    def poll(self) -> int | None:
+        self.returncode = self._process.exitcode
+        return self.returncode
+
+    def send_signal(self, sig: int) -> None:
+        os.kill(self.pid, sig)
+
+    def kill(self) -> None:
+        """Ends the command line and the workers it started (its own process group)."""
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(self.pid, signal.SIGKILL)
+
+    def wait(self, timeout: float | None = None) -> int:
+        self._process.join(timeout)
+        if self.poll() is None:
+            raise subprocess.TimeoutExpired(self.args, timeout)
+        return self.returncode
+
+    def communicate(self, timeout: float | None = None) -> tuple[str, str]:
+        """Waits for the end and returns its standard streams; past ``timeout`` it is ended."""
+        try:
+            self.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.kill()
+            self._process.join()
+            raise
+        # (a child that died before it opened its streams, in the fork server's set-up, has none)
+        paths = [Path(self._tmp.name, name) for name in OUTS]
+        out, err = (path.read_text(errors="replace") if path.is_file() else "" for path in paths)
+        return out, err
+
+    def __enter__(self) -> Started:
+        return self
+
+    def __exit__(self, *exc) -> None:  # a test that failed half-way leaves nothing running
+        if self.poll() is None:
+            self.kill()
+            self._process.join()
+        self._tmp.cleanup()
+
+
+OUTS = ("out", "err")
+
+
+def start(script: Path, *args: str, env: dict, cwd: Path) -> Started | subprocess.Popen:
+    """``subprocess.Popen([python, script, *args], ..., stdout=PIPE, stderr=PIPE, text=True)``,
+    forked; a new interpreter where the environment or a multirun needs one (see READ_WHEN_RUN).
+    """
+    argv = [sys.executable, str(script), *args]
+    if not _forkable(args, env):
+        return subprocess.Popen(
+            argv, cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+    tmp = tempfile.TemporaryDirectory(prefix="forked-")
+    out, err = (os.path.join(tmp.name, name) for name in OUTS)
+    process = _forkserver().Process(
+        target=_main,
+        args=(str(script), list(args), dict(env), str(cwd), out, err, _start_method()),
+    )
+    process.start()
+    return Started(process, argv, tmp)
+
+
 def run(
     script: Path, *args: str, env: dict, cwd: Path, timeout: float = 300
 ) -> subprocess.CompletedProcess:
     """``subprocess.run([python, script, *args], ...)``'s result, from a forked process."""
-    context = _forkserver()
-    if MULTIRUN_ARGS & set(args) or _compared(env) != _server_env:
+    if not _forkable(args, env):
         return subprocess.run(
             [sys.executable, str(script), *args],
             cwd=cwd,
@@ -111,23 +217,9 @@ def run(
             text=True,
             timeout=timeout,
         )
-    with tempfile.TemporaryDirectory(prefix="forked-") as tmp:
-        out, err = os.path.join(tmp, "out"), os.path.join(tmp, "err")
-        proc = context.Process(
-            target=_main, args=(str(script), list(args), dict(env), str(cwd), out, err)
-        )
-        proc.start()
+    with start(script, *args, env=env, cwd=cwd) as proc:
         try:
-            proc.join(timeout)
-        finally:  # a timeout, or the test itself interrupted: the run and its workers end
-            if proc.exitcode is None:
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(proc.pid, signal.SIGKILL)
-                proc.join()
-                raise subprocess.TimeoutExpired([str(script), *args], timeout)
-        return subprocess.CompletedProcess(
-            [sys.executable, str(script), *args],
-            proc.exitcode,
-            Path(out).read_text(errors="replace"),
-            Path(err).read_text(errors="replace"),
-        )
+            out, err = proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            raise subprocess.TimeoutExpired([str(script), *args], timeout) from None
+        return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)

@@ -193,7 +193,7 @@ def test_the_counted_updates_are_the_runs(tmp_path, overrides):
     from torchrl_cdpp.app.checkpoint import load_checkpoint
 
     run_dir = tmp_path / "run"
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "WANDB_MODE": "offline"}
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "WANDB_MODE": "offline"}
     args = [
         "env=Pendulum-v1",
         "algo=ddpg",
@@ -334,7 +334,7 @@ EVALUATE_SUBPROCESS = ("an int for a bool",)
 
 
 def _subprocess(script: Path, args: list[str], cwd: Path) -> subprocess.CompletedProcess:
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
     env.pop("HYDRA_FULL_ERROR", None)
     return forked.run(script, *args, env=env, cwd=cwd, timeout=60)
 

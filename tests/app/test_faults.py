@@ -5,7 +5,6 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -43,15 +42,9 @@ def child_env(**extra: str) -> dict:
     }
 
 
-def start(run_dir: Path, *args: str, **env: str) -> subprocess.Popen:
-    return subprocess.Popen(
-        [sys.executable, str(TRAIN), *BASE, *args, f"hydra.run.dir={run_dir}"],
-        cwd=run_dir.parent,
-        env=child_env(**env),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+def start(run_dir: Path, *args: str, **env: str) -> forked.Started | subprocess.Popen:
+    args = [*BASE, *args, f"hydra.run.dir={run_dir}"]
+    return forked.start(TRAIN, *args, env=child_env(**env), cwd=run_dir.parent)
 
 
 def run(run_dir: Path, *args: str, timeout: int = 240, **env: str) -> subprocess.CompletedProcess:
@@ -59,7 +52,7 @@ def run(run_dir: Path, *args: str, timeout: int = 240, **env: str) -> subprocess
     return forked.run(TRAIN, *args, env=child_env(**env), cwd=run_dir.parent, timeout=timeout)
 
 
-def wait_for(predicate, proc: subprocess.Popen, timeout: float = 180) -> None:
+def wait_for(predicate, proc, timeout: float = 180) -> None:
     deadline = time.monotonic() + timeout
     while not predicate():
         if proc.poll() is not None:

@@ -17,6 +17,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import pytest
@@ -108,28 +109,32 @@ def _as_if_trained_with(run_dir: Path, key: str, value) -> None:
 def lock_holder(tmp_path):
     """Another process that holds a run directory's lock (as a run in progress does)."""
 
-    def hold(run_dir: Path) -> subprocess.Popen:
-        script = textwrap.dedent(
-            f"""
-            import sys, time
-            from torchrl_cdpp.app.lock import lock_run_dir
-            lock_run_dir(__import__("pathlib").Path({str(run_dir)!r}), "hydra.run.dir")
-            print("locked", flush=True)
-            time.sleep(120)
-            """
+    def hold(run_dir: Path) -> forked.Started | subprocess.Popen:
+        script = tmp_path / f"hold_{len(started)}.py"
+        script.write_text(
+            textwrap.dedent(
+                f"""
+                import time
+                from pathlib import Path
+                from torchrl_cdpp.app.lock import lock_run_dir
+                lock_run_dir(Path({str(run_dir)!r}), "hydra.run.dir")
+                time.sleep(120)
+                """
+            )
         )
-        proc = subprocess.Popen(
-            [sys.executable, "-c", script], stdout=subprocess.PIPE, text=True, env=_child_env()
-        )
-        assert proc.stdout.readline().strip() == "locked"
+        proc = forked.start(script, env=_child_env(), cwd=tmp_path)
         started.append(proc)
+        lock, deadline = run_dir / LOCK_NAME, time.monotonic() + 120
+        while not (lock.is_file() and lock.read_text() == str(proc.pid)):  # it holds the lock
+            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[1]
+            time.sleep(0.02)
         return proc
 
-    started: list[subprocess.Popen] = []
+    started: list[forked.Started | subprocess.Popen] = []
     yield hold
     for proc in started:
-        proc.kill()
-        proc.wait()
+        with proc:  # and waited for, or (forked) its scratch folder removed
+            proc.kill()
 
 
 @pytest.mark.parametrize("how", ["fresh", "resume"])
@@ -677,19 +682,10 @@ def test_a_text_file_as_last_pt_is_called_unreadable_not_code(finished, tmp_path
 
 @pytest.mark.slow
 def test_sigterm_during_an_evaluation_stops_within_seconds_and_the_resume_owes_it(tmp_path):
-    import time
-
     run_dir = tmp_path / "run"
     # 1000 evaluation episodes of 100 steps at frame 200: a minute of evaluation.
     args = [*SHORT, "collector.total_frames=400", "logger.eval_episodes=1000"]
-    proc = subprocess.Popen(
-        [sys.executable, str(TRAIN), *args, f"hydra.run.dir={run_dir}"],
-        cwd=ROOT,
-        env=_child_env(),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    proc = forked.start(TRAIN, *args, f"hydra.run.dir={run_dir}", env=_child_env(), cwd=ROOT)
     metrics = run_dir / "metrics.csv"
     deadline = time.monotonic() + 600  # start-up on a loaded 2-core machine
     while not (metrics.exists() and "\n100," in metrics.read_text()):  # (newlines read as \n)
@@ -737,17 +733,8 @@ MULTI = [
 @pytest.mark.slow
 @pytest.mark.parametrize("when", ["learning", "starting"])
 def test_a_collector_worker_killed_ends_the_run_by_name_within_seconds(tmp_path, when):
-    import time
-
     run_dir = tmp_path / "run"
-    proc = subprocess.Popen(
-        [sys.executable, str(TRAIN), *MULTI, f"hydra.run.dir={run_dir}"],
-        cwd=ROOT,
-        env=_child_env(),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    proc = forked.start(TRAIN, *MULTI, f"hydra.run.dir={run_dir}", env=_child_env(), cwd=ROOT)
     deadline = time.monotonic() + 240
     while not (
         _workers(proc.pid)
@@ -980,18 +967,19 @@ def test_an_example_interrupted_while_importing_prints_the_apps_line(script):
 @pytest.mark.slow
 @pytest.mark.parametrize("phase", ["importing", "building", "training"])
 def test_sigint_while_starting_is_one_line_and_leaves_a_run_to_start_again(tmp_path, phase):
-    import time
-
     run_dir = tmp_path / "run"
     args = [*SHORT, "collector.total_frames=400", f"hydra.run.dir={run_dir}"]
-    proc = subprocess.Popen(
-        [sys.executable, str(TRAIN), *args],
-        cwd=ROOT,
-        env=_child_env(),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    if phase == "importing":  # a forked process has imported torch already: a new interpreter
+        proc = subprocess.Popen(
+            [sys.executable, str(TRAIN), *args],
+            cwd=ROOT,
+            env=_child_env(),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+    else:
+        proc = forked.start(TRAIN, *args, env=_child_env(), cwd=ROOT)
     reached = {
         "importing": lambda: _loaded(proc.pid, "libtorch_cpu"),  # torch loads, more follow
         "building": lambda: (run_dir / LOCK_NAME).exists(),  # checks, then the build

@@ -781,19 +781,13 @@ def test_sigterm_stops_within_an_update_and_the_resume_runs_the_rest(tmp_path):
         "checkpoint.interval=1000",
         "checkpoint.save_buffer=true",
     ]
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            str(TRAIN),
-            *args,
-            "collector.total_frames=200",
-            f"hydra.run.dir={run_dir}",
-        ],
-        cwd=tmp_path,
+    proc = forked.start(
+        TRAIN,
+        *args,
+        "collector.total_frames=200",
+        f"hydra.run.dir={run_dir}",
         env=_env(),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
+        cwd=tmp_path,
     )
     metrics = run_dir / "metrics.csv"
     deadline = time.monotonic() + 180

@@ -121,6 +121,7 @@ def _batches_around_a_weight_update(kind: str, policy, change) -> tuple:
         "collector.num_workers=2",
         "collector.frames_per_batch=20",
     )
+    environ = dict(os.environ)  # ray.init sets variables of its own in this process
     collector = make_collector(
         cfg, policy, seed=0, total_frames=60, init_random_frames=0, policy_device="cpu"
     )
@@ -136,6 +137,10 @@ def _batches_around_a_weight_update(kind: str, policy, change) -> tuple:
             import ray
 
             ray.shutdown()
+            # Left set, they would make each later test's process a new interpreter instead
+            # of a fork (tests/app/forked.py compares the environments).
+            os.environ.clear()
+            os.environ.update(environ)
 
 
 @pytest.mark.parametrize(
