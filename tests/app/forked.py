@@ -43,7 +43,8 @@ PRELOAD = [
 #: What a command line's environment may set otherwise than the server's and still be forked:
 #: what the app and W&B read when they run, not when they are imported. Anything else (MuJoCo's
 #: OpenGL backend, torch's logging and Inductor settings, the interpreter's own variables, the
-#: thread counts) starts a new interpreter, as does a multirun (joblib's workers hang in a fork).
+#: thread counts) starts a new interpreter, as does a multirun through another launcher than
+#: Hydra's basic one (joblib's workers hang in a fork).
 READ_WHEN_RUN = (
     "TORCHRL_CDPP_",
     "WANDB_",
@@ -78,25 +79,22 @@ def _compared(env) -> dict:
     return {k: v for k, v in env.items() if not k.startswith(READ_WHEN_RUN)}
 
 
-def _start_method() -> str | None:
-    import torchrl  # noqa: F401 - what sets it in a new interpreter (and in the app's)
-
-    return multiprocessing.get_start_method(allow_none=True)
-
-
 def _forkable(args, env: dict) -> bool:
     _forkserver()  # the environment to compare with is the server's
-    return not MULTIRUN_ARGS & set(args) and _compared(env) == _server_env
+    # Hydra's basic launcher runs a multirun's jobs one after another in the process itself.
+    launched = MULTIRUN_ARGS & set(args) and any(
+        arg.startswith("hydra/launcher=") and arg != "hydra/launcher=basic" for arg in args
+    )
+    return not launched and _compared(env) == _server_env
 
 
 def _main(
-    script: str, args: list[str], env: dict, cwd: str, out: str, err: str, start_method: str
+    script: str, args: list[str], env: dict, cwd: str, out: str, err: str, start_method: str | None
 ) -> None:
     """The child: ``python <script> <args>`` with ``env`` in ``cwd``, streams to ``out``/``err``."""
     os.setsid()  # its own process group: a timeout ends its workers with it
-    # How a new interpreter starts processes once it imported TorchRL (spawn, as this test
-    # process does), not the fork server's own: collector workers start as the app starts them.
-    multiprocessing.set_start_method(start_method, force=True)
+    if start_method is not None:
+        multiprocessing.set_start_method(start_method, force=True)
     os.chdir(cwd)
     os.environ.clear()
     os.environ.update(env)
@@ -185,9 +183,15 @@ class Started:
 OUTS = ("out", "err")
 
 
-def start(script: Path, *args: str, env: dict, cwd: Path) -> Started | subprocess.Popen:
+def start(
+    script: Path, *args: str, env: dict, cwd: Path, spawn_workers: bool = False
+) -> Started | subprocess.Popen:
     """``subprocess.Popen([python, script, *args], ..., stdout=PIPE, stderr=PIPE, text=True)``,
     forked; a new interpreter where the environment or a multirun needs one (see READ_WHEN_RUN).
+
+    The processes the command line starts (collector workers) are forked from the fork server
+    too, children of the server; with ``spawn_workers`` they start as in a new interpreter that
+    imported TorchRL: spawned, children of the command line's process (seconds more each).
     """
     argv = [sys.executable, str(script), *args]
     if not _forkable(args, env):
@@ -198,7 +202,15 @@ def start(script: Path, *args: str, env: dict, cwd: Path) -> Started | subproces
     out, err = (os.path.join(tmp.name, name) for name in OUTS)
     process = _forkserver().Process(
         target=_main,
-        args=(str(script), list(args), dict(env), str(cwd), out, err, _start_method()),
+        args=(
+            str(script),
+            list(args),
+            dict(env),
+            str(cwd),
+            out,
+            err,
+            "spawn" if spawn_workers else None,
+        ),
     )
     process.start()
     return Started(process, argv, tmp)

@@ -734,7 +734,9 @@ MULTI = [
 @pytest.mark.parametrize("when", ["learning", "starting"])
 def test_a_collector_worker_killed_ends_the_run_by_name_within_seconds(tmp_path, when):
     run_dir = tmp_path / "run"
-    proc = forked.start(TRAIN, *MULTI, f"hydra.run.dir={run_dir}", env=_child_env(), cwd=ROOT)
+    # Its workers as the app starts them: spawned, children of the run's own process.
+    args = [*MULTI, f"hydra.run.dir={run_dir}"]
+    proc = forked.start(TRAIN, *args, env=_child_env(), cwd=ROOT, spawn_workers=True)
     deadline = time.monotonic() + 240
     while not (
         _workers(proc.pid)
