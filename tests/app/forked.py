@@ -23,6 +23,7 @@ import subprocess
 import sys
 import tempfile
 import threading
+import time
 import traceback
 from pathlib import Path
 
@@ -50,7 +51,7 @@ READ_WHEN_RUN = (
     "WANDB_",
     "HYDRA_",  # HYDRA_FULL_ERROR; HYDRA_MAIN_MODULE, which an in-process run of a test sets
     "PYTEST_",  # pytest's own, per test
-    "PYGAME_HIDE_SUPPORT_PROMPT",  # set when gymnasium imports pygame, read when pygame is
+    "PYGAME_HIDE_SUPPORT_PROMPT",  # set when gymnasium is imported, read when pygame is
 )
 
 _context = None
@@ -81,9 +82,11 @@ def _compared(env) -> dict:
 
 def _forkable(args, env: dict) -> bool:
     _forkserver()  # the environment to compare with is the server's
-    # Hydra's basic launcher runs a multirun's jobs one after another in the process itself.
+    # Hydra's basic launcher (the app's default) runs a multirun's jobs one after another in
+    # the process itself; any other launcher, or a setting of one, starts a new interpreter.
     launched = MULTIRUN_ARGS & set(args) and any(
-        arg.startswith("hydra/launcher=") and arg != "hydra/launcher=basic" for arg in args
+        ("hydra/launcher" in arg or "hydra.launcher" in arg) and arg != "hydra/launcher=basic"
+        for arg in args
     )
     return not launched and _compared(env) == _server_env
 
@@ -130,26 +133,34 @@ def _main(
 class Started:
     """A forked command line in progress: the part of ``subprocess.Popen`` the tests use.
 
-    Its ``pid`` is the command line's own process (its collector workers are its children, a
-    lock it takes holds its pid); its exit status reads as Popen's (``-N`` for signal ``N``).
+    Its ``pid`` is the command line's own process (a lock it takes holds its pid), the leader
+    of a session of its own; its exit status reads as Popen's (``-N`` for signal ``N``). As
+    Popen's, :meth:`communicate` returns once the command line and every process it started
+    (collector workers, which hold its streams in a new interpreter too) have ended.
     """
 
     def __init__(self, process, args: list[str], tmp: tempfile.TemporaryDirectory):
         self._process, self.args, self._tmp = process, args, tmp
         self.pid = process.pid
         self.returncode = None
+        _running.add(self)
 
     def poll(self) -> int | None:
         self.returncode = self._process.exitcode
         return self.returncode
 
     def send_signal(self, sig: int) -> None:
-        os.kill(self.pid, sig)
+        if self.poll() is None:  # as Popen's: nothing once it has ended (its pid is reaped)
+            os.kill(self.pid, sig)
 
     def kill(self) -> None:
-        """Ends the command line and the workers it started (its own process group)."""
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(self.pid, signal.SIGKILL)
+        """Ends the command line and whatever of its session still runs."""
+        if self.poll() is None:  # by pid: before its setsid it has no session of its own
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(self.pid, signal.SIGKILL)
+        for pid in _session(self.pid):
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
 
     def wait(self, timeout: float | None = None) -> int:
         self._process.join(timeout)
@@ -158,13 +169,20 @@ class Started:
         return self.returncode
 
     def communicate(self, timeout: float | None = None) -> tuple[str, str]:
-        """Waits for the end and returns its standard streams; past ``timeout`` it is ended."""
+        """Waits for the end of its session and returns its standard streams; past ``timeout``
+        all of it is ended and ``TimeoutExpired`` raised."""
+        deadline = None if timeout is None else time.monotonic() + timeout
         try:
             self.wait(timeout)
+            while _session(self.pid):  # a worker that outlives the command line
+                if deadline is not None and time.monotonic() > deadline:
+                    raise subprocess.TimeoutExpired(self.args, timeout)
+                time.sleep(0.05)
         except subprocess.TimeoutExpired:
             self.kill()
             self._process.join()
             raise
+        _running.discard(self)
         # (a child that died before it opened its streams, in the fork server's set-up, has none)
         paths = [Path(self._tmp.name, name) for name in OUTS]
         out, err = (path.read_text(errors="replace") if path.is_file() else "" for path in paths)
@@ -174,10 +192,35 @@ class Started:
         return self
 
     def __exit__(self, *exc) -> None:  # a test that failed half-way leaves nothing running
-        if self.poll() is None:
-            self.kill()
-            self._process.join()
+        self.kill()
+        self._process.join()
+        _running.discard(self)
         self._tmp.cleanup()
+
+
+def _session(sid: int) -> list[int]:
+    """The processes of session ``sid`` that have not ended (zombies aside)."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            text = stat.read_text()
+        except OSError:  # it ended while we looked
+            continue
+        state, _ppid, _pgrp, session = text[text.rindex(")") + 2 :].split()[:4]
+        if state != "Z" and int(session) == sid:
+            found.append(int(stat.parent.name))
+    return found
+
+
+#: The command lines started and not yet waited for: a test that left one running (it failed
+#: half-way) must not keep its pytest worker waiting at exit, where multiprocessing joins them.
+_running: set[Started] = set()
+
+
+@atexit.register  # registered after multiprocessing's exit function: it runs before that one
+def _end_the_running() -> None:
+    for proc in list(_running):
+        proc.__exit__()
 
 
 OUTS = ("out", "err")
@@ -189,9 +232,11 @@ def start(
     """``subprocess.Popen([python, script, *args], ..., stdout=PIPE, stderr=PIPE, text=True)``,
     forked; a new interpreter where the environment or a multirun needs one (see READ_WHEN_RUN).
 
-    The processes the command line starts (collector workers) are forked from the fork server
-    too, children of the server; with ``spawn_workers`` they start as in a new interpreter that
-    imported TorchRL: spawned, children of the command line's process (seconds more each).
+    The processes the command line starts (collector workers) start the fork server's way: a
+    fork server of the command line's own imports its modules once and forks each of them.
+    With ``spawn_workers`` they start as in a new interpreter that imported TorchRL: spawned,
+    children of the command line's process, each importing torch itself (seconds more each).
+    Either way they are in the command line's session, which :meth:`Started.kill` ends.
     """
     argv = [sys.executable, str(script), *args]
     if not _forkable(args, env):

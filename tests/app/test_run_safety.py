@@ -126,7 +126,8 @@ def lock_holder(tmp_path):
         started.append(proc)
         lock, deadline = run_dir / LOCK_NAME, time.monotonic() + 120
         while not (lock.is_file() and lock.read_text() == str(proc.pid)):  # it holds the lock
-            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[1]
+            assert proc.poll() is None, proc.communicate()[1]
+            assert time.monotonic() < deadline, f"no lock on {run_dir} after 120 s"
             time.sleep(0.02)
         return proc
 

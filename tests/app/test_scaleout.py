@@ -122,25 +122,28 @@ def _batches_around_a_weight_update(kind: str, policy, change) -> tuple:
         "collector.frames_per_batch=20",
     )
     environ = dict(os.environ)  # ray.init sets variables of its own in this process
-    collector = make_collector(
-        cfg, policy, seed=0, total_frames=60, init_random_frames=0, policy_device="cpu"
-    )
     try:
-        batches = iter(collector)
-        before = next(batches)
-        change()
-        collector.update_policy_weights_()
-        return before, next(batches)
+        collector = make_collector(
+            cfg, policy, seed=0, total_frames=60, init_random_frames=0, policy_device="cpu"
+        )
+        try:
+            batches = iter(collector)
+            before = next(batches)
+            change()
+            collector.update_policy_weights_()
+            return before, next(batches)
+        finally:
+            collector.shutdown()
     finally:
-        collector.shutdown()
         if kind == "ray":  # the local instance started in this process: free its CPUs
             import ray
 
             ray.shutdown()
             # Left set, they would make each later test's process a new interpreter instead
             # of a fork (tests/app/forked.py compares the environments).
-            os.environ.clear()
-            os.environ.update(environ)
+            for key in set(os.environ) - set(environ):
+                del os.environ[key]
+            os.environ.update((k, v) for k, v in environ.items() if os.environ.get(k) != v)
 
 
 @pytest.mark.parametrize(
