@@ -1,6 +1,6 @@
 seed: 3
 device: cpu
-resume: null
+resume: /work/main/benchmarks/results/cheetahrun100k_defaults/cheetah-run/cdpp_paper/seed3
 compile: false
 compile_backend: inductor
 cudagraphs: false

@@ -1,6 +1,6 @@
 seed: 1
 device: cpu
-resume: null
+resume: /work/main/benchmarks/results/hopper200k/Hopper-v5/ddpg/seed1
 compile: true
 compile_backend: inductor
 cudagraphs: false

@@ -1,0 +1,4 @@
+- resume=/work/main/benchmarks/results/cheetahrun100k_defaults/cheetah-run/cdpp_paper/seed3
+- collector.total_frames=100000
+- checkpoint.save_buffer=true
+- checkpoint.buffer_dir=/root/.cache/torchrl_cdpp/replay/cheetahrun100k_defaults/cheetah-run/cdpp_paper/seed3
