@@ -17,9 +17,10 @@ from torchrl_cdpp.operators import check_operator
 from torchrl_cdpp.sampling import action_bounds
 from torchrl_cdpp.temperature import ETA_TARGET_ENTROPY, PAPER_ETA
 
-__all__ = ["CDPPLoss"]
+__all__ = ["LOSS_FUNCTIONS", "CDPPLoss"]
 
-_LOSS_FUNCTIONS = ("l1", "l2", "smooth_l1")
+#: The critic losses (TorchRL's ``distance_loss``): ``"l2"``, squared error, is the paper's.
+LOSS_FUNCTIONS = ("l1", "l2", "smooth_l1")
 _REDUCTIONS = ("none", "mean", "sum")
 
 
@@ -236,7 +237,7 @@ class CDPPLoss(LossModule):
         # Validate the loss's own arguments before touching the networks; the target's
         # hyperparameters are validated by the estimator, which keeps them.
         check_operator(operator)
-        check_choice(loss_function, "loss_function", _LOSS_FUNCTIONS)
+        check_choice(loss_function, "loss_function", LOSS_FUNCTIONS)
         check_choice(reduction, "reduction", _REDUCTIONS)
         check_choice(use_prioritized_weights, "use_prioritized_weights", (True, False, "auto"))
         check_flag(separate_losses, "separate_losses")

@@ -137,6 +137,27 @@ def test_the_actor_moves_on_every_policy_delay_th_update(name):
 
 
 @pytest.mark.parametrize("name", names())
+def test_every_critic_learns_on_squared_error_unless_algo_loss_function_says_otherwise(name):
+    # TorchRL's TD3Loss and SACLoss default to smooth_l1 (Huber); the app's critics all use the
+    # papers' squared error. The key reaches TorchRL's loss and changes the critic's loss.
+    def critic_loss(loss_function: str | None) -> float:
+        cfg = structured_config(OmegaConf.create({"algo": {"name": name}}))
+        cfg.network.hidden_sizes = [16]
+        if loss_function is not None:
+            cfg.algo.loss_function = loss_function
+        torch.manual_seed(0)
+        agent = make_agent(cfg, N_OBS, SPEC, torch.device("cpu"))
+        assert agent.loss.loss_function == (loss_function or "l2")
+        torch.manual_seed(1)
+        batch = make_batch(reward_scale=100.0)  # TD errors far above Huber's kink at 1
+        return float(agent.update(batch)[agent.loss_keys["critic"]])
+
+    squared, huber = critic_loss(None), critic_loss("smooth_l1")
+    assert squared > 10 * huber  # squared error grows with the TD error's square, Huber linearly
+    assert critic_loss("l2") == squared
+
+
+@pytest.mark.parametrize("name", names())
 def test_the_same_seed_gives_the_same_parameters(name):
     def run() -> dict:
         torch.manual_seed(0)

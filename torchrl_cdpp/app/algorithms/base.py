@@ -34,6 +34,7 @@ from torchrl.data import Bounded
 from torchrl.objectives import LossModule
 
 from torchrl_cdpp.app.networks import make_actor, make_critic
+from torchrl_cdpp.loss import LOSS_FUNCTIONS
 from torchrl_cdpp.app.settings import MISSING, setting
 
 __all__ = [
@@ -76,6 +77,15 @@ class AlgoConfig:
         gt=0,
         le=1,
         doc="the critic's Adam learning rate; at most 1, as Adam's steps scale with it",
+    )
+    # Squared error for every algorithm, as in the DDPG, TD3, SAC and CDPP papers. TorchRL's
+    # TD3Loss and SACLoss default to smooth_l1 (Huber), whose gradient stops growing at a TD
+    # error of 1: on tasks whose values reach the hundreds (Hopper) the critic then learns
+    # its scale slowly.
+    loss_function: str = setting(
+        "l2",
+        choices=LOSS_FUNCTIONS,
+        doc="the critic's loss: l2 (squared error, the papers'), l1 or smooth_l1 (Huber)",
     )
 
 

@@ -345,6 +345,7 @@ class CDPP(Algorithm):
             kl_center=algo.kl_center,
             operator=algo.operator,
             mc_dtype=mc_dtype,
+            loss_function=algo.loss_function,
         )
 
     def make_policy(self, algo, loss, actor, action_spec) -> TensorDictModuleBase:

@@ -43,7 +43,13 @@ class DDPG(Algorithm):
 
     def make_loss(self, algo, actor, critic, action_spec) -> LossModule:
         # The paper's DDPG baseline keeps target copies of both networks.
-        return DDPGLoss(actor, critic, delay_actor=True, delay_value=True)
+        return DDPGLoss(
+            actor,
+            critic,
+            delay_actor=True,
+            delay_value=True,
+            loss_function=algo.loss_function,
+        )
 
     def make_policy(self, algo, loss, actor, action_spec) -> TensorDictModuleBase:
         """The actor followed by constant Gaussian noise of std ``algo.exploration_noise_std``."""

@@ -67,6 +67,7 @@ class SAC(Algorithm):
             action_spec=action_spec,
             alpha_init=algo.alpha_init,
             target_entropy="auto",
+            loss_function=algo.loss_function,
         )
         # SACLoss makes its target-entropy buffer on first access, which is inside the first
         # actor step: under torch.compile that changed the loss mid-run and Dynamo traced the

@@ -59,6 +59,7 @@ class TD3(DDPG):
             num_qvalue_nets=self.num_critics,
             policy_noise=algo.policy_noise,
             noise_clip=algo.noise_clip,
+            loss_function=algo.loss_function,
         )
 
     def policy_delay(self, algo) -> int:
