@@ -26,7 +26,7 @@ from tensordict import TensorDict
 from torchrl.data import Bounded, LazyTensorStorage, TensorDictReplayBuffer
 
 from torchrl_cdpp.app.agents import make_agent
-from torchrl_cdpp.app.algorithms import CDPPConfig, TD3Config
+from torchrl_cdpp.app.algorithms import CDPPConfig, TD3Config, get_algorithm
 from torchrl_cdpp.app.bufferdump import (
     check_dump,
     check_writable,
@@ -50,6 +50,7 @@ from torchrl_cdpp.app.rundir import (
     check_counters,
     check_metrics,
     check_run_path,
+    load_run_config,
 )
 
 from . import forked
@@ -854,3 +855,21 @@ def test_evaluate_refuses_what_a_resume_refuses(finished_run, tmp_path, monkeypa
             assert_one_error_line(proc, name)
             if case == "garbage agent":  # no config.yaml beside it: the message reads none
                 assert "config.yaml" not in proc.stderr and "its own config" in proc.stderr
+
+
+@pytest.mark.parametrize(
+    ("name", "before_the_key"), [("sac", "smooth_l1"), ("td3", "smooth_l1"), ("ddpg", "l2")]
+)
+def test_a_saved_config_without_loss_function_resumes_on_the_loss_it_trained_with(
+    tmp_path, name, before_the_key
+):
+    # Runs saved before algo.loss_function existed trained on TorchRL's defaults: Huber for TD3
+    # and SAC. Today's default (l2) would change their critic mid-run; a recorded value stays.
+    cfg = OmegaConf.structured(Config(algo=get_algorithm(name).config()))
+    saved = OmegaConf.to_container(cfg)
+    del saved["algo"]["loss_function"]
+    (tmp_path / "config.yaml").write_text(OmegaConf.to_yaml(saved))
+    assert load_run_config(tmp_path / "config.yaml", "resume").algo.loss_function == before_the_key
+    saved["algo"]["loss_function"] = "l1"
+    (tmp_path / "config.yaml").write_text(OmegaConf.to_yaml(saved))
+    assert load_run_config(tmp_path / "config.yaml", "resume").algo.loss_function == "l1"

@@ -23,6 +23,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 from yaml import YAMLError
 
+from torchrl_cdpp.app.algorithms import get_algorithm, names
 from torchrl_cdpp.app.atomic import describe_os_error, probe_writable, write_text
 from torchrl_cdpp.app.checkpoint import CheckpointError
 from torchrl_cdpp.app.config import MAX_FRAMES, structured_config
@@ -488,6 +489,7 @@ def load_run_config(path: Path, key: str) -> Any:
         raise ConfigError(
             f"{key}: {str(path)!r} is invalid: it is not a run's config (it has no algo section)"
         )
+    _fill_unrecorded(loaded.algo)
     try:
         saved = structured_config(loaded)
     except ConfigError as err:
@@ -495,6 +497,20 @@ def load_run_config(path: Path, key: str) -> Any:
     except OmegaConfBaseException as err:
         raise ConfigError(f"{key}: {str(path)!r} is invalid: {one_line(err)}") from err
     return saved
+
+
+def _fill_unrecorded(algo: DictConfig) -> None:
+    """Sets each key a saved ``algo`` section lacks to what its run used before the key existed.
+
+    The algorithm's :attr:`~torchrl_cdpp.app.algorithms.base.Algorithm.unrecorded` values; any
+    other missing key takes today's default. An unknown name is left to the schema's check.
+    """
+    name = algo.get("name")
+    if not isinstance(name, str) or name not in names():
+        return
+    for setting_name, value in get_algorithm(name).unrecorded.items():
+        if setting_name not in algo:
+            algo[setting_name] = value
 
 
 def check_logger_dir(cfg: Any, run_dir: Path) -> None:

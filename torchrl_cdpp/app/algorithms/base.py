@@ -160,6 +160,9 @@ class Algorithm:
         critic_loss_key: the critic's loss term, as :meth:`critic_terms` returns it.
         critic_params_key: the loss's attribute holding the critic's parameters.
         num_critics: the critics (Q-networks) the loss trains, each with a target copy.
+        unrecorded: for a key added to the schema after runs were saved, the value a saved
+            ``config.yaml`` without it stands for, where that is not the key's default: what
+            the code did before the key existed (:func:`~torchrl_cdpp.app.rundir.load_run_config`).
     """
 
     name: ClassVar[str] = ""
@@ -168,6 +171,7 @@ class Algorithm:
     critic_loss_key: ClassVar[str] = "loss_value"
     critic_params_key: ClassVar[str] = "value_network_params"
     num_critics: ClassVar[int] = 1
+    unrecorded: ClassVar[Mapping[str, Any]] = {}
 
     def __init__(self, name: str | None = None, config: type[AlgoConfig] | None = None):
         if name is not None:

@@ -53,6 +53,8 @@ class SAC(Algorithm):
     critic_loss_key = "loss_qvalue"
     critic_params_key = "qvalue_network_params"
     num_critics = 2
+    # Runs saved before algo.loss_function existed trained on TorchRL's default, Huber.
+    unrecorded = {"loss_function": "smooth_l1"}
 
     def make_actor(self, n_obs, action_spec, network, device=None):
         return make_stochastic_actor(

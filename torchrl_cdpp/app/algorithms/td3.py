@@ -50,6 +50,8 @@ class TD3(DDPG):
     critic_loss_key = "loss_qvalue"
     critic_params_key = "qvalue_network_params"
     num_critics = 2
+    # Runs saved before algo.loss_function existed trained on TorchRL's default, Huber.
+    unrecorded = {"loss_function": "smooth_l1"}
 
     def make_loss(self, algo, actor, critic, action_spec) -> LossModule:
         return TD3Loss(
