@@ -1,0 +1,8 @@
+- env=cheetah-run
+- algo=cdpp_paper
+- seed=4
+- collector.total_frames=100000
+- logger.eval_iter=5000
+- checkpoint.interval=5000
+- checkpoint.save_buffer=true
+- checkpoint.buffer_dir=/root/.cache/torchrl_cdpp/replay/cheetahrun100k_defaults/cheetah-run/cdpp_paper/seed4
