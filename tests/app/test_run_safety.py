@@ -967,11 +967,8 @@ def test_an_example_interrupted_while_importing_prints_the_apps_line(script):
     assert f'print("error: {INTERRUPTED_STARTING}", file=sys.stderr)' in text
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("phase", ["importing", "building", "training"])
-def test_sigint_while_starting_is_one_line_and_leaves_a_run_to_start_again(tmp_path, phase):
-    run_dir = tmp_path / "run"
-    args = [*SHORT, "collector.total_frames=400", f"hydra.run.dir={run_dir}"]
+def _interrupted_at(phase: str, run_dir: Path, args: list[str]) -> subprocess.CompletedProcess:
+    """A run started with ``args``, sent SIGINT once it reaches ``phase``; its outcome."""
     if phase == "importing":  # a forked process has imported torch already: a new interpreter
         proc = subprocess.Popen(
             [sys.executable, str(TRAIN), *args],
@@ -994,17 +991,32 @@ def test_sigint_while_starting_is_one_line_and_leaves_a_run_to_start_again(tmp_p
         time.sleep(0.01)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=120)
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("phase", ["importing", "building", "training"])
+def test_sigint_while_starting_is_one_line_and_leaves_a_run_to_start_again(tmp_path, phase):
+    # The interrupted run is far longer than the test waits, so a SIGINT sent late (a loaded
+    # machine can hold this process back for seconds after the phase began) lands in the
+    # training loop, whose own stop is recognisable, and never after the run's end; the test
+    # then tries again, a few times at most.
+    for attempt in range(3):
+        run_dir = tmp_path / f"run{attempt}"
+        args = [*SHORT, f"hydra.run.dir={run_dir}"]
+        done = _interrupted_at(phase, run_dir, [*args, "collector.total_frames=100000"])
+        if phase == "training" or done.returncode != 0:
+            break
     if phase == "training":  # the loop's own stop: a checkpoint to resume from
-        assert proc.returncode == 0 and "Traceback" not in err, err[-3000:]
+        assert done.returncode == 0 and "Traceback" not in done.stderr, done.stderr[-3000:]
         assert _status(run_dir)["status"] == "stopped"
         return
-    done = subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
     assert_one_error_line(done, "interrupted (SIGINT)")
     found = [
         name for name in ("config.yaml", "metrics.csv", "status.json") if (run_dir / name).exists()
     ]
     if found:  # interrupted between its first write and its first checkpoint: it says so
-        assert "delete it to start again" in err
+        assert "delete it to start again" in done.stderr
         shutil.rmtree(run_dir)
-    again = _subprocess(*args)
+    again = _subprocess(*args, "collector.total_frames=400")
     assert again.returncode == 0, again.stderr[-3000:]
