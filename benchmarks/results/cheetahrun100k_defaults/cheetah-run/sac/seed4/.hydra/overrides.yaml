@@ -1,0 +1,9 @@
+- env=cheetah-run
+- algo=sac
+- seed=4
+- collector.total_frames=100000
+- logger.eval_iter=5000
+- checkpoint.interval=5000
+- optim.batch_size=256
+- checkpoint.save_buffer=true
+- checkpoint.buffer_dir=/root/.cache/torchrl_cdpp/replay/cheetahrun100k_defaults/cheetah-run/sac/seed4
