@@ -83,3 +83,49 @@ def test_every_run_of_a_published_suite_has_a_status(backfill):
     assert not missing, (
         f"no status.json in {len(missing)} runs, e.g. {missing[:3]}: run `python benchmarks/backfill_status.py` on their suites"
     )
+
+
+@pytest.mark.slow
+def test_update_counts_agree_with_the_apps_own(tmp_path, backfill):
+    # A real run's status.json counts its updates; the backfill, from metrics.csv and the saved
+    # config alone, must count the same, and see the batches a refill left without updates.
+    from .test_train_app import train
+
+    run_dir, proc = train(tmp_path, "env=Pendulum-v1", "algo=ddpg", "optim.utd_ratio=0.5")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    own = read_status(run_dir)
+    assert own.status == "finished" and own.updates == own.expected_updates == 200
+    (run_dir / STATUS_FILE).unlink()
+    backfill.main([str(run_dir)])
+    assert read_status(run_dir) == ("finished", 600, 200, 200, None)
+
+    # One learned-from batch's rows gone, as after a resume that refilled the buffer.
+    metrics = run_dir / "metrics.csv"
+    rows = metrics.read_text().splitlines()
+    kept = [r for r in rows if not (r.startswith("500,") and ",train/loss" in r)]
+    assert len(kept) < len(rows)
+    metrics.write_text("\n".join(kept) + "\n")
+    (run_dir / STATUS_FILE).unlink()
+    backfill.main([str(run_dir)])
+    assert read_status(run_dir) == ("finished", 600, 150, 200, None)
+
+    # An earlier backfill's file (no counts) gets them; its other fields stay.
+    (run_dir / STATUS_FILE).write_text(
+        json.dumps(
+            {
+                "status": "stopped",
+                "frames": 550,
+                "updates": None,
+                "expected_updates": None,
+                "reason": "SIGTERM",
+            }
+        )
+    )
+    assert run_dir in backfill.main([str(run_dir)])
+    assert read_status(run_dir) == ("stopped", 550, 150, 200, "SIGTERM")
+    assert backfill.main([str(run_dir)]) == {}  # counted: left alone from now on
+
+    # Half an update per frame of a batch of 100 is 50 per batch, exact; 0.015 is not (1.5).
+    cfg = backfill.saved_config(run_dir)
+    cfg["optim"]["utd_ratio"] = 0.015
+    assert backfill.counted_updates(cfg, backfill._Metrics(run_dir)) == (None, None)
