@@ -85,36 +85,75 @@ def test_every_run_of_a_published_suite_has_a_status(backfill):
     )
 
 
+def _drop_losses(run_dir: Path, step: int) -> None:
+    """The ``train/loss*`` rows of the batch at ``step`` gone from the run's ``metrics.csv``."""
+    metrics = run_dir / "metrics.csv"
+    rows = metrics.read_text().splitlines()
+    kept = [r for r in rows if not (r.startswith(f"{step},") and ",train/loss" in r)]
+    assert len(kept) < len(rows)
+    metrics.write_text("\n".join(kept) + "\n")
+
+
+def test_the_stop_and_refill_messages_are_the_apps(backfill):
+    from torchrl_cdpp.app import resume
+    from torchrl_cdpp.app.trainer import Trainer
+
+    assert "stopping at frame {run.frames} with a " in inspect.getsource(Trainer.train)
+    assert "refilling the replay buffer with the current policy until " in inspect.getsource(resume)
+    stop = "SIGTERM: stopping at frame 400 with a checkpoint; continue with resume=/r"
+    assert backfill.STOP_MESSAGE.search(stop).group(1) == "400"
+    refill = (
+        "note: no dump; refilling the replay buffer with the current policy until frame 500 before"
+    )
+    assert backfill.REFILL_MESSAGE.search(refill).group(1) == "500"
+
+
 @pytest.mark.slow
 def test_update_counts_agree_with_the_apps_own(tmp_path, backfill):
-    # A real run's status.json counts its updates; the backfill, from metrics.csv and the saved
-    # config alone, must count the same, and see the batches a refill left without updates.
+    # A real run's status.json counts its updates; the backfill, from metrics.csv, stdout.log and
+    # the saved config alone, must count the same, and see what stops and refills changed.
     from .test_train_app import train
 
     run_dir, proc = train(tmp_path, "env=Pendulum-v1", "algo=ddpg", "optim.utd_ratio=0.5")
     assert proc.returncode == 0, proc.stderr[-3000:]
     own = read_status(run_dir)
+    # 600 frames in batches of 100, learning after 200: four batches of 50 updates.
     assert own.status == "finished" and own.updates == own.expected_updates == 200
     (run_dir / STATUS_FILE).unlink()
     backfill.main([str(run_dir)])
     assert read_status(run_dir) == ("finished", 600, 200, 200, None)
 
-    # One learned-from batch's rows gone, as after a resume that refilled the buffer.
-    metrics = run_dir / "metrics.csv"
-    rows = metrics.read_text().splitlines()
-    kept = [r for r in rows if not (r.startswith("500,") and ",train/loss" in r)]
-    assert len(kept) < len(rows)
-    metrics.write_text("\n".join(kept) + "\n")
-    (run_dir / STATUS_FILE).unlink()
-    backfill.main([str(run_dir)])
-    assert read_status(run_dir) == ("finished", 600, 150, 200, None)
+    cfg = backfill.saved_config(run_dir)
 
-    # An earlier backfill's file (no counts) gets them; its other fields stay.
+    def count(log: str = "") -> tuple:
+        return backfill.counted_updates(cfg, backfill._Metrics(run_dir), log)
+
+    # Half an update per frame of a batch of 100 is 50 per batch, exact; 0.015 is not (1.5).
+    fractional = {**cfg, "optim": {**cfg["optim"], "utd_ratio": 0.015}}
+    assert backfill.counted_updates(fractional, backfill._Metrics(run_dir), "") == (None, None)
+    # A run that ended at a stop after its batch's loss rows: what it carried was never made.
+    assert count("SIGTERM: stopping at frame 600 with a checkpoint") == (None, None)
+
+    # The batch at 400 without loss rows: a stop there carried its updates to the next batch...
+    _drop_losses(run_dir, 400)
+    assert count() == (150, 200)
+    assert count("SIGTERM: stopping at frame 400 with a checkpoint") == (200, 200)
+    # ... but not when it fell inside a refill that a resume at 300 began (learning from 500).
+    _drop_losses(run_dir, 500)
+    refill = (
+        "SIGTERM: stopping at frame 300 with a checkpoint\n"
+        "note: no dump; refilling the replay buffer with the current policy until frame 500\n"
+        "SIGTERM: stopping at frame 400 with a checkpoint\n"
+    )
+    assert count(refill) == (100, 200)
+    assert count(refill.replace("frame 500", "frame 300")) == (150, 200)
+
+    # An earlier backfill's file (no counts) gets them, to its own frames; its other fields stay.
     (run_dir / STATUS_FILE).write_text(
         json.dumps(
             {
                 "status": "stopped",
-                "frames": 550,
+                "frames": 500,
                 "updates": None,
                 "expected_updates": None,
                 "reason": "SIGTERM",
@@ -122,10 +161,5 @@ def test_update_counts_agree_with_the_apps_own(tmp_path, backfill):
         )
     )
     assert run_dir in backfill.main([str(run_dir)])
-    assert read_status(run_dir) == ("stopped", 550, 150, 200, "SIGTERM")
+    assert read_status(run_dir) == ("stopped", 500, 100, 150, "SIGTERM")
     assert backfill.main([str(run_dir)]) == {}  # counted: left alone from now on
-
-    # Half an update per frame of a batch of 100 is 50 per batch, exact; 0.015 is not (1.5).
-    cfg = backfill.saved_config(run_dir)
-    cfg["optim"]["utd_ratio"] = 0.015
-    assert backfill.counted_updates(cfg, backfill._Metrics(run_dir)) == (None, None)
