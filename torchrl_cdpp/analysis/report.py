@@ -156,10 +156,14 @@ def stability_table(df: pd.DataFrame) -> str:
 def diagnostic_table(df: pd.DataFrame, key: str, after: int, digits: int = 1) -> str:
     """Mean of a diagnostic per run, then mean +- std over seeds per algorithm.
 
-    Three columns: over all evaluations, over evaluations after step ``after``, and at the last.
+    Three columns: over all the steps the run logged it at, over those after step ``after``, and
+    at the last. The app logs ``train/`` keys with each batch it learns from and the others at
+    its evaluations, and the headers say which.
     """
     table = curves(df, key)
-    header = ["algo", "seeds", "all evaluations", f"after {steps_label(after)}", "last evaluation"]
+    rows_are = "update batches" if key.startswith("train/") else "evaluations"
+    last = "last update batch" if key.startswith("train/") else "last evaluation"
+    header = ["algo", "seeds", f"all {rows_are}", f"after {steps_label(after)}", last]
     rows = []
     for algo in algos(table):
         runs = table[algo]
