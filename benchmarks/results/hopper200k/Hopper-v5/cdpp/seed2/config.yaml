@@ -1,6 +1,6 @@
 seed: 2
 device: cpu
-resume: null
+resume: /work/main/benchmarks/results/hopper200k/Hopper-v5/cdpp/seed2
 compile: true
 compile_backend: inductor
 cudagraphs: false

@@ -1,6 +1,6 @@
 seed: 4
 device: cpu
-resume: null
+resume: /work/main/benchmarks/results/hopper200k/Hopper-v5/cdpp/seed4
 compile: true
 compile_backend: inductor
 cudagraphs: false

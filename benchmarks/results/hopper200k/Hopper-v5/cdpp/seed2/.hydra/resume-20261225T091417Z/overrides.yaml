@@ -1,0 +1,4 @@
+- resume=/work/main/benchmarks/results/hopper200k/Hopper-v5/cdpp/seed2
+- collector.total_frames=200000
+- checkpoint.save_buffer=true
+- checkpoint.buffer_dir=/root/.cache/torchrl_cdpp/replay/hopper200k/Hopper-v5/cdpp/seed2
