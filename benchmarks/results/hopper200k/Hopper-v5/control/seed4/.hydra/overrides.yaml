@@ -1,0 +1,9 @@
+- env=Hopper-v5
+- algo=ddpg_cdpp_hparams
+- seed=4
+- collector.total_frames=200000
+- logger.eval_iter=5000
+- checkpoint.interval=5000
+- compile=true
+- checkpoint.save_buffer=true
+- checkpoint.buffer_dir=/root/.cache/torchrl_cdpp/replay/hopper200k/Hopper-v5/control/seed4

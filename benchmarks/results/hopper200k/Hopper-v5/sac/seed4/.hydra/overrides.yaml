@@ -1,0 +1,10 @@
+- env=Hopper-v5
+- algo=sac
+- seed=4
+- collector.total_frames=200000
+- logger.eval_iter=5000
+- checkpoint.interval=5000
+- compile=true
+- optim.batch_size=256
+- checkpoint.save_buffer=true
+- checkpoint.buffer_dir=/root/.cache/torchrl_cdpp/replay/hopper200k/Hopper-v5/sac/seed4
