@@ -76,12 +76,6 @@ def saved_config(run_dir: Path) -> dict | None:
     return None
 
 
-def total_frames(run_dir: Path) -> int | None:
-    """The run's budget, ``collector.total_frames`` of its saved config (None: no config)."""
-    cfg = saved_config(run_dir)
-    return None if cfg is None else int(cfg["collector"]["total_frames"])
-
-
 class _Metrics:
     """What ``metrics.csv`` says: its last step, its last evaluation, the batches learned from."""
 

@@ -161,9 +161,18 @@ def diagnostic_table(df: pd.DataFrame, key: str, after: int, digits: int = 1) ->
     its evaluations, and the headers say which.
     """
     table = curves(df, key)
-    rows_are = "update batches" if key.startswith("train/") else "evaluations"
-    last = "last update batch" if key.startswith("train/") else "last evaluation"
-    header = ["algo", "seeds", f"all {rows_are}", f"after {steps_label(after)}", last]
+    rows_are = (
+        ("update batch", "update batches")
+        if key.startswith("train/")
+        else ("evaluation", "evaluations")
+    )
+    header = [
+        "algo",
+        "seeds",
+        f"all {rows_are[1]}",
+        f"after {steps_label(after)}",
+        f"last {rows_are[0]}",
+    ]
     rows = []
     for algo in algos(table):
         runs = table[algo]
